@@ -1,0 +1,227 @@
+//! The headless GPU context: adapter choice, device creation and error capture.
+//!
+//! wgpu reports validation and out-of-memory failures asynchronously; by default it panics on
+//! them. Here every fallible GPU call runs inside [`GpuContext::scoped`], which turns them into
+//! [`Error`]s, and an uncaptured-error handler stores anything that escapes so it surfaces at the
+//! next submission instead of aborting the process.
+
+use std::sync::{Arc, Mutex};
+
+use crate::error::{Error, Result};
+use crate::gpu::pipeline::PipelineCache;
+
+/// What kind of processor the adapter is: kernels pick their tile shapes from this.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum KernelProfile {
+    /// A CPU rasteriser such as lavapipe: large per-invocation register blocks, no shared memory.
+    Cpu,
+    /// A real GPU: moderate register tiles and many invocations.
+    Gpu,
+}
+
+pub struct GpuContext {
+    pub adapter: wgpu::Adapter,
+    pub device: wgpu::Device,
+    pub queue: wgpu::Queue,
+    pub info: wgpu::AdapterInfo,
+    pub limits: wgpu::Limits,
+    pub features: wgpu::Features,
+    pub profile: KernelProfile,
+    pub(crate) pipelines: PipelineCache,
+    uncaptured: Arc<Mutex<Vec<String>>>,
+}
+
+/// Ranks adapters: real GPUs first, then virtual ones, then CPU rasterisers (lavapipe).
+fn preference(info: &wgpu::AdapterInfo) -> u32 {
+    match info.device_type {
+        wgpu::DeviceType::DiscreteGpu => 0,
+        wgpu::DeviceType::IntegratedGpu => 1,
+        wgpu::DeviceType::VirtualGpu => 2,
+        wgpu::DeviceType::Cpu => 3,
+        wgpu::DeviceType::Other => 4,
+    }
+}
+
+impl GpuContext {
+    /// Opens the adapter named by `WGPU_ADAPTER_NAME` (a case-insensitive substring) and/or
+    /// restricted to `WGPU_BACKEND` (e.g. `vulkan`, `metal`, `dx12`) when set, else the best
+    /// device available, with a CPU driver such as lavapipe as the fallback.
+    pub fn new() -> Result<Self> {
+        let name = std::env::var("WGPU_ADAPTER_NAME").ok().filter(|s| !s.is_empty());
+        pollster::block_on(Self::with_choice(name.as_deref(), wgpu::Backends::from_env()))
+    }
+
+    pub async fn with_choice(name: Option<&str>, backends: Option<wgpu::Backends>) -> Result<Self> {
+        let backends = backends.unwrap_or(wgpu::Backends::PRIMARY);
+        let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
+        desc.backends = backends;
+        let instance = wgpu::Instance::new(desc);
+        let mut adapters = instance.enumerate_adapters(backends).await;
+        if adapters.is_empty() {
+            return Err(Error::NoAdapter(format!(
+                " for backends {backends:?}: install a Vulkan driver (on Debian: \
+                 apt-get install mesa-vulkan-drivers for lavapipe)"
+            )));
+        }
+        if let Some(name) = name {
+            let wanted = name.to_lowercase();
+            let all: Vec<String> = adapters.iter().map(|a| a.get_info().name).collect();
+            adapters.retain(|a| a.get_info().name.to_lowercase().contains(&wanted));
+            if adapters.is_empty() {
+                return Err(Error::NoAdapter(format!(
+                    " whose name contains '{name}' (WGPU_ADAPTER_NAME); available: {}",
+                    all.join(", ")
+                )));
+            }
+        }
+        adapters.sort_by_key(|a| preference(&a.get_info()));
+        let adapter = adapters.remove(0);
+        Self::from_adapter(adapter).await
+    }
+
+    async fn from_adapter(adapter: wgpu::Adapter) -> Result<Self> {
+        let info = adapter.get_info();
+        let limits = adapter.limits();
+        // Only features that change what we can measure or store; none are required.
+        let optional = wgpu::Features::TIMESTAMP_QUERY
+            | wgpu::Features::TIMESTAMP_QUERY_INSIDE_ENCODERS
+            | wgpu::Features::SHADER_F16;
+        let features = adapter.features() & optional;
+        let (device, queue) = adapter
+            .request_device(&wgpu::DeviceDescriptor {
+                label: Some("i2uv"),
+                required_features: features,
+                required_limits: limits.clone(),
+                experimental_features: wgpu::ExperimentalFeatures::disabled(),
+                memory_hints: wgpu::MemoryHints::Performance,
+                trace: wgpu::Trace::Off,
+            })
+            .await
+            .map_err(|e| Error::RequestDevice {
+                adapter: info.name.clone(),
+                message: e.to_string(),
+            })?;
+        let uncaptured = Arc::new(Mutex::new(Vec::new()));
+        let sink = uncaptured.clone();
+        device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+            if let Ok(mut errors) = sink.lock() {
+                errors.push(e.to_string());
+            }
+        }));
+        let profile = if info.device_type == wgpu::DeviceType::Cpu {
+            KernelProfile::Cpu
+        } else {
+            KernelProfile::Gpu
+        };
+        Ok(Self {
+            adapter,
+            device,
+            queue,
+            info,
+            limits,
+            features,
+            profile,
+            pipelines: PipelineCache::default(),
+            uncaptured,
+        })
+    }
+
+    /// Runs `f` inside validation and out-of-memory error scopes; a GPU error raised by
+    /// anything `f` does comes back as an [`Error`] naming `context`.
+    pub fn scoped<T>(&self, context: &str, f: impl FnOnce() -> Result<T>) -> Result<T> {
+        let oom = self.device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
+        let validation = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let result = f();
+        let validation = pollster::block_on(validation.pop());
+        let oom = pollster::block_on(oom.pop());
+        if let Some(e) = oom {
+            return Err(Error::OutOfMemory {
+                context: format!("{context} ({e})"),
+            });
+        }
+        if let Some(e) = validation {
+            return Err(Error::Validation {
+                context: context.to_string(),
+                message: e.to_string(),
+            });
+        }
+        self.take_uncaptured(context)?;
+        result
+    }
+
+    /// Reports errors that escaped every scope (for example from another thread).
+    pub fn take_uncaptured(&self, context: &str) -> Result<()> {
+        let mut errors = self.uncaptured.lock().map_err(|_| Error::Gpu {
+            context: context.to_string(),
+            message: "error sink poisoned".into(),
+        })?;
+        if errors.is_empty() {
+            return Ok(());
+        }
+        let message = errors.join("; ");
+        errors.clear();
+        Err(Error::Gpu {
+            context: context.to_string(),
+            message,
+        })
+    }
+
+    /// Blocks until all submitted work is done.
+    pub fn wait(&self) -> Result<()> {
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map(|_| ())
+            .map_err(|e| Error::Gpu {
+                context: "waiting for the device".into(),
+                message: e.to_string(),
+            })
+    }
+
+    pub fn has_timestamps(&self) -> bool {
+        self.features.contains(wgpu::Features::TIMESTAMP_QUERY)
+    }
+
+    /// Largest storage binding: a tensor must fit in one.
+    pub fn max_binding_bytes(&self) -> u64 {
+        (self.limits.max_storage_buffer_binding_size as u64).min(self.limits.max_buffer_size)
+    }
+
+    /// A readable description: adapter, backend, driver and the limits kernels care about.
+    pub fn describe(&self) -> String {
+        let i = &self.info;
+        let l = &self.limits;
+        format!(
+            "adapter:   {} ({:?}, vendor {:#06x}, device {:#06x})\n\
+             backend:   {:?}\n\
+             driver:    {} {}\n\
+             profile:   {:?} kernels\n\
+             features:  timestamps {}, shader-f16 {}\n\
+             limits:    max_buffer_size {} MiB, max_storage_buffer_binding_size {} MiB,\n\
+             \x20          max_storage_buffers_per_shader_stage {}, max_uniform_buffer_binding_size {} KiB,\n\
+             \x20          max_compute_workgroup_storage_size {} KiB, max_compute_invocations_per_workgroup {},\n\
+             \x20          max_compute_workgroup_size {}x{}x{}, max_compute_workgroups_per_dimension {},\n\
+             \x20          min_uniform_buffer_offset_alignment {}",
+            i.name,
+            i.device_type,
+            i.vendor,
+            i.device,
+            i.backend,
+            i.driver,
+            i.driver_info,
+            self.profile,
+            self.has_timestamps(),
+            self.features.contains(wgpu::Features::SHADER_F16),
+            l.max_buffer_size >> 20,
+            l.max_storage_buffer_binding_size >> 20,
+            l.max_storage_buffers_per_shader_stage,
+            l.max_uniform_buffer_binding_size >> 10,
+            l.max_compute_workgroup_storage_size >> 10,
+            l.max_compute_invocations_per_workgroup,
+            l.max_compute_workgroup_size_x,
+            l.max_compute_workgroup_size_y,
+            l.max_compute_workgroup_size_z,
+            l.max_compute_workgroups_per_dimension,
+            l.min_uniform_buffer_offset_alignment,
+        )
+    }
+}

@@ -1,0 +1,21 @@
+//! Every WGSL file under `shaders/`, embedded at compile time so the binary needs no files.
+//!
+//! A test checks that this list and the directory agree, and that each file validates with naga.
+
+macro_rules! shader_files {
+    ($($name:literal),* $(,)?) => {
+        pub const SHADER_FILES: &[(&str, &str)] = &[
+            $(($name, include_str!(concat!("../../shaders/", $name)))),*
+        ];
+    };
+}
+
+shader_files!["elementwise_unary.wgsl", "elementwise_binary.wgsl"];
+
+/// The source of `shaders/<file>`.
+pub fn source(file: &str) -> Option<&'static str> {
+    SHADER_FILES
+        .iter()
+        .find(|(name, _)| *name == file)
+        .map(|(_, text)| *text)
+}

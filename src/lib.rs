@@ -1,0 +1,14 @@
+//! i2uv: I2UV-HandNet (ICCV 2021) on hand-written WGSL compute shaders, driven through wgpu.
+//!
+//! The crate is laid out as the method is: [`gpu`] is the engine (context, tensors, the recorder
+//! that batches dispatches into one submission, the pipeline cache), [`ops`] holds one module per
+//! kernel family, each beside its shader in `shaders/` and its plain-Rust CPU reference.
+
+pub mod cli;
+pub mod cpu;
+pub mod error;
+pub mod gpu;
+pub mod ops;
+
+pub use error::{Error, Result};
+pub use gpu::{GpuContext, Recorder, Recording, Shape, Tensor};

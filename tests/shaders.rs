@@ -1,0 +1,37 @@
+//! Every file in shaders/ parses and validates with naga, and is embedded in the binary.
+
+use i2uv::gpu::pipeline::validate_wgsl;
+use i2uv::gpu::shaders::SHADER_FILES;
+
+#[test]
+fn every_shader_validates_with_naga() {
+    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/shaders");
+    let mut on_disk: Vec<String> = std::fs::read_dir(dir)
+        .expect("shaders/ exists")
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".wgsl"))
+        .collect();
+    on_disk.sort();
+    assert!(!on_disk.is_empty());
+    let mut failures = Vec::new();
+    for name in &on_disk {
+        let text = std::fs::read_to_string(format!("{dir}/{name}")).unwrap();
+        if let Err(e) = validate_wgsl(name, &text) {
+            failures.push(e.to_string());
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n\n"));
+    let mut embedded: Vec<String> = SHADER_FILES.iter().map(|(n, _)| n.to_string()).collect();
+    embedded.sort();
+    assert_eq!(
+        embedded, on_disk,
+        "src/gpu/shaders.rs must embed exactly the files in shaders/"
+    );
+}
+
+#[test]
+fn naga_errors_are_readable() {
+    let err = validate_wgsl("broken.wgsl", "fn f() -> u32 { return 1.5; }").unwrap_err();
+    let text = err.to_string();
+    assert!(text.contains("broken.wgsl"), "{text}");
+}
