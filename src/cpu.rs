@@ -29,7 +29,10 @@ impl HostTensor {
     }
 
     pub fn normal(shape: Shape, std: f32, rng: &mut Rng) -> Self {
-        Self::new(shape, (0..shape.len()).map(|_| rng.normal() * std).collect())
+        Self::new(
+            shape,
+            (0..shape.len()).map(|_| rng.normal() * std).collect(),
+        )
     }
 
     #[inline]

@@ -4,10 +4,14 @@
 //! that batches dispatches into one submission, the pipeline cache), [`ops`] holds one module per
 //! kernel family, each beside its shader in `shaders/` and its plain-Rust CPU reference.
 
+pub mod bench;
 pub mod cli;
 pub mod cpu;
 pub mod error;
 pub mod gpu;
+pub mod hand;
+pub mod io;
+pub mod model;
 pub mod ops;
 
 pub use error::{Error, Result};

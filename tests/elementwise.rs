@@ -22,7 +22,12 @@ fn unary_ops_match_reference() {
             unary(&mut rec, op, &upload(&x), &out).unwrap();
             rec.run().unwrap();
             let got = out.download(ctx()).unwrap();
-            assert_close(&format!("{op:?} {shape}"), &got, &unary_ref(op, &x.data), 1e-5);
+            assert_close(
+                &format!("{op:?} {shape}"),
+                &got,
+                &unary_ref(op, &x.data),
+                1e-5,
+            );
         }
     }
 }

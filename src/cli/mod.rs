@@ -2,9 +2,16 @@
 
 use std::process::ExitCode;
 
-use clap::{Parser, Subcommand};
+use std::collections::BTreeMap;
+use std::path::PathBuf;
 
+use anyhow::Context;
+use clap::{Args, Parser, Subcommand};
+
+use crate::cpu::HostTensor;
 use crate::gpu::GpuContext;
+use crate::model::weights::{read_tensor_file, write_tensor_file, Param};
+use crate::model::{HandNet, ModelConfig, Weights};
 
 #[derive(Parser)]
 #[command(name = "i2uv", version, about = "I2UV-HandNet on WGSL compute shaders")]
@@ -17,12 +24,100 @@ struct Cli {
 enum Command {
     /// Print the chosen GPU adapter, backend, driver and the limits that matter.
     Info,
+    /// Benchmarks: `kernels` (every conv shape of the paper network) or `model`.
+    #[command(subcommand)]
+    Bench(BenchCommand),
+    /// Write weights initialised as PyTorch initialises these layers.
+    Init(InitArgs),
+    /// Run the network on tensor `image` of a safetensors file; write uv4..uv0 and sr.
+    Run(RunArgs),
+}
+
+#[derive(Args, Debug)]
+struct InitArgs {
+    /// `small` or `paper`.
+    #[arg(long)]
+    config: String,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    #[arg(long)]
+    out: PathBuf,
+    /// Store the tensors as f16 (loaded back as f32).
+    #[arg(long)]
+    f16: bool,
+}
+
+#[derive(Args, Debug)]
+struct RunArgs {
+    /// Weights file (safetensors, i2uv format).
+    #[arg(long)]
+    weights: PathBuf,
+    /// Safetensors file with tensor `image` [N, 3, S, S], already normalised.
+    #[arg(long)]
+    input: PathBuf,
+    /// Where to write `uv4`, `uv3`, `uv2`, `uv1`, `uv0` and `sr`.
+    #[arg(long)]
+    output: PathBuf,
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// GFLOP/s of the conv kernel for each conv shape of the `paper` network.
+    Kernels(KernelBenchArgs),
+    /// Whole-network forward: ms per frame, frames/s, GFLOP/s, per-part breakdown.
+    Model(ModelBenchArgs),
+}
+
+/// Options of `i2uv bench model`.
+#[derive(Args, Clone, Debug)]
+pub struct ModelBenchArgs {
+    /// `small` or `paper` (ignored with --weights).
+    #[arg(long, default_value = "small")]
+    pub config: String,
+    /// Benchmark these weights instead of a random initialisation.
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    #[arg(long, default_value_t = 1)]
+    pub batch: usize,
+    #[arg(long, default_value_t = 2)]
+    pub warmup: usize,
+    #[arg(long, default_value_t = 5)]
+    pub iters: usize,
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Options of `i2uv bench kernels`.
+#[derive(Args, Clone, Debug)]
+pub struct KernelBenchArgs {
+    /// Network input size S (shapes follow DESIGN.md §2 at this size).
+    #[arg(long, default_value_t = 256)]
+    pub size: usize,
+    /// Batch size.
+    #[arg(long, default_value_t = 1)]
+    pub batch: usize,
+    /// Untimed runs before measuring.
+    #[arg(long, default_value_t = 2)]
+    pub warmup: usize,
+    /// Timed runs; the median is reported.
+    #[arg(long, default_value_t = 5)]
+    pub iters: usize,
+    /// Only shapes whose name contains this.
+    #[arg(long)]
+    pub filter: Option<String>,
+    /// Machine-readable output.
+    #[arg(long)]
+    pub json: bool,
 }
 
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Info => info(),
+        Command::Bench(BenchCommand::Kernels(args)) => crate::bench::kernels::run(&args),
+        Command::Bench(BenchCommand::Model(args)) => crate::bench::model::run(&args),
+        Command::Init(args) => init(&args),
+        Command::Run(args) => run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -36,5 +131,69 @@ pub fn main() -> ExitCode {
 fn info() -> anyhow::Result<()> {
     let ctx = GpuContext::new()?;
     println!("{}", ctx.describe());
+    Ok(())
+}
+
+fn init(args: &InitArgs) -> anyhow::Result<()> {
+    let config = ModelConfig::named(&args.config)?;
+    let weights = Weights::init(&config, args.seed)?;
+    weights.save(&args.out, args.f16)?;
+    let count: usize = weights.params.values().map(|p| p.data.len()).sum();
+    println!(
+        "wrote {} ({} tensors, {:.2} M parameters, {} config, seed {})",
+        args.out.display(),
+        weights.params.len(),
+        count as f64 / 1e6,
+        args.config,
+        args.seed
+    );
+    Ok(())
+}
+
+fn run(args: &RunArgs) -> anyhow::Result<()> {
+    let weights = Weights::load(&args.weights)?;
+    let (_, inputs) = read_tensor_file(&args.input)?;
+    let image = inputs.get("image").with_context(|| {
+        format!(
+            "{}: no tensor 'image' (found: {})",
+            args.input.display(),
+            inputs.keys().cloned().collect::<Vec<_>>().join(", ")
+        )
+    })?;
+    let s = weights.config.input_size;
+    let &[n, c, h, w] = image.shape.as_slice() else {
+        anyhow::bail!(
+            "{}: 'image' has shape {:?}, expected [N, 3, {s}, {s}]",
+            args.input.display(),
+            image.shape
+        );
+    };
+    if c != 3 || h != s || w != s || n == 0 {
+        anyhow::bail!(
+            "{}: 'image' has shape [{n}, {c}, {h}, {w}], the weights expect [N, 3, {s}, {s}]",
+            args.input.display()
+        );
+    }
+    let ctx = GpuContext::new()?;
+    let net = HandNet::new(&ctx, &weights)?;
+    let forward = net.plan(&ctx, n, false)?;
+    forward.run(&ctx, &image.data)?;
+    let out = forward.outputs(&ctx)?;
+    let mut tensors = BTreeMap::new();
+    let param = |t: &HostTensor| Param {
+        shape: t.shape.dims().to_vec(),
+        data: t.data.clone(),
+    };
+    for (level, t) in out.uv.iter().enumerate() {
+        tensors.insert(format!("uv{level}"), param(t));
+    }
+    tensors.insert("sr".into(), param(&out.sr));
+    let meta =
+        std::collections::HashMap::from([("format".to_string(), "i2uv-outputs".to_string())]);
+    write_tensor_file(&args.output, &tensors, meta)?;
+    println!(
+        "wrote {} (uv4..uv0, sr for {n} images)",
+        args.output.display()
+    );
     Ok(())
 }

@@ -47,8 +47,13 @@ impl GpuContext {
     /// restricted to `WGPU_BACKEND` (e.g. `vulkan`, `metal`, `dx12`) when set, else the best
     /// device available, with a CPU driver such as lavapipe as the fallback.
     pub fn new() -> Result<Self> {
-        let name = std::env::var("WGPU_ADAPTER_NAME").ok().filter(|s| !s.is_empty());
-        pollster::block_on(Self::with_choice(name.as_deref(), wgpu::Backends::from_env()))
+        let name = std::env::var("WGPU_ADAPTER_NAME")
+            .ok()
+            .filter(|s| !s.is_empty());
+        pollster::block_on(Self::with_choice(
+            name.as_deref(),
+            wgpu::Backends::from_env(),
+        ))
     }
 
     pub async fn with_choice(name: Option<&str>, backends: Option<wgpu::Backends>) -> Result<Self> {
@@ -183,7 +188,9 @@ impl GpuContext {
 
     /// Largest storage binding: a tensor must fit in one.
     pub fn max_binding_bytes(&self) -> u64 {
-        (self.limits.max_storage_buffer_binding_size as u64).min(self.limits.max_buffer_size)
+        self.limits
+            .max_storage_buffer_binding_size
+            .min(self.limits.max_buffer_size)
     }
 
     /// A readable description: adapter, backend, driver and the limits kernels care about.

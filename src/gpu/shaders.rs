@@ -10,7 +10,15 @@ macro_rules! shader_files {
     };
 }
 
-shader_files!["elementwise_unary.wgsl", "elementwise_binary.wgsl"];
+shader_files![
+    "elementwise_unary.wgsl",
+    "elementwise_binary.wgsl",
+    "conv2d.wgsl",
+    "batch_norm.wgsl",
+    "pool.wgsl",
+    "upsample.wgsl",
+    "grid_sample.wgsl"
+];
 
 /// The source of `shaders/<file>`.
 pub fn source(file: &str) -> Option<&'static str> {

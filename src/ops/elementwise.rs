@@ -67,7 +67,11 @@ pub fn binary(rec: &mut Recorder, op: Binary, a: &Tensor, b: &Tensor, out: &Tens
     same_shape(name, a, out)?;
     let len = a.shape().len();
     let groups = grid_1d(len, WORKGROUP);
-    let spec = ShaderSpec::new(BINARY, name, &[Access::Read, Access::Read, Access::ReadWrite]);
+    let spec = ShaderSpec::new(
+        BINARY,
+        name,
+        &[Access::Read, Access::Read, Access::ReadWrite],
+    );
     rec.dispatch(&spec, &params(len, groups), &[a, b, out], groups)
 }
 

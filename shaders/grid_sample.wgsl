@@ -1,0 +1,182 @@
+// Bilinear grid sampling of a feature map at UV positions (ops/grid_sample.rs): PyTorch's
+// grid_sample(mode='bilinear', padding_mode='zeros', align_corners=True) with grid = 2·uv − 1,
+// i.e. sample position (uv0·(Wf − 1), uv1·(Hf − 1)); corners outside the map contribute zero.
+//
+// Invocation i = gid.x + gid.y * row (gpu::grid_1d) handles one grid pixel p (the UV map's
+// resolution) of one batch item n for a run of `chunk` channels k·chunk .. :
+// i = (n · chunks + k) · grid_plane + p, so neighbouring invocations touch neighbouring pixels.
+// The corner offsets and weights are computed once per pixel for all those channels; out-of-map
+// corners get weight 0 and a clamped (safe) offset, so the channel loop is branch-free.
+
+struct Params {
+    len: u32,
+    row: u32,
+    channels: u32,
+    chunk: u32,
+    chunks: u32,
+    feat_h: u32,
+    feat_w: u32,
+    uv_c: u32,
+    grid_h: u32,
+    grid_w: u32,
+    out_h: u32,
+    out_w: u32,
+}
+
+@group(0) @binding(0) var<uniform> params: Params;
+@group(0) @binding(1) var<storage, read> features: array<f32>;
+@group(0) @binding(2) var<storage, read> uv: array<f32>;
+@group(0) @binding(3) var<storage, read_write> out: array<f32>;
+
+// Offsets inside one feature plane and weights of the corners (x0,y0), (x1,y0), (x0,y1), (x1,y1).
+struct Corners {
+    o: vec4<u32>,
+    w: vec4<f32>,
+}
+
+// The bilinear corners for grid pixel (gy, gx) of batch item n.
+fn corners(n: u32, gy: u32, gx: u32) -> Corners {
+    let grid_plane = params.grid_h * params.grid_w;
+    let at = n * params.uv_c * grid_plane + gy * params.grid_w + gx;
+    let ix = uv[at] * f32(params.feat_w - 1u);
+    let iy = uv[at + grid_plane] * f32(params.feat_h - 1u);
+    let fx = floor(ix);
+    let fy = floor(iy);
+    let x0 = i32(fx);
+    let y0 = i32(fy);
+    let x1 = x0 + 1;
+    let y1 = y0 + 1;
+    // (x1 − ix) and (ix − x0), as PyTorch forms them.
+    let wx1 = ix - fx;
+    let wx0 = (fx + 1.0) - ix;
+    let wy1 = iy - fy;
+    let wy0 = (fy + 1.0) - iy;
+    // A negative coordinate wraps to a huge u32, so one comparison tests both bounds.
+    let vx0 = select(0.0, 1.0, u32(x0) < params.feat_w);
+    let vx1 = select(0.0, 1.0, u32(x1) < params.feat_w);
+    let vy0 = select(0.0, 1.0, u32(y0) < params.feat_h);
+    let vy1 = select(0.0, 1.0, u32(y1) < params.feat_h);
+    let wmax = i32(params.feat_w) - 1;
+    let hmax = i32(params.feat_h) - 1;
+    let cx0 = u32(clamp(x0, 0, wmax));
+    let cx1 = u32(clamp(x1, 0, wmax));
+    let r0 = u32(clamp(y0, 0, hmax)) * params.feat_w;
+    let r1 = u32(clamp(y1, 0, hmax)) * params.feat_w;
+    var c: Corners;
+    c.o = vec4<u32>(r0 + cx0, r0 + cx1, r1 + cx0, r1 + cx1);
+    c.w = vec4<f32>(
+        wx0 * wy0 * vx0 * vy0,
+        wx1 * wy0 * vx1 * vy0,
+        wx0 * wy1 * vx0 * vy1,
+        wx1 * wy1 * vx1 * vy1,
+    );
+    return c;
+}
+
+fn gather(base: u32, c: Corners) -> f32 {
+    let v = vec4<f32>(
+        features[base + c.o.x],
+        features[base + c.o.y],
+        features[base + c.o.z],
+        features[base + c.o.w],
+    );
+    return dot(c.w, v);
+}
+
+struct Work {
+    n: u32,
+    // Pixel of the grid (the UV map's resolution).
+    p: u32,
+    c0: u32,
+    c1: u32,
+    valid: bool,
+}
+
+// Invocation i = (n · chunks + k) · grid_plane + p.
+fn work(gid: vec3<u32>) -> Work {
+    var w: Work;
+    let i = gid.x + gid.y * params.row;
+    w.valid = i < params.len;
+    let grid_plane = params.grid_h * params.grid_w;
+    w.p = i % grid_plane;
+    let t = i / grid_plane;
+    let k = t % params.chunks;
+    w.n = t / params.chunks;
+    w.c0 = k * params.chunk;
+    w.c1 = min(w.c0 + params.chunk, params.channels);
+    return w;
+}
+
+@compute @workgroup_size(256)
+fn grid_sample_uv(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let w = work(gid);
+    if !w.valid {
+        return;
+    }
+    let cr = corners(w.n, w.p / params.grid_w, w.p % params.grid_w);
+    let feat_plane = params.feat_h * params.feat_w;
+    let out_plane = params.out_h * params.out_w;
+    for (var c = w.c0; c < w.c1; c++) {
+        let plane = w.n * params.channels + c;
+        out[plane * out_plane + w.p] = gather(plane * feat_plane, cr);
+    }
+}
+
+// Bilinear ×2 upsampling (align_corners=True) of the sampled map, as in upsample.wgsl: along an
+// axis n_in → n_out the outputs blending grid pixels g and g + 1 form the run [lo(g), lo(g + 1)).
+
+// ⌈g·(n_out − 1)/(n_in − 1)⌉, the first output of cell g (0 for n_in = 1).
+fn first_output(g: u32, n_in: u32, n_out: u32) -> u32 {
+    if n_in == 1u {
+        return select(n_out, 0u, g == 0u);
+    }
+    return (g * (n_out - 1u) + n_in - 2u) / (n_in - 1u);
+}
+
+// Weight of grid pixel g + 1 for output d of cell g.
+fn frac(d: u32, g: u32, n_in: u32, n_out: u32) -> f32 {
+    let den = max(n_out - 1u, 1u);
+    return f32(d * (n_in - 1u) - g * (n_out - 1u)) / f32(den);
+}
+
+// Up×2(grid_sample_uv(features, uv)) without the intermediate map: one invocation per grid cell
+// (g_y, g_x) samples the four grid pixels of the cell once per channel (16 feature loads) and
+// writes the 1–3 × 1–3 outputs that blend them.
+@compute @workgroup_size(256)
+fn grid_sample_uv_up2x(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let w = work(gid);
+    if !w.valid {
+        return;
+    }
+    let gx = w.p % params.grid_w;
+    let gy = w.p / params.grid_w;
+    let gx1 = min(gx + 1u, params.grid_w - 1u);
+    let gy1 = min(gy + 1u, params.grid_h - 1u);
+    let c00 = corners(w.n, gy, gx);
+    let c01 = corners(w.n, gy, gx1);
+    let c10 = corners(w.n, gy1, gx);
+    let c11 = corners(w.n, gy1, gx1);
+    let y_lo = first_output(gy, params.grid_h, params.out_h);
+    let y_hi = min(first_output(gy + 1u, params.grid_h, params.out_h), params.out_h);
+    let x_lo = first_output(gx, params.grid_w, params.out_w);
+    let x_hi = min(first_output(gx + 1u, params.grid_w, params.out_w), params.out_w);
+    let feat_plane = params.feat_h * params.feat_w;
+    let out_plane = params.out_h * params.out_w;
+    for (var c = w.c0; c < w.c1; c++) {
+        let plane = w.n * params.channels + c;
+        let base = plane * feat_plane;
+        let s00 = gather(base, c00);
+        let s01 = gather(base, c01);
+        let s10 = gather(base, c10);
+        let s11 = gather(base, c11);
+        let o = plane * out_plane;
+        for (var oy = y_lo; oy < y_hi; oy++) {
+            let wy = frac(oy, gy, params.grid_h, params.out_h);
+            let left = mix(s00, s10, wy);
+            let right = mix(s01, s11, wy);
+            for (var ox = x_lo; ox < x_hi; ox++) {
+                out[o + oy * params.out_w + ox] = mix(left, right, frac(ox, gx, params.grid_w, params.out_w));
+            }
+        }
+    }
+}

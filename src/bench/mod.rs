@@ -1,0 +1,4 @@
+//! Benchmarks shared by the CLI (`i2uv bench ...`) and the Criterion benches.
+
+pub mod kernels;
+pub mod model;

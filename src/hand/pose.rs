@@ -1,0 +1,422 @@
+//! Pose and shape of the articulated hand: documented types, JSON, named poses and a sampler.
+//!
+//! Angles are radians. Every joint angle turns about an axis of the joint's rest frame (the rig's
+//! `dof_axis`), so a pose means the same thing on any template whose rig follows the same frame
+//! convention. Signs: flexion is positive toward the palm; `mcp_spread` is positive toward the
+//! thumb (radial); `thumb_cmc_abduct` is positive away from the palm (palmar abduction);
+//! `thumb_cmc_roll` is positive when the thumb pad turns toward the fingers (opposition).
+//!
+//! ```json
+//! { "global": [0.0, 0.0, 0.0],
+//!   "thumb": { "cmc_flex": 0.3, "cmc_abduct": 0.2, "cmc_roll": 0.0, "mcp_flex": 0.2, "ip_flex": 0.3 },
+//!   "index": { "mcp_flex": 1.2, "mcp_spread": 0.0, "pip_flex": 1.4, "dip_flex": 0.9 },
+//!   "middle": { ... }, "ring": { ... }, "little": { ... } }
+//! ```
+//! Missing fields are zero (the open rest pose); unknown fields are an error.
+
+use serde::{Deserialize, Serialize};
+
+use crate::cpu::Rng;
+use crate::error::{Error, Result};
+use crate::hand::rig::{Dof, DOF_NAMES};
+
+/// One of the four fingers: MCP flexion and spread, PIP and DIP flexion.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FingerPose {
+    pub mcp_flex: f32,
+    pub mcp_spread: f32,
+    pub pip_flex: f32,
+    pub dip_flex: f32,
+}
+
+/// The thumb: CMC (saddle joint: flexion, abduction and its coupled axial roll), MCP and IP
+/// flexion.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ThumbPose {
+    pub cmc_flex: f32,
+    pub cmc_abduct: f32,
+    pub cmc_roll: f32,
+    pub mcp_flex: f32,
+    pub ip_flex: f32,
+}
+
+/// A hand pose: a global rotation about the wrist plus 21 anatomical joint angles.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HandPose {
+    /// Axis-angle rotation of the whole hand about the wrist, in the template frame (radians).
+    pub global: [f32; 3],
+    pub thumb: ThumbPose,
+    pub index: FingerPose,
+    pub middle: FingerPose,
+    pub ring: FingerPose,
+    pub little: FingerPose,
+}
+
+/// The named poses of [`HandPose::named`].
+pub const NAMED_POSES: [&str; 9] = [
+    "open", "relaxed", "fist", "pinch", "point", "ok", "thumbs-up", "victory", "spread",
+];
+
+fn finger(mcp: f32, pip: f32, dip: f32, spread: f32) -> FingerPose {
+    FingerPose {
+        mcp_flex: mcp,
+        mcp_spread: spread,
+        pip_flex: pip,
+        dip_flex: dip,
+    }
+}
+
+impl HandPose {
+    /// The 21 joint angles in [`DOF_NAMES`] order (the global rotation is not among them).
+    pub fn dofs(&self) -> [f32; 21] {
+        let t = &self.thumb;
+        let mut out = [0.0; 21];
+        out[..5].copy_from_slice(&[t.cmc_flex, t.cmc_abduct, t.cmc_roll, t.mcp_flex, t.ip_flex]);
+        for (i, f) in [self.index, self.middle, self.ring, self.little].iter().enumerate() {
+            out[5 + 4 * i..9 + 4 * i].copy_from_slice(&[f.mcp_flex, f.mcp_spread, f.pip_flex, f.dip_flex]);
+        }
+        out
+    }
+
+    pub fn from_dofs(global: [f32; 3], d: &[f32; 21]) -> Self {
+        let f = |i: usize| FingerPose {
+            mcp_flex: d[5 + 4 * i],
+            mcp_spread: d[6 + 4 * i],
+            pip_flex: d[7 + 4 * i],
+            dip_flex: d[8 + 4 * i],
+        };
+        Self {
+            global,
+            thumb: ThumbPose {
+                cmc_flex: d[0],
+                cmc_abduct: d[1],
+                cmc_roll: d[2],
+                mcp_flex: d[3],
+                ip_flex: d[4],
+            },
+            index: f(0),
+            middle: f(1),
+            ring: f(2),
+            little: f(3),
+        }
+    }
+
+    /// 24 numbers: global axis-angle then the 21 joint angles (a flat vector for learning).
+    pub fn to_vector(&self) -> Vec<f32> {
+        let mut v = self.global.to_vec();
+        v.extend_from_slice(&self.dofs());
+        v
+    }
+
+    pub fn from_vector(v: &[f32]) -> Result<Self> {
+        if v.len() != 24 {
+            return Err(Error::InvalidArgument(format!(
+                "a pose vector has 24 numbers (3 global + 21 joint angles), {} given",
+                v.len()
+            )));
+        }
+        let mut d = [0.0; 21];
+        d.copy_from_slice(&v[3..]);
+        Ok(Self::from_dofs([v[0], v[1], v[2]], &d))
+    }
+
+    /// A named pose: one of [`NAMED_POSES`].
+    pub fn named(name: &str) -> Result<Self> {
+        let open = FingerPose::default();
+        let thumb_rest = ThumbPose::default();
+        let p = match name {
+            "open" => Self::default(),
+            "relaxed" => Self {
+                thumb: ThumbPose {
+                    cmc_flex: 0.15,
+                    cmc_abduct: 0.25,
+                    cmc_roll: 0.1,
+                    mcp_flex: 0.15,
+                    ip_flex: 0.2,
+                },
+                index: finger(0.2, 0.3, 0.15, 0.0),
+                middle: finger(0.25, 0.4, 0.2, 0.0),
+                ring: finger(0.3, 0.5, 0.25, 0.0),
+                little: finger(0.35, 0.55, 0.3, 0.0),
+                ..Self::default()
+            },
+            "fist" => Self {
+                thumb: ThumbPose {
+                    cmc_flex: 0.55,
+                    cmc_abduct: 0.25,
+                    cmc_roll: 0.25,
+                    mcp_flex: 0.55,
+                    ip_flex: 0.6,
+                },
+                index: finger(1.45, 1.65, 0.9, 0.0),
+                middle: finger(1.5, 1.7, 0.9, 0.0),
+                ring: finger(1.5, 1.7, 0.9, 0.0),
+                little: finger(1.5, 1.65, 0.9, 0.0),
+                ..Self::default()
+            },
+            "pinch" => Self {
+                thumb: ThumbPose {
+                    cmc_flex: 0.45,
+                    cmc_abduct: 0.55,
+                    cmc_roll: 0.3,
+                    mcp_flex: 0.3,
+                    ip_flex: 0.35,
+                },
+                index: finger(0.75, 0.85, 0.45, 0.0),
+                middle: finger(0.35, 0.45, 0.2, 0.0),
+                ring: finger(0.3, 0.4, 0.2, 0.0),
+                little: finger(0.3, 0.4, 0.2, 0.0),
+                ..Self::default()
+            },
+            "point" => Self {
+                thumb: ThumbPose {
+                    cmc_flex: 0.6,
+                    cmc_abduct: 0.2,
+                    cmc_roll: 0.25,
+                    mcp_flex: 0.5,
+                    ip_flex: 0.5,
+                },
+                index: open,
+                middle: finger(1.5, 1.7, 0.9, 0.0),
+                ring: finger(1.5, 1.7, 0.9, 0.0),
+                little: finger(1.5, 1.65, 0.9, 0.0),
+                ..Self::default()
+            },
+            "ok" => Self {
+                thumb: ThumbPose {
+                    cmc_flex: 0.45,
+                    cmc_abduct: 0.55,
+                    cmc_roll: 0.3,
+                    mcp_flex: 0.3,
+                    ip_flex: 0.4,
+                },
+                index: finger(0.8, 1.0, 0.6, 0.05),
+                middle: finger(0.1, 0.1, 0.05, 0.0),
+                ring: finger(0.15, 0.1, 0.05, -0.1),
+                little: finger(0.2, 0.1, 0.05, -0.2),
+                ..Self::default()
+            },
+            "thumbs-up" => Self {
+                thumb: ThumbPose {
+                    cmc_flex: -0.2,
+                    cmc_abduct: 0.1,
+                    cmc_roll: 0.0,
+                    mcp_flex: 0.0,
+                    ip_flex: -0.1,
+                },
+                index: finger(1.5, 1.7, 0.9, 0.0),
+                middle: finger(1.5, 1.7, 0.9, 0.0),
+                ring: finger(1.5, 1.7, 0.9, 0.0),
+                little: finger(1.5, 1.65, 0.9, 0.0),
+                ..Self::default()
+            },
+            "victory" => Self {
+                thumb: ThumbPose {
+                    cmc_flex: 0.6,
+                    cmc_abduct: 0.2,
+                    cmc_roll: 0.25,
+                    mcp_flex: 0.5,
+                    ip_flex: 0.5,
+                },
+                index: finger(0.0, 0.0, 0.0, 0.2),
+                middle: finger(0.0, 0.0, 0.0, -0.15),
+                ring: finger(1.5, 1.7, 0.9, 0.0),
+                little: finger(1.5, 1.65, 0.9, 0.0),
+                ..Self::default()
+            },
+            "spread" => Self {
+                thumb: ThumbPose {
+                    cmc_abduct: 0.1,
+                    cmc_flex: -0.3,
+                    ..thumb_rest
+                },
+                index: finger(-0.1, 0.0, 0.0, 0.3),
+                middle: finger(-0.1, 0.0, 0.0, 0.05),
+                ring: finger(-0.1, 0.0, 0.0, -0.2),
+                little: finger(-0.1, 0.0, 0.0, -0.35),
+                ..Self::default()
+            },
+            other => {
+                return Err(Error::InvalidArgument(format!(
+                    "unknown pose '{other}': one of {}, a JSON file or 'random'",
+                    NAMED_POSES.join(", ")
+                )))
+            }
+        };
+        Ok(p)
+    }
+
+    /// Parses JSON (see the module documentation).
+    pub fn from_json(text: &str) -> Result<Self> {
+        serde_json::from_str(text).map_err(|e| Error::InvalidArgument(format!("pose JSON: {e}")))
+    }
+
+    pub fn to_json(&self) -> String {
+        serde_json::to_string_pretty(self).unwrap_or_default()
+    }
+
+    /// The first joint angle outside `dofs`' limits (by more than `slack` radians), if any.
+    pub fn check_limits(&self, dofs: &[Dof], slack: f32) -> Result<()> {
+        for (i, (&a, d)) in self.dofs().iter().zip(dofs).enumerate() {
+            let (lo, hi) = (d.limits[0] as f32 - slack, d.limits[1] as f32 + slack);
+            if !a.is_finite() || a < lo || a > hi {
+                return Err(Error::InvalidArgument(format!(
+                    "{} = {a} rad lies outside its limits [{:.3}, {:.3}]",
+                    DOF_NAMES[i], d.limits[0], d.limits[1]
+                )));
+            }
+        }
+        if self.global.iter().any(|x| !x.is_finite()) {
+            return Err(Error::InvalidArgument("global rotation is not finite".into()));
+        }
+        Ok(())
+    }
+
+    /// The same pose with every joint angle clamped into `dofs`' limits.
+    pub fn clamped(&self, dofs: &[Dof]) -> Self {
+        let mut d = self.dofs();
+        for (a, dof) in d.iter_mut().zip(dofs) {
+            *a = a.clamp(dof.limits[0] as f32, dof.limits[1] as f32);
+        }
+        Self::from_dofs(self.global, &d)
+    }
+
+    /// A random plausible pose within `dofs`' limits. Fingers curl in a correlated way (a
+    /// curl level per finger, neighbours alike, DIP following PIP as tendons couple them); with
+    /// `random_global` the whole hand takes a uniformly random orientation.
+    pub fn random(rng: &mut Rng, dofs: &[Dof], random_global: bool) -> Self {
+        let mut d = [0.0f32; 21];
+        let base = rng.uniform(0.0, 1.0);
+        let mut prev = base;
+        for f in 0..4 {
+            // Neighbouring fingers curl alike; sometimes a finger breaks away (pointing, ...).
+            let own = if rng.uniform(0.0, 1.0) < 0.25 {
+                rng.uniform(0.0, 1.0)
+            } else {
+                (0.6 * prev + 0.4 * rng.uniform(0.0, 1.0)).clamp(0.0, 1.0)
+            };
+            prev = own;
+            let lim = |k: usize| dofs[5 + 4 * f + k].limits;
+            let span = |k: usize, t: f32| {
+                let [lo, hi] = lim(k);
+                (lo as f32 + (hi - lo) as f32 * t).clamp(lo as f32, hi as f32)
+            };
+            let mcp_t = (own + 0.15 * rng.normal()).clamp(0.0, 1.0);
+            let pip_t = (own + 0.15 * rng.normal()).clamp(0.0, 1.0);
+            d[5 + 4 * f] = span(0, 0.15 + 0.85 * mcp_t);
+            // Spread shrinks as the finger curls.
+            let [slo, shi] = lim(1);
+            d[6 + 4 * f] = (rng.uniform(slo as f32, shi as f32) * (1.0 - 0.7 * own))
+                .clamp(slo as f32, shi as f32);
+            d[7 + 4 * f] = span(2, 0.05 + 0.95 * pip_t);
+            let [dlo, dhi] = lim(3);
+            let dip = (0.67 * d[7 + 4 * f] + 0.1 * rng.normal()).clamp(dlo as f32, dhi as f32);
+            d[8 + 4 * f] = dip;
+        }
+        for (k, slot) in d.iter_mut().enumerate().take(5) {
+            let [lo, hi] = dofs[k].limits;
+            *slot = rng.uniform(lo as f32, hi as f32);
+        }
+        let global = if random_global {
+            random_rotation(rng)
+        } else {
+            [0.0; 3]
+        };
+        Self::from_dofs(global, &d)
+    }
+}
+
+/// A uniformly random rotation as an axis-angle vector.
+pub fn random_rotation(rng: &mut Rng) -> [f32; 3] {
+    // Uniform unit quaternion (Shoemake), then its axis-angle.
+    let (u1, u2, u3) = (rng.next_f64(), rng.next_f64(), rng.next_f64());
+    let tau = std::f64::consts::TAU;
+    let q = glam::DQuat::from_xyzw(
+        (1.0 - u1).sqrt() * (tau * u2).sin(),
+        (1.0 - u1).sqrt() * (tau * u2).cos(),
+        u1.sqrt() * (tau * u3).sin(),
+        u1.sqrt() * (tau * u3).cos(),
+    )
+    .normalize();
+    let (axis, angle) = q.to_axis_angle();
+    let v = axis * angle;
+    [v.x as f32, v.y as f32, v.z as f32]
+}
+
+/// Hand shape as scale factors (1 = the template). Applied to the rest hand before posing:
+/// each bone's part of the surface is scaled about its joint, along the bone by the length
+/// factor and across it by the thickness factor; the skeleton follows.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HandShape {
+    /// Uniform size of the whole hand.
+    pub scale: f32,
+    /// Palm (wrist to knuckles) length.
+    pub palm_length: f32,
+    /// Palm width (across the knuckles).
+    pub palm_width: f32,
+    /// Palm thickness (back to palm).
+    pub palm_thickness: f32,
+    /// Bone lengths of thumb, index, middle, ring, little.
+    pub finger_length: [f32; 5],
+    /// Thickness of thumb, index, middle, ring, little.
+    pub finger_thickness: [f32; 5],
+}
+
+impl Default for HandShape {
+    fn default() -> Self {
+        Self {
+            scale: 1.0,
+            palm_length: 1.0,
+            palm_width: 1.0,
+            palm_thickness: 1.0,
+            finger_length: [1.0; 5],
+            finger_thickness: [1.0; 5],
+        }
+    }
+}
+
+impl HandShape {
+    pub fn from_json(text: &str) -> Result<Self> {
+        let s: Self = serde_json::from_str(text)
+            .map_err(|e| Error::InvalidArgument(format!("shape JSON: {e}")))?;
+        s.check()?;
+        Ok(s)
+    }
+
+    pub fn to_json(&self) -> String {
+        serde_json::to_string_pretty(self).unwrap_or_default()
+    }
+
+    /// Every factor must be in [0.5, 2].
+    pub fn check(&self) -> Result<()> {
+        let all = [self.scale, self.palm_length, self.palm_width, self.palm_thickness]
+            .into_iter()
+            .chain(self.finger_length)
+            .chain(self.finger_thickness);
+        for (i, x) in all.enumerate() {
+            if !(0.5..=2.0).contains(&x) {
+                return Err(Error::InvalidArgument(format!(
+                    "shape factor #{i} = {x} lies outside [0.5, 2]"
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    /// A random plausible shape: size ±12 %, proportions ±8 %.
+    pub fn random(rng: &mut Rng) -> Self {
+        let mut f = |s: f32| (1.0 + s * rng.normal()).clamp(1.0 - 2.0 * s, 1.0 + 2.0 * s);
+        Self {
+            scale: f(0.06),
+            palm_length: f(0.04),
+            palm_width: f(0.04),
+            palm_thickness: f(0.05),
+            finger_length: [f(0.04), f(0.04), f(0.04), f(0.04), f(0.04)],
+            finger_thickness: [f(0.05), f(0.05), f(0.05), f(0.05), f(0.05)],
+        }
+    }
+}

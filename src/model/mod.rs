@@ -1,0 +1,11 @@
+//! The I2UV-HandNet network: configuration, weights, the GPU forward and its CPU twin.
+
+pub mod config;
+pub mod layers;
+pub mod network;
+pub mod reference;
+pub mod weights;
+
+pub use config::{Backbone, ModelConfig};
+pub use network::{Forward, HandNet};
+pub use weights::Weights;

@@ -1,0 +1,490 @@
+//! 2D convolution (zero padding, square kernels, stride 1 or 2) with a fused epilogue:
+//! `y = act(acc * scale[co] + shift[co] (+ residual))`, which covers a conv bias, a folded
+//! BatchNorm, the residual add of a ResNet block and the ReLU / sigmoid that follow.
+//!
+//! The input may be given as up to three tensors that are read as if concatenated along C (the
+//! decoder's fuse convs), without materialising the concatenation.
+//!
+//! The kernel (`shaders/conv2d.wgsl`) is a direct convolution where each invocation holds a
+//! register block of output channels × output pixels of one row; the block shape is a per-adapter
+//! choice ([`Tile::choose`]) passed as shader constants. Weights are packed once, at creation,
+//! so that the output channels of a block are contiguous vec4s.
+
+use crate::cpu::HostTensor;
+use crate::error::{Error, Result};
+use crate::gpu::{grid_1d, Access, GpuContext, KernelProfile, Recorder, ShaderSpec, Shape, Tensor};
+
+const SHADER: &str = "conv2d.wgsl";
+/// Most inputs one conv reads as a channel concatenation.
+pub const MAX_INPUTS: usize = 3;
+/// Largest supported kernel size.
+pub const MAX_KERNEL: usize = 11;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Activation {
+    None,
+    Relu,
+    Sigmoid,
+}
+
+impl Activation {
+    fn code(self) -> u32 {
+        match self {
+            Activation::None => 0,
+            Activation::Relu => 1,
+            Activation::Sigmoid => 2,
+        }
+    }
+
+    fn apply(self, v: f64) -> f64 {
+        match self {
+            Activation::None => v,
+            Activation::Relu => v.max(0.0),
+            Activation::Sigmoid => 1.0 / (1.0 + (-v).exp()),
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Conv2dDesc {
+    pub cin: usize,
+    pub cout: usize,
+    pub kernel: usize,
+    pub stride: usize,
+    pub pad: usize,
+}
+
+impl Conv2dDesc {
+    /// Output height and width for an `h × w` input (0 where the kernel does not fit).
+    pub fn output_hw(&self, h: usize, w: usize) -> (usize, usize) {
+        let out = |x: usize| {
+            let span = x + 2 * self.pad;
+            if self.stride == 0 || span < self.kernel {
+                0
+            } else {
+                (span - self.kernel) / self.stride + 1
+            }
+        };
+        (out(h), out(w))
+    }
+
+    /// Multiply-adds for an input of `n × cin × h × w`.
+    pub fn macs(&self, n: usize, h: usize, w: usize) -> u64 {
+        let (oh, ow) = self.output_hw(h, w);
+        (n * self.cout * oh * ow) as u64 * (self.cin * self.kernel * self.kernel) as u64
+    }
+
+    fn validate(&self) -> Result<()> {
+        let bad = |m: String| Err(Error::InvalidArgument(format!("conv2d {self:?}: {m}")));
+        if self.cin == 0 || self.cout == 0 {
+            return bad("channel counts must be at least 1".into());
+        }
+        if self.kernel == 0 || self.kernel > MAX_KERNEL {
+            return bad(format!("kernel size must be 1..={MAX_KERNEL}"));
+        }
+        if !(1..=2).contains(&self.stride) {
+            return bad("stride must be 1 or 2".into());
+        }
+        if self.pad >= self.kernel {
+            return bad("padding must be smaller than the kernel".into());
+        }
+        Ok(())
+    }
+}
+
+/// Host parameters. weight is OIHW [cout, cin, k, k]; the epilogue is
+/// y = act(acc * scale[co] + shift[co] (+ residual)). A conv bias is shift with scale 1; a folded BN gives both.
+#[derive(Clone, Debug)]
+pub struct Conv2dParams {
+    pub desc: Conv2dDesc,
+    pub weight: Vec<f32>,
+    pub scale: Vec<f32>,
+    pub shift: Vec<f32>,
+    pub activation: Activation,
+}
+
+impl Conv2dParams {
+    /// A plain conv with an optional bias (scale 1, shift = bias or 0).
+    pub fn with_bias(
+        desc: Conv2dDesc,
+        weight: Vec<f32>,
+        bias: Option<Vec<f32>>,
+        activation: Activation,
+    ) -> Self {
+        let shift = bias.unwrap_or_else(|| vec![0.0; desc.cout]);
+        Self {
+            desc,
+            weight,
+            scale: vec![1.0; desc.cout],
+            shift,
+            activation,
+        }
+    }
+
+    fn validate(&self) -> Result<()> {
+        let d = &self.desc;
+        d.validate()?;
+        let expected = d.cout * d.cin * d.kernel * d.kernel;
+        if self.weight.len() != expected {
+            return Err(Error::InvalidArgument(format!(
+                "conv2d {d:?}: weight has {} values, expected {expected} = [{}, {}, {}, {}] (OIHW)",
+                self.weight.len(),
+                d.cout,
+                d.cin,
+                d.kernel,
+                d.kernel
+            )));
+        }
+        for (name, v) in [("scale", &self.scale), ("shift", &self.shift)] {
+            if v.len() != d.cout {
+                return Err(Error::InvalidArgument(format!(
+                    "conv2d {d:?}: {name} has {} values, expected cout = {}",
+                    v.len(),
+                    d.cout
+                )));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The register block of one invocation: `cob` output channels (a multiple of 4) by `pw`
+/// consecutive output pixels of a row, in workgroups of `wg` invocations.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Tile {
+    pub cob: usize,
+    pub pw: usize,
+    pub wg: u32,
+}
+
+impl Tile {
+    /// The block for `desc` on an adapter of kind `profile`, for output rows of width `ow`
+    /// (the width is only a hint: any tile is correct for any shape).
+    pub fn choose(profile: KernelProfile, desc: &Conv2dDesc, ow: Option<usize>) -> Tile {
+        match profile {
+            KernelProfile::Cpu => {
+                // lavapipe: big register blocks, loads amortised over many FMAs.
+                let cob = if desc.cout >= 16 {
+                    16
+                } else {
+                    desc.cout.div_ceil(4) * 4
+                };
+                let pw = match ow {
+                    Some(w) if w < 16 => w.next_power_of_two().max(4),
+                    _ => 16,
+                };
+                Tile { cob, pw, wg: 64 }
+            }
+            // A real GPU: small blocks, many invocations.
+            KernelProfile::Gpu => Tile {
+                cob: if desc.cout >= 8 { 8 } else { 4 },
+                pw: 4,
+                wg: 64,
+            },
+        }
+    }
+
+    fn validate(&self) -> Result<()> {
+        if self.cob == 0 || self.cob % 4 != 0 || self.cob > 64 || self.pw == 0 || self.pw > 64 {
+            return Err(Error::InvalidArgument(format!(
+                "conv2d: invalid tile {self:?}"
+            )));
+        }
+        if self.wg == 0 || self.wg > 256 {
+            return Err(Error::InvalidArgument(format!(
+                "conv2d: invalid workgroup size in {self:?}"
+            )));
+        }
+        Ok(())
+    }
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Params {
+    h: u32,
+    w: u32,
+    oh: u32,
+    ow: u32,
+    cin: u32,
+    cout: u32,
+    pad: u32,
+    n: u32,
+    c0: u32,
+    c1: u32,
+    c2: u32,
+    tiles_x: u32,
+    cblocks: u32,
+    total: u32,
+    row: u32,
+    shift_at: u32,
+}
+
+/// The GPU layer: weights packed once at creation in whatever layout the kernel wants.
+pub struct Conv2d {
+    desc: Conv2dDesc,
+    activation: Activation,
+    tile: Tile,
+    /// [cout / cob][cin][k][k][cob], zero-padded in cout.
+    weight: Tensor,
+    /// cblocks·cob scales, then as many shifts.
+    epilogue: Tensor,
+}
+
+impl Conv2d {
+    pub fn new(ctx: &GpuContext, params: &Conv2dParams) -> Result<Self> {
+        let tile = Tile::choose(ctx.profile, &params.desc, None);
+        Self::with_tile(ctx, params, tile)
+    }
+
+    /// Like [`Conv2d::new`] with an explicit register block (benchmarks and tests).
+    pub fn with_tile(ctx: &GpuContext, params: &Conv2dParams, tile: Tile) -> Result<Self> {
+        params.validate()?;
+        tile.validate()?;
+        let d = params.desc;
+        let (packed, epi) = pack(params, tile.cob);
+        let weight = Tensor::from_data(ctx, Shape::flat(packed.len()), &packed, "conv2d weight")?;
+        let epilogue = Tensor::from_data(ctx, Shape::flat(epi.len()), &epi, "conv2d epilogue")?;
+        Ok(Self {
+            desc: d,
+            activation: params.activation,
+            tile,
+            weight,
+            epilogue,
+        })
+    }
+
+    pub fn desc(&self) -> Conv2dDesc {
+        self.desc
+    }
+
+    pub fn tile(&self) -> Tile {
+        self.tile
+    }
+
+    pub fn activation(&self) -> Activation {
+        self.activation
+    }
+
+    /// `inputs` are read as if concatenated along C (their channel counts must sum to cin; same N,H,W);
+    /// up to 3 inputs, never materialised. `residual` (same shape as out) is added before the activation.
+    pub fn output_shape(&self, inputs: &[Shape]) -> Result<Shape> {
+        let d = &self.desc;
+        let op = "conv2d";
+        let Some(first) = inputs.first() else {
+            return Err(Error::shape(op, "no input given"));
+        };
+        if inputs.len() > MAX_INPUTS {
+            return Err(Error::shape(
+                op,
+                format!("{} inputs given, at most {MAX_INPUTS}", inputs.len()),
+            ));
+        }
+        for s in inputs {
+            if s.n != first.n || s.h != first.h || s.w != first.w {
+                return Err(Error::shape(
+                    op,
+                    format!("concatenated inputs {first} and {s} differ in N, H or W"),
+                ));
+            }
+            if s.is_empty() {
+                return Err(Error::shape(op, format!("empty input {s}")));
+            }
+        }
+        let cin: usize = inputs.iter().map(|s| s.c).sum();
+        if cin != d.cin {
+            let list: Vec<String> = inputs.iter().map(|s| s.to_string()).collect();
+            return Err(Error::shape(
+                op,
+                format!(
+                    "inputs {} have {cin} channels in all, the conv expects cin = {}",
+                    list.join(" + "),
+                    d.cin
+                ),
+            ));
+        }
+        let (oh, ow) = d.output_hw(first.h, first.w);
+        if oh == 0 || ow == 0 {
+            return Err(Error::shape(
+                op,
+                format!(
+                    "input {first} is too small for a {0}×{0} kernel with padding {1}",
+                    d.kernel, d.pad
+                ),
+            ));
+        }
+        Ok(Shape::new(first.n, d.cout, oh, ow))
+    }
+
+    pub fn record(
+        &self,
+        rec: &mut Recorder,
+        inputs: &[&Tensor],
+        residual: Option<&Tensor>,
+        out: &Tensor,
+    ) -> Result<()> {
+        let op = "conv2d";
+        let shapes: Vec<Shape> = inputs.iter().map(|t| t.shape()).collect();
+        let expected = self.output_shape(&shapes)?;
+        if out.shape() != expected {
+            return Err(Error::shape(
+                op,
+                format!("output is {}, expected {expected}", out.shape()),
+            ));
+        }
+        if let Some(r) = residual {
+            if r.shape() != expected {
+                return Err(Error::shape(
+                    op,
+                    format!("residual is {}, expected {expected}", r.shape()),
+                ));
+            }
+        }
+        let d = &self.desc;
+        let t = &self.tile;
+        let input = shapes[0];
+        let tiles_x = expected.w.div_ceil(t.pw);
+        let cblocks = d.cout.div_ceil(t.cob);
+        let total = tiles_x * expected.h * cblocks * expected.n;
+        if total > u32::MAX as usize / 2 {
+            return Err(Error::shape(op, format!("output {expected} is too large")));
+        }
+        let groups = grid_1d(total, t.wg);
+        let channels = |i: usize| shapes.get(i).map_or(0, |s| s.c as u32);
+        let params = Params {
+            h: input.h as u32,
+            w: input.w as u32,
+            oh: expected.h as u32,
+            ow: expected.w as u32,
+            cin: d.cin as u32,
+            cout: d.cout as u32,
+            pad: d.pad as u32,
+            n: input.n as u32,
+            c0: channels(0),
+            c1: channels(1),
+            c2: channels(2),
+            tiles_x: tiles_x as u32,
+            cblocks: cblocks as u32,
+            total: total as u32,
+            row: groups[0] * t.wg,
+            shift_at: (cblocks * t.cob / 4) as u32,
+        };
+        let spec = ShaderSpec::new(
+            SHADER,
+            "conv",
+            &[
+                Access::Read,
+                Access::Read,
+                Access::Read,
+                Access::Read,
+                Access::Read,
+                Access::Read,
+                Access::ReadWrite,
+            ],
+        )
+        .with_constant("KS", d.kernel as u32)
+        .with_constant("STRIDE", d.stride as u32)
+        .with_constant("COB", t.cob as u32)
+        .with_constant("PW", t.pw as u32)
+        .with_constant("ACT", self.activation.code())
+        .with_constant("RES", residual.is_some() as u32)
+        .with_constant("WG", t.wg);
+        // Unused input slots are bound to the first input (never read).
+        let x0 = inputs[0];
+        let x1 = inputs.get(1).copied().unwrap_or(x0);
+        let x2 = inputs.get(2).copied().unwrap_or(x0);
+        let res = residual.unwrap_or(x0);
+        rec.dispatch(
+            &spec,
+            &params,
+            &[&self.weight, &self.epilogue, x0, x1, x2, res, out],
+            groups,
+        )
+    }
+}
+
+/// Packs OIHW weights as [cout/cob][cin][k][k][cob] and the epilogue as scales then shifts, both
+/// zero-padded to a whole number of blocks.
+fn pack(params: &Conv2dParams, cob: usize) -> (Vec<f32>, Vec<f32>) {
+    let d = &params.desc;
+    let kk = d.kernel * d.kernel;
+    let cblocks = d.cout.div_ceil(cob);
+    let mut packed = vec![0.0f32; cblocks * d.cin * kk * cob];
+    for co in 0..d.cout {
+        let (cb, j) = (co / cob, co % cob);
+        for ci in 0..d.cin {
+            for t in 0..kk {
+                packed[((cb * d.cin + ci) * kk + t) * cob + j] =
+                    params.weight[(co * d.cin + ci) * kk + t];
+            }
+        }
+    }
+    let padded = cblocks * cob;
+    let mut epi = vec![0.0f32; 2 * padded];
+    epi[..d.cout].copy_from_slice(&params.scale);
+    epi[padded..padded + d.cout].copy_from_slice(&params.shift);
+    (packed, epi)
+}
+
+/// CPU reference, f64 accumulation, same semantics (zero padding).
+///
+/// Panics on inconsistent shapes (it is a test oracle); [`Conv2d::output_shape`] gives the errors.
+pub fn conv2d_ref(
+    inputs: &[&HostTensor],
+    params: &Conv2dParams,
+    residual: Option<&HostTensor>,
+) -> HostTensor {
+    let d = &params.desc;
+    let first = inputs[0].shape;
+    let cin: usize = inputs.iter().map(|t| t.shape.c).sum();
+    assert_eq!(cin, d.cin, "conv2d_ref: input channels");
+    let (oh, ow) = d.output_hw(first.h, first.w);
+    let shape = Shape::new(first.n, d.cout, oh, ow);
+    if let Some(r) = residual {
+        assert_eq!(r.shape, shape, "conv2d_ref: residual shape");
+    }
+    // Channel ci of the concatenation -> (tensor, its channel).
+    let mut channel_of = Vec::with_capacity(cin);
+    for (i, t) in inputs.iter().enumerate() {
+        assert_eq!(
+            (t.shape.n, t.shape.h, t.shape.w),
+            (first.n, first.h, first.w)
+        );
+        channel_of.extend((0..t.shape.c).map(|c| (i, c)));
+    }
+    let k = d.kernel;
+    let mut out = HostTensor::zeros(shape);
+    for n in 0..first.n {
+        for co in 0..d.cout {
+            for oy in 0..oh {
+                for ox in 0..ow {
+                    let mut acc = 0.0f64;
+                    for (ci, &(i, c)) in channel_of.iter().enumerate() {
+                        let x = inputs[i];
+                        for ky in 0..k {
+                            let iy = (oy * d.stride + ky) as isize - d.pad as isize;
+                            if iy < 0 || iy >= first.h as isize {
+                                continue;
+                            }
+                            for kx in 0..k {
+                                let ix = (ox * d.stride + kx) as isize - d.pad as isize;
+                                if ix < 0 || ix >= first.w as isize {
+                                    continue;
+                                }
+                                let wv = params.weight[((co * d.cin + ci) * k + ky) * k + kx];
+                                acc += x.at(n, c, iy as usize, ix as usize) as f64 * wv as f64;
+                            }
+                        }
+                    }
+                    let mut y = acc * params.scale[co] as f64 + params.shift[co] as f64;
+                    if let Some(r) = residual {
+                        y += r.at(n, co, oy, ox) as f64;
+                    }
+                    let i = out.index(n, co, oy, ox);
+                    out.data[i] = params.activation.apply(y) as f32;
+                }
+            }
+        }
+    }
+    out
+}

@@ -1,0 +1,151 @@
+//! 2D max pooling with PyTorch semantics: square kernel, stride and zero-free padding (padded
+//! positions count as −∞, so they never win), dilation 1, `ceil_mode=False`. NaN propagates.
+
+use crate::cpu::HostTensor;
+use crate::error::{Error, Result};
+use crate::gpu::{grid_1d, Access, Recorder, ShaderSpec, Shape, Tensor};
+
+const SHADER: &str = "pool.wgsl";
+const WORKGROUP: u32 = 256;
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Params {
+    /// Output elements.
+    len: u32,
+    /// Invocations per row of the dispatch grid.
+    row: u32,
+    in_h: u32,
+    in_w: u32,
+    out_h: u32,
+    out_w: u32,
+    kernel: u32,
+    stride: u32,
+    pad: u32,
+    _pad: [u32; 3],
+}
+
+/// The output extent along one axis: `floor((size + 2·pad − kernel) / stride) + 1`, or 0 where
+/// the padded input is smaller than the kernel or the stride is 0.
+fn pooled(size: usize, kernel: usize, stride: usize, pad: usize) -> usize {
+    let padded = size + 2 * pad;
+    if stride == 0 || kernel == 0 || padded < kernel {
+        0
+    } else {
+        (padded - kernel) / stride + 1
+    }
+}
+
+/// The output shape of [`max_pool2d`] (PyTorch's floor formula). A spatial extent is 0 where no
+/// window fits.
+pub fn max_pool2d_output(shape: Shape, kernel: usize, stride: usize, pad: usize) -> Shape {
+    Shape::new(
+        shape.n,
+        shape.c,
+        pooled(shape.h, kernel, stride, pad),
+        pooled(shape.w, kernel, stride, pad),
+    )
+}
+
+fn check(x: Shape, out: Shape, kernel: usize, stride: usize, pad: usize) -> Result<()> {
+    const OP: &str = "max_pool2d";
+    if kernel == 0 || stride == 0 {
+        return Err(Error::shape(
+            OP,
+            format!("kernel {kernel} and stride {stride} must be positive"),
+        ));
+    }
+    if 2 * pad > kernel {
+        return Err(Error::shape(
+            OP,
+            format!("padding {pad} exceeds half the kernel {kernel} (PyTorch's limit)"),
+        ));
+    }
+    let expected = max_pool2d_output(x, kernel, stride, pad);
+    if expected.is_empty() {
+        return Err(Error::shape(
+            OP,
+            format!("input {x} is smaller than the {kernel}×{kernel} kernel with padding {pad}"),
+        ));
+    }
+    if out != expected {
+        return Err(Error::shape(
+            OP,
+            format!(
+                "output {out} should be {expected} for input {x}, kernel {kernel}, stride {stride}, padding {pad}"
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// Records `out = max_pool2d(x, kernel, stride, pad)`; `out` must have
+/// [`max_pool2d_output`]'s shape.
+pub fn max_pool2d(
+    rec: &mut Recorder,
+    x: &Tensor,
+    out: &Tensor,
+    kernel: usize,
+    stride: usize,
+    pad: usize,
+) -> Result<()> {
+    let (s, o) = (x.shape(), out.shape());
+    check(s, o, kernel, stride, pad)?;
+    let len = o.len();
+    let groups = grid_1d(len, WORKGROUP);
+    let params = Params {
+        len: len as u32,
+        row: groups[0] * WORKGROUP,
+        in_h: s.h as u32,
+        in_w: s.w as u32,
+        out_h: o.h as u32,
+        out_w: o.w as u32,
+        kernel: kernel as u32,
+        stride: stride as u32,
+        pad: pad as u32,
+        _pad: [0; 3],
+    };
+    let spec = ShaderSpec::new(SHADER, "max_pool2d", &[Access::Read, Access::ReadWrite]);
+    rec.dispatch(&spec, &params, &[x, out], groups)
+}
+
+/// CPU reference (comparisons are exact, so f32 throughout is the f64 answer).
+///
+/// # Panics
+/// If no window fits (see [`max_pool2d_output`]).
+pub fn max_pool2d_ref(x: &HostTensor, kernel: usize, stride: usize, pad: usize) -> HostTensor {
+    let s = x.shape;
+    let o = max_pool2d_output(s, kernel, stride, pad);
+    assert!(!o.is_empty(), "max_pool2d_ref: no window fits {s}");
+    let mut out = HostTensor::zeros(o);
+    let mut at = 0;
+    for n in 0..s.n {
+        for c in 0..s.c {
+            for oy in 0..o.h {
+                for ox in 0..o.w {
+                    let mut m = f32::NEG_INFINITY;
+                    for ky in 0..kernel {
+                        let Some(y) = (oy * stride + ky).checked_sub(pad).filter(|&y| y < s.h)
+                        else {
+                            continue;
+                        };
+                        for kx in 0..kernel {
+                            let Some(xx) =
+                                (ox * stride + kx).checked_sub(pad).filter(|&xx| xx < s.w)
+                            else {
+                                continue;
+                            };
+                            let v = x.at(n, c, y, xx);
+                            if v > m || v.is_nan() {
+                                m = v;
+                            }
+                        }
+                    }
+                    out.data[at] = m;
+                    at += 1;
+                }
+            }
+        }
+    }
+    out
+}

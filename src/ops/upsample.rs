@@ -1,0 +1,100 @@
+//! Bilinear ×2 upsampling, exactly PyTorch's
+//! `F.interpolate(x, scale_factor=2, mode='bilinear', align_corners=True)`.
+//!
+//! Output pixel `d` of an axis of `in` → `out = 2·in` samples source coordinate
+//! `d·(in − 1)/(out − 1)` (0 when `out == 1`), blending the two neighbouring input pixels. The
+//! shader runs one invocation per input cell and writes the 1–3 × 1–3 outputs that fall in it,
+//! with the taps split into integer part and fraction exactly, in integers.
+
+use crate::cpu::HostTensor;
+use crate::error::{Error, Result};
+use crate::gpu::{grid_1d, Access, Recorder, ShaderSpec, Shape, Tensor};
+
+const SHADER: &str = "upsample.wgsl";
+const WORKGROUP: u32 = 256;
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Params {
+    /// Invocations: input elements (one per input cell).
+    len: u32,
+    /// Invocations per row of the dispatch grid.
+    row: u32,
+    in_h: u32,
+    in_w: u32,
+    out_h: u32,
+    out_w: u32,
+    _pad: [u32; 2],
+}
+
+/// The shape [`upsample_bilinear2x`] writes for input `shape`.
+pub fn upsample_bilinear2x_output(shape: Shape) -> Shape {
+    Shape::new(shape.n, shape.c, 2 * shape.h, 2 * shape.w)
+}
+
+/// Records `out = Up×2(x)`; `out` is `[N, C, 2H, 2W]` for `x` `[N, C, H, W]`.
+pub fn upsample_bilinear2x(rec: &mut Recorder, x: &Tensor, out: &Tensor) -> Result<()> {
+    let (s, o) = (x.shape(), out.shape());
+    let expected = upsample_bilinear2x_output(s);
+    if o != expected {
+        return Err(Error::shape(
+            "upsample_bilinear2x",
+            format!("output {o} should be {expected} for input {s}"),
+        ));
+    }
+    let len = s.len();
+    let groups = grid_1d(len, WORKGROUP);
+    let params = Params {
+        len: len as u32,
+        row: groups[0] * WORKGROUP,
+        in_h: s.h as u32,
+        in_w: s.w as u32,
+        out_h: o.h as u32,
+        out_w: o.w as u32,
+        _pad: [0; 2],
+    };
+    let spec = ShaderSpec::new(
+        SHADER,
+        "upsample_bilinear2x",
+        &[Access::Read, Access::ReadWrite],
+    );
+    rec.dispatch(&spec, &params, &[x, out], groups)
+}
+
+/// The two source taps and their weights for output index `d` of an axis `input → output`
+/// (align_corners=True): `(i0, i1, w0, w1)`, with `i1 = i0` at the last input pixel.
+fn taps_ref(d: usize, input: usize, output: usize) -> (usize, usize, f64, f64) {
+    let src = if output > 1 {
+        d as f64 * (input - 1) as f64 / (output - 1) as f64
+    } else {
+        0.0
+    };
+    let i0 = (src.floor() as usize).min(input - 1);
+    let i1 = (i0 + 1).min(input - 1);
+    let l1 = src - i0 as f64;
+    (i0, i1, 1.0 - l1, l1)
+}
+
+/// CPU reference in f64.
+pub fn upsample_bilinear2x_ref(x: &HostTensor) -> HostTensor {
+    let s = x.shape;
+    let o = upsample_bilinear2x_output(s);
+    let mut out = HostTensor::zeros(o);
+    let mut at = 0;
+    for n in 0..s.n {
+        for c in 0..s.c {
+            for oy in 0..o.h {
+                let (y0, y1, wy0, wy1) = taps_ref(oy, s.h, o.h);
+                for ox in 0..o.w {
+                    let (x0, x1, wx0, wx1) = taps_ref(ox, s.w, o.w);
+                    let f = |y, xx| x.at(n, c, y, xx) as f64;
+                    let v = wy0 * (wx0 * f(y0, x0) + wx1 * f(y0, x1))
+                        + wy1 * (wx0 * f(y1, x0) + wx1 * f(y1, x1));
+                    out.data[at] = v as f32;
+                    at += 1;
+                }
+            }
+        }
+    }
+    out
+}

@@ -1,0 +1,139 @@
+//! The weights format: names, shapes, metadata, f16, clear errors.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use i2uv::model::weights::{expected_shapes, read_tensor_file, write_tensor_file, Param};
+use i2uv::model::{ModelConfig, Weights};
+
+fn tmp(name: &str) -> PathBuf {
+    std::env::temp_dir().join(format!("i2uv-{}-{name}", std::process::id()))
+}
+
+fn fixture_keys() -> Vec<String> {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/tiny50/weights.safetensors"
+    );
+    let (_, params) = read_tensor_file(std::path::Path::new(path)).unwrap();
+    params.keys().cloned().collect()
+}
+
+#[test]
+fn names_equal_the_pytorch_state_dict() {
+    let w = Weights::load(std::path::Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/tiny50/weights.safetensors"
+    )))
+    .unwrap();
+    let mut ours: Vec<String> = expected_shapes(&w.config)
+        .into_iter()
+        .map(|(k, _)| k)
+        .collect();
+    ours.sort();
+    assert_eq!(ours, fixture_keys());
+    assert_eq!(w.config.backbone_width, 8);
+}
+
+#[test]
+fn paper_config_has_the_documented_size() {
+    let count: usize = expected_shapes(&ModelConfig::paper())
+        .iter()
+        .map(|(_, s)| s.iter().product::<usize>())
+        .sum();
+    // ResNet-50 without fc is 23.5 M; laterals, decoder and SRNet add the rest.
+    assert!((40_000_000..60_000_000).contains(&count), "{count}");
+}
+
+#[test]
+fn save_and_load_round_trip_f32_and_f16() {
+    let w = Weights::init(&ModelConfig::small(), 3).unwrap();
+    for half in [false, true] {
+        let path = tmp(if half {
+            "w16.safetensors"
+        } else {
+            "w32.safetensors"
+        });
+        w.save(&path, half).unwrap();
+        let back = Weights::load(&path).unwrap();
+        assert_eq!(back.config, w.config);
+        for (k, p) in &w.params {
+            let q = &back.params[k];
+            assert_eq!(p.shape, q.shape);
+            let tol = if half { 1e-3 } else { 0.0 };
+            for (a, b) in p.data.iter().zip(&q.data) {
+                assert!((a - b).abs() <= tol * a.abs().max(1e-3), "{k}: {a} vs {b}");
+            }
+        }
+        std::fs::remove_file(path).unwrap();
+    }
+}
+
+fn save_raw(params: &BTreeMap<String, Param>, config: &ModelConfig, name: &str) -> PathBuf {
+    let path = tmp(name);
+    write_tensor_file(&path, params, config.to_metadata()).unwrap();
+    path
+}
+
+fn load_err(path: &PathBuf) -> String {
+    let e = Weights::load(path).unwrap_err().to_string();
+    std::fs::remove_file(path).ok();
+    e
+}
+
+#[test]
+fn bad_files_give_clear_errors() {
+    let config = ModelConfig::small();
+    let w = Weights::init(&config, 1).unwrap();
+
+    let mut missing = w.params.clone();
+    missing.remove("decoder.fuse.2.conv.weight");
+    let e = load_err(&save_raw(&missing, &config, "missing.safetensors"));
+    assert!(
+        e.contains("missing tensor 'decoder.fuse.2.conv.weight'"),
+        "{e}"
+    );
+
+    let mut extra = w.params.clone();
+    extra.insert(
+        "decoder.bogus".into(),
+        Param {
+            shape: vec![2],
+            data: vec![1.0, 2.0],
+        },
+    );
+    let e = load_err(&save_raw(&extra, &config, "extra.safetensors"));
+    assert!(e.contains("unexpected tensor(s) decoder.bogus"), "{e}");
+
+    let mut misshaped = w.params.clone();
+    misshaped.insert(
+        "lateral.3.bias".into(),
+        Param {
+            shape: vec![5],
+            data: vec![0.0; 5],
+        },
+    );
+    let e = load_err(&save_raw(&misshaped, &config, "shape.safetensors"));
+    assert!(
+        e.contains("'lateral.3.bias' has shape [5]") && e.contains("[64]"),
+        "{e}"
+    );
+
+    let mut wrong_meta = config.clone();
+    wrong_meta.decoder_widths[0] = 9;
+    let e = load_err(&save_raw(&w.params, &wrong_meta, "meta.safetensors"));
+    assert!(e.contains("decoder.up.0") || e.contains("has shape"), "{e}");
+
+    let garbage = tmp("garbage.safetensors");
+    std::fs::write(&garbage, b"not a safetensors file at all").unwrap();
+    let e = load_err(&garbage);
+    assert!(
+        e.contains("garbage.safetensors") && e.contains("safetensors"),
+        "{e}"
+    );
+
+    let e = Weights::load(std::path::Path::new("/nonexistent/w.safetensors"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("/nonexistent/w.safetensors"), "{e}");
+}
