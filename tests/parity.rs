@@ -6,12 +6,11 @@ use std::path::PathBuf;
 
 use common::*;
 use i2uv::cpu::{relative_l2, HostTensor};
+use i2uv::model::parity::{check_fixture as check_fixture_dir, to_host, OUTPUT_NAMES};
 use i2uv::model::reference;
 use i2uv::model::weights::read_tensor_file;
 use i2uv::model::{HandNet, ModelConfig, Weights};
 use i2uv::Shape;
-
-const OUTPUTS: [&str; 6] = ["uv4", "uv3", "uv2", "uv1", "uv0", "sr"];
 
 fn fixture(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -19,47 +18,22 @@ fn fixture(name: &str) -> PathBuf {
         .join(name)
 }
 
-fn host(p: &i2uv::model::weights::Param) -> HostTensor {
-    let s = &p.shape;
-    HostTensor::new(Shape::new(s[0], s[1], s[2], s[3]), p.data.clone())
-}
-
-fn output<'a>(out: &'a i2uv::model::network::Outputs, name: &str) -> &'a HostTensor {
-    match name {
-        "sr" => &out.sr,
-        uv => &out.uv[uv[2..].parse::<usize>().unwrap()],
-    }
-}
-
 fn check_fixture(name: &str) {
     let dir = fixture(name);
-    let weights = Weights::load(&dir.join("weights.safetensors")).unwrap();
-    let (_, io) = read_tensor_file(&dir.join("io.safetensors")).unwrap();
-    let image = host(&io["image"]);
-    let net = HandNet::new(ctx(), &weights).unwrap();
-    let forward = net.plan(ctx(), image.shape.n, false).unwrap();
-    // Poison the outputs: every element must be written by this forward.
-    for t in forward.uv.iter().chain([&forward.sr]) {
-        t.upload(ctx(), &vec![f32::NAN; t.shape().len()]).unwrap();
-    }
-    forward.run(ctx(), &image.data).unwrap();
-    let gpu = forward.outputs(ctx()).unwrap();
-    let cpu = reference::forward(&weights, &image).unwrap();
-    for key in OUTPUTS {
-        let expected = &io[key];
-        let got = output(&gpu, key);
-        assert_eq!(
-            got.shape.dims().to_vec(),
-            expected.shape,
-            "{name} {key} shape"
-        );
-        let e = relative_l2(&got.data, &expected.data);
+    for (key, e) in check_fixture_dir(ctx(), &dir).unwrap() {
         eprintln!("{name} {key}: GPU vs PyTorch relative L2 {e:.2e}");
         assert!(
             e <= 1e-4,
             "{name} {key}: GPU vs PyTorch relative L2 {e:.3e} > 1e-4"
         );
-        let c = relative_l2(&output(&cpu, key).data, &expected.data);
+    }
+    // The CPU forward (references only, BN unfolded) against PyTorch too.
+    let weights = Weights::load(&dir.join("weights.safetensors")).unwrap();
+    let (_, io) = read_tensor_file(&dir.join("io.safetensors")).unwrap();
+    let image = to_host(&io["image"], "image").unwrap();
+    let cpu = reference::forward(&weights, &image).unwrap();
+    for key in OUTPUT_NAMES {
+        let c = relative_l2(&cpu.get(key).unwrap().data, &io[key].data);
         assert!(
             c <= 1e-5,
             "{name} {key}: CPU forward vs PyTorch relative L2 {c:.3e} > 1e-5"
@@ -95,8 +69,8 @@ fn small_config_matches_cpu_forward() {
     forward.run(ctx(), &image.data).unwrap();
     let gpu = forward.outputs(ctx()).unwrap();
     let cpu = reference::forward(&weights, &image).unwrap();
-    for key in OUTPUTS {
-        let e = relative_l2(&output(&gpu, key).data, &output(&cpu, key).data);
+    for key in OUTPUT_NAMES {
+        let e = relative_l2(&gpu.get(key).unwrap().data, &cpu.get(key).unwrap().data);
         assert!(
             e <= 1e-4,
             "small {key}: GPU vs CPU forward relative L2 {e:.3e}"
@@ -120,7 +94,7 @@ fn run_command_writes_every_output() {
     assert!(status.success());
     let (_, got) = read_tensor_file(&out).unwrap();
     let (_, expected) = read_tensor_file(&dir.join("io.safetensors")).unwrap();
-    for key in OUTPUTS {
+    for key in OUTPUT_NAMES {
         let e = relative_l2(&got[key].data, &expected[key].data);
         assert!(e <= 1e-4, "{key}: {e:.3e}");
     }

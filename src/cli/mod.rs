@@ -1,5 +1,7 @@
 //! The `i2uv` command line.
 
+pub mod hand;
+
 use std::process::ExitCode;
 
 use std::collections::BTreeMap;
@@ -31,6 +33,12 @@ enum Command {
     Init(InitArgs),
     /// Run the network on tensor `image` of a safetensors file; write uv4..uv0 and sr.
     Run(RunArgs),
+    /// Pose the hand template: write an OBJ or a picture (`hand import` converts a WebXR GLB).
+    Hand(hand::HandArgs),
+    /// A posed hand's UV position map as an image (mask shown), or as a tensor file.
+    Uvmap(hand::UvmapArgs),
+    /// Check the GPU forward against PyTorch fixtures (python/make_fixture.py output dirs).
+    Parity(ParityArgs),
 }
 
 #[derive(Args, Debug)]
@@ -45,6 +53,16 @@ struct InitArgs {
     /// Store the tensors as f16 (loaded back as f32).
     #[arg(long)]
     f16: bool,
+}
+
+#[derive(Args, Debug)]
+struct ParityArgs {
+    /// Fixture directories, each with weights.safetensors and io.safetensors.
+    #[arg(required = true)]
+    dirs: Vec<PathBuf>,
+    /// Largest relative L2 error accepted per output.
+    #[arg(long, default_value_t = 1e-4)]
+    tolerance: f64,
 }
 
 #[derive(Args, Debug)]
@@ -118,6 +136,9 @@ pub fn main() -> ExitCode {
         Command::Bench(BenchCommand::Model(args)) => crate::bench::model::run(&args),
         Command::Init(args) => init(&args),
         Command::Run(args) => run(&args),
+        Command::Hand(args) => hand::hand(&args),
+        Command::Uvmap(args) => hand::uvmap(&args),
+        Command::Parity(args) => parity(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -194,6 +215,27 @@ fn run(args: &RunArgs) -> anyhow::Result<()> {
     println!(
         "wrote {} (uv4..uv0, sr for {n} images)",
         args.output.display()
+    );
+    Ok(())
+}
+
+fn parity(args: &ParityArgs) -> anyhow::Result<()> {
+    let ctx = GpuContext::new()?;
+    let mut worst = 0.0f64;
+    for dir in &args.dirs {
+        let errors = crate::model::parity::check_fixture(&ctx, dir)?;
+        let line: Vec<String> = errors.iter().map(|(k, e)| format!("{k} {e:.2e}")).collect();
+        println!("{}: {}", dir.display(), line.join(", "));
+        worst = errors.iter().fold(worst, |w, (_, e)| w.max(*e));
+    }
+    anyhow::ensure!(
+        worst <= args.tolerance,
+        "largest relative L2 error {worst:.3e} exceeds {:.1e}",
+        args.tolerance
+    );
+    println!(
+        "all outputs within {:.1e} (largest {worst:.2e})",
+        args.tolerance
     );
     Ok(())
 }

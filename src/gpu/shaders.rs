@@ -17,7 +17,9 @@ shader_files![
     "batch_norm.wgsl",
     "pool.wgsl",
     "upsample.wgsl",
-    "grid_sample.wgsl"
+    "grid_sample.wgsl",
+    "uv_mesh_to_uv.wgsl",
+    "uv_to_mesh.wgsl"
 ];
 
 /// The source of `shaders/<file>`.

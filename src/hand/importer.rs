@@ -218,7 +218,10 @@ pub fn import_glb(path: &Path, source: &str) -> Result<Imported> {
     let mut tris: Vec<[usize; 3]> = Vec::new();
     for prim in mesh.primitives() {
         if prim.mode() != gltf::mesh::Mode::Triangles {
-            return Err(fail(format!("primitive mode {:?}: triangles only", prim.mode())));
+            return Err(fail(format!(
+                "primitive mode {:?}: triangles only",
+                prim.mode()
+            )));
         }
         let r = prim.reader(get);
         let pos: Vec<[f32; 3]> = r
@@ -251,7 +254,9 @@ pub fn import_glb(path: &Path, source: &str) -> Result<Imported> {
                     continue;
                 }
                 let j = slot_to_joint.get(slot).copied().flatten().ok_or_else(|| {
-                    fail(format!("vertex {i} is weighted to skin slot {slot}, not a WebXR joint"))
+                    fail(format!(
+                        "vertex {i} is weighted to skin slot {slot}, not a WebXR joint"
+                    ))
                 })?;
                 w[j] += wk;
             }
@@ -341,7 +346,9 @@ pub fn import_glb(path: &Path, source: &str) -> Result<Imported> {
             let d = bind_positions[j - 1];
             let dir = (bind_positions[j] - d).normalize();
             let hit = ray_exit(&template, d, dir).ok_or_else(|| {
-                fail(format!("the axis of the bone ending at {name} never leaves the mesh"))
+                fail(format!(
+                    "the axis of the bone ending at {name} never leaves the mesh"
+                ))
             })?;
             keypoint_rest.push(hit);
             keypoint_joint.push(j - 1);

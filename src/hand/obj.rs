@@ -107,6 +107,29 @@ impl TemplateMesh {
         out
     }
 
+    /// A 64-bit FNV-1a hash (16 hex digits) of the UV layout: vertex and texture-coordinate
+    /// counts, triangles and texture coordinates (not the positions). DESIGN.md §2 keeps
+    /// `template = name + hash` in a weights file so a model is used with the layout it learnt.
+    pub fn layout_hash(&self) -> String {
+        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+        let mut eat = |x: u32| {
+            for b in x.to_le_bytes() {
+                h ^= b as u64;
+                h = h.wrapping_mul(0x0000_0100_0000_01b3);
+            }
+        };
+        eat(self.positions.len() as u32);
+        eat(self.uvs.len() as u32);
+        for (f, t) in self.faces.iter().zip(&self.face_uvs) {
+            f.iter().chain(t).for_each(|&i| eat(i));
+        }
+        for t in &self.uvs {
+            eat(t[0].to_bits());
+            eat(t[1].to_bits());
+        }
+        format!("{h:016x}")
+    }
+
     /// The same topology with other positions (e.g. a posed hand).
     pub fn with_positions(&self, positions: Vec<[f32; 3]>) -> Result<Self> {
         if positions.len() != self.positions.len() {
@@ -170,14 +193,12 @@ impl TemplateMesh {
             triangulate: false,
             ignore_points: true,
             ignore_lines: true,
-            ..Default::default()
         };
-        let (models, _materials) = tobj::load_obj_buf(
-            &mut std::io::Cursor::new(text.as_bytes()),
-            &options,
-            |_| Ok(Default::default()),
-        )
-        .map_err(|e| Error::format(path, format!("tobj could not read it: {e}")))?;
+        let (models, _materials) =
+            tobj::load_obj_buf(&mut std::io::Cursor::new(text.as_bytes()), &options, |_| {
+                Ok(Default::default())
+            })
+            .map_err(|e| Error::format(path, format!("tobj could not read it: {e}")))?;
         // tobj renumbers vertices per model in first-use order; the scan knows the file's own
         // indices of every face corner, so the two together restore the file's order.
         let mut positions = vec![[f32::NAN; 3]; scan.vertex_count];
@@ -188,7 +209,10 @@ impl TemplateMesh {
             if m.indices.len() != m.texcoord_indices.len() {
                 return Err(Error::format(
                     path,
-                    format!("object '{}' has faces without texture coordinates", model.name),
+                    format!(
+                        "object '{}' has faces without texture coordinates",
+                        model.name
+                    ),
                 ));
             }
             for (&vi, &ti) in m.indices.iter().zip(&m.texcoord_indices) {

@@ -57,7 +57,15 @@ pub struct HandPose {
 
 /// The named poses of [`HandPose::named`].
 pub const NAMED_POSES: [&str; 9] = [
-    "open", "relaxed", "fist", "pinch", "point", "ok", "thumbs-up", "victory", "spread",
+    "open",
+    "relaxed",
+    "fist",
+    "pinch",
+    "point",
+    "ok",
+    "thumbs-up",
+    "victory",
+    "spread",
 ];
 
 fn finger(mcp: f32, pip: f32, dip: f32, spread: f32) -> FingerPose {
@@ -75,8 +83,16 @@ impl HandPose {
         let t = &self.thumb;
         let mut out = [0.0; 21];
         out[..5].copy_from_slice(&[t.cmc_flex, t.cmc_abduct, t.cmc_roll, t.mcp_flex, t.ip_flex]);
-        for (i, f) in [self.index, self.middle, self.ring, self.little].iter().enumerate() {
-            out[5 + 4 * i..9 + 4 * i].copy_from_slice(&[f.mcp_flex, f.mcp_spread, f.pip_flex, f.dip_flex]);
+        for (i, f) in [self.index, self.middle, self.ring, self.little]
+            .iter()
+            .enumerate()
+        {
+            out[5 + 4 * i..9 + 4 * i].copy_from_slice(&[
+                f.mcp_flex,
+                f.mcp_spread,
+                f.pip_flex,
+                f.dip_flex,
+            ]);
         }
         out
     }
@@ -159,11 +175,11 @@ impl HandPose {
             },
             "pinch" => Self {
                 thumb: ThumbPose {
-                    cmc_flex: 0.45,
-                    cmc_abduct: 0.55,
-                    cmc_roll: 0.3,
-                    mcp_flex: 0.3,
-                    ip_flex: 0.35,
+                    cmc_flex: 0.74,
+                    cmc_abduct: 0.3,
+                    cmc_roll: 0.12,
+                    mcp_flex: 0.03,
+                    ip_flex: 0.05,
                 },
                 index: finger(0.75, 0.85, 0.45, 0.0),
                 middle: finger(0.35, 0.45, 0.2, 0.0),
@@ -187,11 +203,11 @@ impl HandPose {
             },
             "ok" => Self {
                 thumb: ThumbPose {
-                    cmc_flex: 0.45,
-                    cmc_abduct: 0.55,
-                    cmc_roll: 0.3,
-                    mcp_flex: 0.3,
-                    ip_flex: 0.4,
+                    cmc_flex: 0.58,
+                    cmc_abduct: 0.3,
+                    cmc_roll: -0.35,
+                    mcp_flex: 0.19,
+                    ip_flex: 0.05,
                 },
                 index: finger(0.8, 1.0, 0.6, 0.05),
                 middle: finger(0.1, 0.1, 0.05, 0.0),
@@ -270,7 +286,9 @@ impl HandPose {
             }
         }
         if self.global.iter().any(|x| !x.is_finite()) {
-            return Err(Error::InvalidArgument("global rotation is not finite".into()));
+            return Err(Error::InvalidArgument(
+                "global rotation is not finite".into(),
+            ));
         }
         Ok(())
     }
@@ -393,10 +411,15 @@ impl HandShape {
 
     /// Every factor must be in [0.5, 2].
     pub fn check(&self) -> Result<()> {
-        let all = [self.scale, self.palm_length, self.palm_width, self.palm_thickness]
-            .into_iter()
-            .chain(self.finger_length)
-            .chain(self.finger_thickness);
+        let all = [
+            self.scale,
+            self.palm_length,
+            self.palm_width,
+            self.palm_thickness,
+        ]
+        .into_iter()
+        .chain(self.finger_length)
+        .chain(self.finger_thickness);
         for (i, x) in all.enumerate() {
             if !(0.5..=2.0).contains(&x) {
                 return Err(Error::InvalidArgument(format!(

@@ -134,7 +134,9 @@ impl Rig {
         }
         for (k, &p) in self.parents.iter().enumerate() {
             if k == 0 && p != -1 {
-                return Err(bad(format!("joint 0 must be the root (parent −1), has {p}")));
+                return Err(bad(format!(
+                    "joint 0 must be the root (parent −1), has {p}"
+                )));
             }
             if k > 0 && (p < 0 || p as usize >= k) {
                 return Err(bad(format!(
@@ -171,7 +173,9 @@ impl Rig {
             }
         }
         if self.keypoint_rest.len() != 21 || self.keypoint_joint.len() != 21 {
-            return Err(bad("keypoint_rest and keypoint_joint need 21 entries".into()));
+            return Err(bad(
+                "keypoint_rest and keypoint_joint need 21 entries".into()
+            ));
         }
         if let Some(k) = self.keypoint_joint.iter().position(|&b| b >= j) {
             return Err(bad(format!("keypoint_joint[{k}] is not a joint")));
@@ -230,7 +234,11 @@ impl Rig {
         t.f32(
             "bind_positions",
             vec![j, 3],
-            self.bind_positions.iter().flat_map(|p| p.to_array()).map(|x| x as f32).collect(),
+            self.bind_positions
+                .iter()
+                .flat_map(|p| p.to_array())
+                .map(|x| x as f32)
+                .collect(),
         );
         t.f32(
             "bind_frames",
@@ -246,7 +254,11 @@ impl Rig {
         t.f32(
             "keypoint_rest",
             vec![21, 3],
-            self.keypoint_rest.iter().flat_map(|p| p.to_array()).map(|x| x as f32).collect(),
+            self.keypoint_rest
+                .iter()
+                .flat_map(|p| p.to_array())
+                .map(|x| x as f32)
+                .collect(),
         );
         t.i32(
             "keypoint_joint",
@@ -255,16 +267,28 @@ impl Rig {
         );
         t.f32("regressor", vec![21, v], self.regressor.clone());
         let d = self.dofs.len();
-        t.i32("dof_joint", vec![d], self.dofs.iter().map(|x| x.joint as i32).collect());
+        t.i32(
+            "dof_joint",
+            vec![d],
+            self.dofs.iter().map(|x| x.joint as i32).collect(),
+        );
         t.f32(
             "dof_axis",
             vec![d, 3],
-            self.dofs.iter().flat_map(|x| x.axis.to_array()).map(|x| x as f32).collect(),
+            self.dofs
+                .iter()
+                .flat_map(|x| x.axis.to_array())
+                .map(|x| x as f32)
+                .collect(),
         );
         t.f32(
             "dof_limits",
             vec![d, 2],
-            self.dofs.iter().flat_map(|x| x.limits).map(|x| x as f32).collect(),
+            self.dofs
+                .iter()
+                .flat_map(|x| x.limits)
+                .map(|x| x as f32)
+                .collect(),
         );
         let mut meta: HashMap<String, String> = self.info.clone().into_iter().collect();
         meta.insert("format".into(), RIG_FORMAT.into());
@@ -427,9 +451,52 @@ impl Tensors {
                     .map_err(|e| Error::InvalidArgument(format!("tensor {name}: {e}")))
             })
             .collect::<Result<Vec<_>>>()?;
-        safetensors::serialize(views, Some(meta))
-            .map_err(|e| Error::InvalidArgument(e.to_string()))
+        let bytes = safetensors::serialize(views, Some(meta))
+            .map_err(|e| Error::InvalidArgument(e.to_string()))?;
+        Ok(canonical_header(bytes))
     }
+}
+
+/// Rewrites a safetensors header with its keys sorted (the crate writes its metadata in hash
+/// order), so the same rig always gives the same bytes. Returns the input if anything is off.
+fn canonical_header(bytes: Vec<u8>) -> Vec<u8> {
+    let Some(len) = bytes
+        .get(..8)
+        .map(|b| u64::from_le_bytes(b.try_into().unwrap_or([0; 8])) as usize)
+    else {
+        return bytes;
+    };
+    let Some(header) = bytes.get(8..8 + len) else {
+        return bytes;
+    };
+    let Ok(value) = serde_json::from_slice::<BTreeMap<String, serde_json::Value>>(header) else {
+        return bytes;
+    };
+    let sorted: BTreeMap<String, serde_json::Value> = value
+        .into_iter()
+        .map(|(k, v)| match v {
+            serde_json::Value::Object(m) => {
+                let inner: BTreeMap<String, serde_json::Value> = m.into_iter().collect();
+                (k, serde_json::to_value(inner).unwrap_or_default())
+            }
+            other => (k, other),
+        })
+        .collect();
+    let Ok(mut text) = serde_json::to_string(&sorted) else {
+        return bytes;
+    };
+    if text.len() > len {
+        return bytes;
+    }
+    // Same content, same length: pad with spaces as safetensors does.
+    while text.len() < len {
+        text.push(' ');
+    }
+    let mut out = Vec::with_capacity(bytes.len());
+    out.extend_from_slice(&bytes[..8]);
+    out.extend_from_slice(text.as_bytes());
+    out.extend_from_slice(&bytes[8 + len..]);
+    out
 }
 
 fn view<'a>(
@@ -437,9 +504,9 @@ fn view<'a>(
     name: &str,
     shape: Option<&[usize]>,
 ) -> Result<safetensors::tensor::TensorView<'a>> {
-    let v = st.tensor(name).map_err(|_| {
-        Error::InvalidArgument(format!("tensor {name} is missing"))
-    })?;
+    let v = st
+        .tensor(name)
+        .map_err(|_| Error::InvalidArgument(format!("tensor {name} is missing")))?;
     if let Some(shape) = shape {
         if v.shape() != shape {
             return Err(Error::InvalidArgument(format!(

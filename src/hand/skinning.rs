@@ -175,7 +175,12 @@ impl HandModel {
     /// Shape, then forward kinematics: the skeleton of a posed hand (right-handed frame).
     pub fn skeleton(&self, pose: &HandPose, shape: &HandShape) -> Result<Skeleton> {
         let rig = &self.rig;
-        if pose.global.iter().chain(pose.dofs().iter()).any(|x| !x.is_finite()) {
+        if pose
+            .global
+            .iter()
+            .chain(pose.dofs().iter())
+            .any(|x| !x.is_finite())
+        {
             return Err(Error::InvalidArgument("pose has a non-finite angle".into()));
         }
         let (shape_maps, rest_joints) = self.shape_maps(shape)?;
@@ -279,6 +284,9 @@ impl HandModel {
 /// J = R · V with a dense [21, V] regressor.
 pub fn regress_with(regressor: &[f32], vertices: &[[f32; 3]]) -> Vec<[f32; 3]> {
     let v = vertices.len();
+    if v == 0 {
+        return vec![[0.0; 3]; regressor.len().min(21)];
+    }
     regressor
         .chunks_exact(v)
         .map(|row| {

@@ -3,6 +3,7 @@
 pub mod config;
 pub mod layers;
 pub mod network;
+pub mod parity;
 pub mod reference;
 pub mod weights;
 
