@@ -1,35 +1,52 @@
-// Direct 2D convolution with a fused epilogue (ops/conv2d.rs).
+// Direct 2D convolution with a fused epilogue (ops/conv2d.rs): the fast path, for inputs and
+// outputs whose widths are multiples of 4 (every conv of the network); conv2d_generic.wgsl covers
+// the rest.
 //
 //   out[n, co, oy, ox] = act(acc * scale[co] + shift[co] (+ residual[n, co, oy, ox]))
-//   acc = sum over ci, ky, kx of x[n, ci, oy*S - pad + ky, ox*S - pad + kx] * w[co, ci, ky, kx]
+//   acc = sum over ci, ky, kx of x[n, ci, oy*S - PAD + ky, ox*S - PAD + kx] * w[co, ci, ky, kx]
 //
-// Each invocation keeps a register block of COB output channels (COB/4 vec4s) by PW output pixels
-// of one output row. Weights are packed by the host as [cout / COB][cin][KS][KS][COB], so the COB
-// weights of one tap are COB/4 consecutive vec4 loads. For each input channel and kernel row the
-// invocation loads the (PW-1)*S+KS input values its pixels need once, into registers, and slides
-// the KS taps over them. Zero padding is done with clamped indices and selects, so neighbouring
-// invocations (which lavapipe runs as the lanes of one SIMD vector) never diverge.
+// Why it looks like this: on lavapipe every storage load is a loop over the 8 SIMD lanes with a
+// bounds check per component (a vec4 load costs about as much as 40 FMAs), while arithmetic on
+// registers is cheap, so the kernel is organised to do as many FMAs per load as registers allow.
+// lavapipe also keeps a local array in registers only when every index into it is a constant, and
+// it does not reliably unroll loops, so the register block and the taps of a kernel row are
+// written out (through functions whose index arguments are literals) rather than looped over.
+//
+// Register block. An invocation owns U "units" (U ≤ 4): runs of 8 consecutive output pixels in U
+// consecutive output rows, same columns, times COB = 4*CV output channels. The accumulators of a
+// unit are one array<vec4<f32>, 32>, element [px * 4 + cv] holding channels 4cv..4cv+3 of pixel px.
+//
+// Inner loop. For each input channel ci and kernel row ky, each unit needs one input row, as a
+// window of QV aligned vec4s (zero outside the image) covering the 8*S + KS - 1 columns its pixels
+// read. With stride 1, unit r reads input row oy0 + r + ky - PAD, so consecutive ky share rows
+// between units: the windows form a queue of U rows and each ky loads just one new row. For each
+// of the KS taps of the row the invocation loads the COB weights of the tap (CV vec4s; the host
+// packs weights as [cout/COB][cin][KS][KS][COB]) once for all units and does 8 * COB FMAs per unit,
+// reading the window at positions fixed at compile time.
 //
 // The input may be split along C over up to three tensors x0, x1, x2 (a concatenation that is
-// never materialised): the channel loop runs over each in turn; unused ones have 0 channels.
-//
-// Invocation id (gid.x + gid.y * row) -> (tx fastest, oy, cout block, n).
+// never materialised): entry point conv_cat runs the channel loop over each in turn. Neighbouring invocations
+// (lavapipe's SIMD lanes) take neighbouring column runs with the same output-channel block, so
+// they follow the same control flow; zero padding is done with clamped indices and selects.
 
 const KS: u32 = 3u;
 const STRIDE: u32 = 1u;
-// Output channels per invocation: a multiple of 4.
-const COB: u32 = 16u;
-// Output pixels per invocation along x.
-const PW: u32 = 16u;
+const PAD: u32 = 1u;
+// Output-channel vec4s per invocation (1..4).
+const CV: u32 = 4u;
+// Units (runs of 8 output pixels in consecutive rows) per invocation (1..4).
+const U: u32 = 4u;
 // 0: none, 1: ReLU, 2: sigmoid.
 const ACT: u32 = 0u;
 // 1: add the residual tensor before the activation.
 const RES: u32 = 0u;
-const WG: u32 = 64u;
+const WG: u32 = 32u;
 
-const CV: u32 = COB / 4u;
-const IW: u32 = (PW - 1u) * STRIDE + KS;
-const NACC: u32 = PW * CV;
+const COB: u32 = CV * 4u;
+// A window starts at the aligned column PRE positions left of the first tap's column.
+const PRE: u32 = (4u - PAD % 4u) % 4u;
+// Window length in vec4s: positions 0 .. PRE + KS - 1 + 7 * S (at most 7 vec4s for KS ≤ 9).
+const QV: u32 = (PRE + KS + 7u * STRIDE + 3u) / 4u;
 
 struct Params {
     h: u32,
@@ -38,14 +55,17 @@ struct Params {
     ow: u32,
     cin: u32,
     cout: u32,
-    pad: u32,
     n: u32,
     c0: u32,
     c1: u32,
     c2: u32,
-    tiles_x: u32,
-    cblocks: u32,
-    total: u32,
+    // Runs of 8 columns per output row, blocks of U rows per image, pixel groups in all.
+    cols: u32,
+    blocks: u32,
+    groups: u32,
+    // groups * output-channel blocks.
+    invocations: u32,
+    // Invocations per row of the dispatch grid (gpu::grid_1d).
     row: u32,
     // Offset of the shift vectors in `epi` (in vec4s); the scales start at 0.
     shift_at: u32,
@@ -54,135 +74,372 @@ struct Params {
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> wt: array<vec4<f32>>;
 @group(0) @binding(2) var<storage, read> epi: array<vec4<f32>>;
-@group(0) @binding(3) var<storage, read> x0: array<f32>;
-@group(0) @binding(4) var<storage, read> x1: array<f32>;
-@group(0) @binding(5) var<storage, read> x2: array<f32>;
-@group(0) @binding(6) var<storage, read> res: array<f32>;
-@group(0) @binding(7) var<storage, read_write> out: array<f32>;
+@group(0) @binding(3) var<storage, read> x0: array<vec4<f32>>;
+@group(0) @binding(4) var<storage, read> x1: array<vec4<f32>>;
+@group(0) @binding(5) var<storage, read> x2: array<vec4<f32>>;
+@group(0) @binding(6) var<storage, read> res: array<vec4<f32>>;
+@group(0) @binding(7) var<storage, read_write> out: array<vec4<f32>>;
 
-// One input row segment: IW values starting at column ix0 of row iy, zero outside the image.
-fn row_x0(base: u32, iy: i32, ix0: i32) -> array<f32, IW> {
-    var r: array<f32, IW>;
-    let row_ok = iy >= 0 && iy < i32(p.h);
-    let rb = base + u32(clamp(iy, 0, i32(p.h) - 1)) * p.w;
-    for (var j = 0u; j < IW; j++) {
-        let ix = ix0 + i32(j);
-        let v = x0[rb + u32(clamp(ix, 0, i32(p.w) - 1))];
-        r[j] = select(0.0, v, row_ok && ix >= 0 && ix < i32(p.w));
-    }
-    return r;
+// A window of input positions; only the first QV vec4s are used.
+alias Win = array<vec4<f32>, 7>;
+
+// The input values of a unit's 8 pixels for one tap.
+struct Px {
+    a: vec4<f32>,
+    b: vec4<f32>,
 }
 
-fn row_x1(base: u32, iy: i32, ix0: i32) -> array<f32, IW> {
-    var r: array<f32, IW>;
-    let row_ok = iy >= 0 && iy < i32(p.h);
-    let rb = base + u32(clamp(iy, 0, i32(p.h) - 1)) * p.w;
-    for (var j = 0u; j < IW; j++) {
-        let ix = ix0 + i32(j);
-        let v = x1[rb + u32(clamp(ix, 0, i32(p.w) - 1))];
-        r[j] = select(0.0, v, row_ok && ix >= 0 && ix < i32(p.w));
-    }
-    return r;
+// The COB weights of one tap.
+struct Wt {
+    w0: vec4<f32>,
+    w1: vec4<f32>,
+    w2: vec4<f32>,
+    w3: vec4<f32>,
 }
 
-fn row_x2(base: u32, iy: i32, ix0: i32) -> array<f32, IW> {
-    var r: array<f32, IW>;
-    let row_ok = iy >= 0 && iy < i32(p.h);
-    let rb = base + u32(clamp(iy, 0, i32(p.h) - 1)) * p.w;
-    for (var j = 0u; j < IW; j++) {
-        let ix = ix0 + i32(j);
-        let v = x2[rb + u32(clamp(ix, 0, i32(p.w) - 1))];
-        r[j] = select(0.0, v, row_ok && ix >= 0 && ix < i32(p.w));
-    }
-    return r;
+fn load_wt(i: u32) -> Wt {
+    var w: Wt;
+    w.w0 = wt[i];
+    if CV > 1u { w.w1 = wt[i + 1u]; }
+    if CV > 2u { w.w2 = wt[i + 2u]; }
+    if CV > 3u { w.w3 = wt[i + 3u]; }
+    return w;
 }
 
-// The KS taps of one kernel row, whose weights start at vec4 index wi.
-fn mac_row(acc: ptr<function, array<vec4<f32>, NACC>>, xr: array<f32, IW>, wi: u32) {
-    for (var kx = 0u; kx < KS; kx++) {
-        var wv: array<vec4<f32>, CV>;
-        for (var v = 0u; v < CV; v++) {
-            wv[v] = wt[wi + kx * CV + v];
-        }
-        for (var ox = 0u; ox < PW; ox++) {
-            let xv = vec4<f32>(xr[ox * STRIDE + kx]);
-            for (var v = 0u; v < CV; v++) {
-                (*acc)[ox * CV + v] = fma(xv, wv[v], (*acc)[ox * CV + v]);
-            }
-        }
-    }
+// acc[i] += x * w for the COB channels of pixel i (i is a literal at every call).
+fn mac_px(acc: ptr<private, array<vec4<f32>, 32>>, i: u32, x: f32, w: Wt) {
+    let xv = vec4<f32>(x);
+    (*acc)[i * 4u] = fma(xv, w.w0, (*acc)[i * 4u]);
+    if CV > 1u { (*acc)[i * 4u + 1u] = fma(xv, w.w1, (*acc)[i * 4u + 1u]); }
+    if CV > 2u { (*acc)[i * 4u + 2u] = fma(xv, w.w2, (*acc)[i * 4u + 2u]); }
+    if CV > 3u { (*acc)[i * 4u + 3u] = fma(xv, w.w3, (*acc)[i * 4u + 3u]); }
 }
 
-fn activate(v: f32) -> f32 {
+fn mac(acc: ptr<private, array<vec4<f32>, 32>>, x: Px, w: Wt) {
+    mac_px(acc, 0u, x.a.x, w);
+    mac_px(acc, 1u, x.a.y, w);
+    mac_px(acc, 2u, x.a.z, w);
+    mac_px(acc, 3u, x.a.w, w);
+    mac_px(acc, 4u, x.b.x, w);
+    mac_px(acc, 5u, x.b.y, w);
+    mac_px(acc, 6u, x.b.z, w);
+    mac_px(acc, 7u, x.b.w, w);
+}
+
+fn activate(v: vec4<f32>) -> vec4<f32> {
     if ACT == 1u {
-        return max(v, 0.0);
+        return max(v, vec4<f32>(0.0));
     }
     if ACT == 2u {
         let s = 1.0 / (1.0 + exp(-abs(v)));
-        return select(1.0 - s, s, v >= 0.0);
+        return select(1.0 - s, s, v >= vec4<f32>(0.0));
     }
     return v;
 }
 
+// Per-invocation state. Position: batch, first output row and column, first window column
+// (in vec4s: ox0*S - PAD - PRE is a multiple of 4).
+var<private> at_n: u32;
+var<private> at_oy: u32;
+var<private> at_ox: u32;
+var<private> at_col: i32;
+// Accumulators of the U units.
+var<private> acc0: array<vec4<f32>, 32>;
+var<private> acc1: array<vec4<f32>, 32>;
+var<private> acc2: array<vec4<f32>, 32>;
+var<private> acc3: array<vec4<f32>, 32>;
+// The input-row windows of the U units: position j of a window (element j / 4, component
+// j % 4) is input column 4 * at_col + j. With stride 1 they form a queue over kernel rows.
+var<private> r0: Win;
+var<private> r1: Win;
+var<private> r2: Win;
+var<private> r3: Win;
+
+// Where input row iy of channel ci (of a tensor of c channels) starts, in vec4s, and whether
+// it lies inside the image (if not, it reads as zeros).
+struct Row {
+    base: i32,
+    ok: bool,
+}
+
+fn row_at(c: u32, ci: u32, iy: i32) -> Row {
+    let plane = (at_n * c + ci) * p.h;
+    let y = u32(clamp(iy, 0, i32(p.h) - 1));
+    return Row(i32((plane + y) * (p.w / 4u)), iy >= 0 && iy < i32(p.h));
+}
+
+fn ld0(r: Row, j: i32) -> vec4<f32> {
+    let w4 = i32(p.w / 4u);
+    let v = x0[u32(r.base + clamp(j, 0, w4 - 1))];
+    return select(vec4<f32>(0.0), v, r.ok && j >= 0 && j < w4);
+}
+
+fn ld1(r: Row, j: i32) -> vec4<f32> {
+    let w4 = i32(p.w / 4u);
+    let v = x1[u32(r.base + clamp(j, 0, w4 - 1))];
+    return select(vec4<f32>(0.0), v, r.ok && j >= 0 && j < w4);
+}
+
+fn ld2(r: Row, j: i32) -> vec4<f32> {
+    let w4 = i32(p.w / 4u);
+    let v = x2[u32(r.base + clamp(j, 0, w4 - 1))];
+    return select(vec4<f32>(0.0), v, r.ok && j >= 0 && j < w4);
+}
+
+// The window of input row iy of channel ci of x0 (x1, x2).
+fn win0(c: u32, ci: u32, iy: i32) -> Win {
+    let r = row_at(c, ci, iy);
+    let k = at_col;
+    var q: Win;
+    q[0] = ld0(r, k);
+    q[1] = ld0(r, k + 1);
+    if QV > 2u { q[2] = ld0(r, k + 2); }
+    if QV > 3u { q[3] = ld0(r, k + 3); }
+    if QV > 4u { q[4] = ld0(r, k + 4); }
+    if QV > 5u { q[5] = ld0(r, k + 5); }
+    if QV > 6u { q[6] = ld0(r, k + 6); }
+    return q;
+}
+
+fn win1(c: u32, ci: u32, iy: i32) -> Win {
+    let r = row_at(c, ci, iy);
+    let k = at_col;
+    var q: Win;
+    q[0] = ld1(r, k);
+    q[1] = ld1(r, k + 1);
+    if QV > 2u { q[2] = ld1(r, k + 2); }
+    if QV > 3u { q[3] = ld1(r, k + 3); }
+    if QV > 4u { q[4] = ld1(r, k + 4); }
+    if QV > 5u { q[5] = ld1(r, k + 5); }
+    if QV > 6u { q[6] = ld1(r, k + 6); }
+    return q;
+}
+
+fn win2(c: u32, ci: u32, iy: i32) -> Win {
+    let r = row_at(c, ci, iy);
+    let k = at_col;
+    var q: Win;
+    q[0] = ld2(r, k);
+    q[1] = ld2(r, k + 1);
+    if QV > 2u { q[2] = ld2(r, k + 2); }
+    if QV > 3u { q[3] = ld2(r, k + 3); }
+    if QV > 4u { q[4] = ld2(r, k + 4); }
+    if QV > 5u { q[5] = ld2(r, k + 5); }
+    if QV > 6u { q[6] = ld2(r, k + 6); }
+    return q;
+}
+
+// Input row of unit u (output row at_oy + u) for kernel row ky.
+fn iy_of(u: u32, ky: u32) -> i32 {
+    return i32((at_oy + u) * STRIDE + ky) - i32(PAD);
+}
+
+// Position j of a window (j is a literal at every call, so this folds to a register).
+fn at(q: ptr<private, Win>, j: u32) -> f32 {
+    return (*q)[j / 4u][j % 4u];
+}
+
+// The inputs of a unit's 8 pixels for tap kx: window positions PRE + kx + i * S.
+fn pixels(q: ptr<private, Win>, kx: u32) -> Px {
+    let o = PRE + kx;
+    let s = STRIDE;
+    return Px(
+        vec4<f32>(at(q, o), at(q, o + s), at(q, o + 2u * s), at(q, o + 3u * s)),
+        vec4<f32>(at(q, o + 4u * s), at(q, o + 5u * s), at(q, o + 6u * s), at(q, o + 7u * s)),
+    );
+}
+
+// Tap kx (a literal) of the current kernel row for every unit; the row's weights start at wi.
+fn tap(wi: u32, kx: u32) {
+    let w = load_wt(wi + kx * CV);
+    mac(&acc0, pixels(&r0, kx), w);
+    if U > 1u { mac(&acc1, pixels(&r1, kx), w); }
+    if U > 2u { mac(&acc2, pixels(&r2, kx), w); }
+    if U > 3u { mac(&acc3, pixels(&r3, kx), w); }
+}
+
+// The KS taps of one kernel row, whose weights start at vec4 index wi, written out.
+fn row_taps(wi: u32) {
+    tap(wi, 0u);
+    if KS > 1u { tap(wi, 1u); }
+    if KS > 2u { tap(wi, 2u); }
+    if KS > 3u { tap(wi, 3u); }
+    if KS > 4u { tap(wi, 4u); }
+    if KS > 5u { tap(wi, 5u); }
+    if KS > 6u { tap(wi, 6u); }
+    if KS > 7u { tap(wi, 7u); }
+    if KS > 8u { tap(wi, 8u); }
+}
+
+// Stride 1: rotates the row queue for the next kernel row; the newest row (that of the last
+// unit) is `fresh`.
+fn rotate(fresh: Win) {
+    if U == 1u {
+        r0 = fresh;
+    } else if U == 2u {
+        r0 = r1;
+        r1 = fresh;
+    } else if U == 3u {
+        r0 = r1;
+        r1 = r2;
+        r2 = fresh;
+    } else {
+        r0 = r1;
+        r1 = r2;
+        r2 = r3;
+        r3 = fresh;
+    }
+}
+
+// The window of input row iy of channel ci of input tensor seg (c channels). seg is a literal
+// at every call site of `channel`, so the branches fold away.
+fn fetch(seg: u32, c: u32, ci: u32, iy: i32) -> Win {
+    if seg == 0u {
+        return win0(c, ci, iy);
+    }
+    if seg == 1u {
+        return win1(c, ci, iy);
+    }
+    return win2(c, ci, iy);
+}
+
+// All kernel rows of channel ci of input tensor seg (c channels, seg a literal); the weights of
+// the channel start at vec4 index wi. Every call site of a function is inlined before the
+// constants fold, so the (large) taps are called from one place here, and `channel` from as few
+// places as possible: once in `conv`, three times in `conv_cat`.
+fn channel(seg: u32, c: u32, ci: u32, wi: u32) {
+    if STRIDE == 1u {
+        if U > 1u { r1 = fetch(seg, c, ci, iy_of(0u, 0u)); }
+        if U > 2u { r2 = fetch(seg, c, ci, iy_of(1u, 0u)); }
+        if U > 3u { r3 = fetch(seg, c, ci, iy_of(2u, 0u)); }
+    }
+    for (var ky = 0u; ky < KS; ky++) {
+        if STRIDE == 1u {
+            rotate(fetch(seg, c, ci, iy_of(U - 1u, ky)));
+        } else {
+            r0 = fetch(seg, c, ci, iy_of(0u, ky));
+            if U > 1u { r1 = fetch(seg, c, ci, iy_of(1u, ky)); }
+            if U > 2u { r2 = fetch(seg, c, ci, iy_of(2u, ky)); }
+            if U > 3u { r3 = fetch(seg, c, ci, iy_of(3u, ky)); }
+        }
+        row_taps(wi + ky * KS * CV);
+    }
+}
+
+// Writes output channel co for pixels 4g..4g+3 of unit u.
+fn store4(u: u32, co: u32, g: u32, v: vec4<f32>, scale: f32, shift: f32) {
+    let oy = at_oy + u;
+    let ox = at_ox + 4u * g;
+    if co < p.cout && oy < p.oh && ox < p.ow {
+        let o = (((at_n * p.cout + co) * p.oh + oy) * p.ow + ox) / 4u;
+        var y = fma(v, vec4<f32>(scale), vec4<f32>(shift));
+        if RES == 1u {
+            y += res[o];
+        }
+        out[o] = activate(y);
+    }
+}
+
+// Accumulator (pixel 4g + k, channel vec4 cv) of unit u, for a (u, g, cv) computed at run time
+// and k a literal: a chain of selects over the candidates. The epilogue loops over (u, cv, g)
+// so that its stores exist once rather than U * CV * 8 times: lavapipe's compile time grows
+// with the number of memory accesses in the code, and a computed index into the accumulators
+// would take them out of registers.
+fn take(v: vec4<f32>, acc: ptr<private, array<vec4<f32>, 32>>, is_u: bool, g: u32, cv: u32, k: u32) -> vec4<f32> {
+    var r = select(v, (*acc)[k * 4u], is_u && g == 0u && cv == 0u);
+    r = select(r, (*acc)[(4u + k) * 4u], is_u && g == 1u && cv == 0u);
+    if CV > 1u {
+        r = select(r, (*acc)[k * 4u + 1u], is_u && g == 0u && cv == 1u);
+        r = select(r, (*acc)[(4u + k) * 4u + 1u], is_u && g == 1u && cv == 1u);
+    }
+    if CV > 2u {
+        r = select(r, (*acc)[k * 4u + 2u], is_u && g == 0u && cv == 2u);
+        r = select(r, (*acc)[(4u + k) * 4u + 2u], is_u && g == 1u && cv == 2u);
+    }
+    if CV > 3u {
+        r = select(r, (*acc)[k * 4u + 3u], is_u && g == 0u && cv == 3u);
+        r = select(r, (*acc)[(4u + k) * 4u + 3u], is_u && g == 1u && cv == 3u);
+    }
+    return r;
+}
+
+fn pick(u: u32, g: u32, cv: u32, k: u32) -> vec4<f32> {
+    var v = take(vec4<f32>(0.0), &acc0, u == 0u, g, cv, k);
+    if U > 1u { v = take(v, &acc1, u == 1u, g, cv, k); }
+    if U > 2u { v = take(v, &acc2, u == 2u, g, cv, k); }
+    if U > 3u { v = take(v, &acc3, u == 3u, g, cv, k); }
+    return v;
+}
+
+// Applies the epilogue and writes the block: for each unit u, channel vec4 cv and pixels
+// 4g..4g+3, transposes the 4×4 block (pixels × channels) into one vec4 of pixels per channel.
+fn finish(cb: u32) {
+    for (var j = 0u; j < U * CV * 2u; j++) {
+        let g = j % 2u;
+        let cv = (j / 2u) % CV;
+        let u = j / (2u * CV);
+        let a = pick(u, g, cv, 0u);
+        let b = pick(u, g, cv, 1u);
+        let c = pick(u, g, cv, 2u);
+        let d = pick(u, g, cv, 3u);
+        let scale = epi[cb * CV + cv];
+        let shift = epi[p.shift_at + cb * CV + cv];
+        let co = cb * COB + cv * 4u;
+        store4(u, co, g, vec4<f32>(a.x, b.x, c.x, d.x), scale.x, shift.x);
+        store4(u, co + 1u, g, vec4<f32>(a.y, b.y, c.y, d.y), scale.y, shift.y);
+        store4(u, co + 2u, g, vec4<f32>(a.z, b.z, c.z, d.z), scale.z, shift.z);
+        store4(u, co + 3u, g, vec4<f32>(a.w, b.w, c.w, d.w), scale.w, shift.w);
+    }
+}
+
+// Position of the invocation: output-channel block and pixel group.
+fn start(id: u32) -> u32 {
+    let g = id % p.groups;
+    let per_image = p.blocks * p.cols;
+    let rem = g % per_image;
+    at_n = g / per_image;
+    at_oy = (rem / p.cols) * U;
+    at_ox = (rem % p.cols) * 8u;
+    at_col = i32(at_ox * STRIDE / 4u) - i32((PAD + PRE) / 4u);
+    return id / p.groups;
+}
+
+// One input tensor (x1 and x2 are not read).
 @compute @workgroup_size(WG)
 fn conv(@builtin(global_invocation_id) gid: vec3<u32>) {
     let id = gid.x + gid.y * p.row;
-    if id >= p.total {
+    if id >= p.invocations {
         return;
     }
-    let tx = id % p.tiles_x;
-    var t = id / p.tiles_x;
-    let oy = t % p.oh;
-    t = t / p.oh;
-    let cb = t % p.cblocks;
-    let nb = t / p.cblocks;
-
-    let ox0 = tx * PW;
-    let ix0 = i32(ox0 * STRIDE) - i32(p.pad);
-    let iy0 = i32(oy * STRIDE) - i32(p.pad);
-    let plane = p.h * p.w;
-
-    var acc: array<vec4<f32>, NACC>;
-    var wi = cb * p.cin * KS * KS * CV;
+    let cb = start(id);
+    let per_channel = KS * KS * CV;
+    let wi = cb * p.cin * per_channel;
     for (var ci = 0u; ci < p.c0; ci++) {
-        let base = (nb * p.c0 + ci) * plane;
-        for (var ky = 0u; ky < KS; ky++) {
-            mac_row(&acc, row_x0(base, iy0 + i32(ky), ix0), wi);
-            wi += KS * CV;
-        }
+        channel(0u, p.c0, ci, wi + ci * per_channel);
     }
-    for (var ci = 0u; ci < p.c1; ci++) {
-        let base = (nb * p.c1 + ci) * plane;
-        for (var ky = 0u; ky < KS; ky++) {
-            mac_row(&acc, row_x1(base, iy0 + i32(ky), ix0), wi);
-            wi += KS * CV;
-        }
-    }
-    for (var ci = 0u; ci < p.c2; ci++) {
-        let base = (nb * p.c2 + ci) * plane;
-        for (var ky = 0u; ky < KS; ky++) {
-            mac_row(&acc, row_x2(base, iy0 + i32(ky), ix0), wi);
-            wi += KS * CV;
-        }
-    }
+    finish(cb);
+}
 
-    let out_plane = p.oh * p.ow;
-    for (var v = 0u; v < CV; v++) {
-        let scale = epi[cb * CV + v];
-        let shift = epi[p.shift_at + cb * CV + v];
-        for (var ox = 0u; ox < PW; ox++) {
-            let y = fma(acc[ox * CV + v], scale, shift);
-            for (var c = 0u; c < 4u; c++) {
-                let co = cb * COB + v * 4u + c;
-                if co < p.cout && ox0 + ox < p.ow {
-                    let o = (nb * p.cout + co) * out_plane + oy * p.ow + ox0 + ox;
-                    var val = y[c];
-                    if RES == 1u {
-                        val += res[o];
-                    }
-                    out[o] = activate(val);
-                }
-            }
-        }
+// Up to three input tensors read as one concatenation along C (c1 or c2 may be 0).
+@compute @workgroup_size(WG)
+fn conv_cat(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let id = gid.x + gid.y * p.row;
+    if id >= p.invocations {
+        return;
     }
+    let cb = start(id);
+    let per_channel = KS * KS * CV;
+    let wi = cb * p.cin * per_channel;
+    for (var ci = 0u; ci < p.c0; ci++) {
+        channel(0u, p.c0, ci, wi + ci * per_channel);
+    }
+    let w1 = wi + p.c0 * per_channel;
+    for (var ci = 0u; ci < p.c1; ci++) {
+        channel(1u, p.c1, ci, w1 + ci * per_channel);
+    }
+    let w2 = w1 + p.c1 * per_channel;
+    for (var ci = 0u; ci < p.c2; ci++) {
+        channel(2u, p.c2, ci, w2 + ci * per_channel);
+    }
+    finish(cb);
 }

@@ -8,11 +8,14 @@ pub mod bench;
 pub mod cli;
 pub mod cpu;
 pub mod error;
+pub mod eval;
 pub mod gpu;
 pub mod hand;
+pub mod infer;
 pub mod io;
 pub mod model;
 pub mod ops;
+pub mod synth;
 
 pub use error::{Error, Result};
 pub use gpu::{GpuContext, Recorder, Recording, Shape, Tensor};

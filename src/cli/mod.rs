@@ -1,6 +1,7 @@
 //! The `i2uv` command line.
 
 pub mod hand;
+pub mod infer;
 
 use std::process::ExitCode;
 
@@ -39,6 +40,12 @@ enum Command {
     Uvmap(hand::UvmapArgs),
     /// Check the GPU forward against PyTorch fixtures (python/make_fixture.py output dirs).
     Parity(ParityArgs),
+    /// Photo(s) → coarse and fine hand meshes (OBJ, GLB), joints (JSON) and an overlay PNG.
+    Infer(infer::InferArgs),
+    /// FreiHAND metrics (PA-MPJPE, PA-MPVPE, AUC, F@5/15) on an i2uv or FreiHAND-layout dataset.
+    Eval(infer::EvalArgs),
+    /// The SR evaluation of the paper's Table 3: depth RMSE / PSNR of coarse, fine, fine→coarse.
+    EvalSr(infer::EvalSrArgs),
 }
 
 #[derive(Args, Debug)]
@@ -139,6 +146,9 @@ pub fn main() -> ExitCode {
         Command::Hand(args) => hand::hand(&args),
         Command::Uvmap(args) => hand::uvmap(&args),
         Command::Parity(args) => parity(&args),
+        Command::Infer(args) => infer::infer(&args),
+        Command::Eval(args) => infer::eval(&args),
+        Command::EvalSr(args) => infer::eval_sr(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

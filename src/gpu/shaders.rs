@@ -14,12 +14,17 @@ shader_files![
     "elementwise_unary.wgsl",
     "elementwise_binary.wgsl",
     "conv2d.wgsl",
+    "conv2d_generic.wgsl",
     "batch_norm.wgsl",
     "pool.wgsl",
     "upsample.wgsl",
     "grid_sample.wgsl",
+    "synth_scene.wgsl",
+    "synth_background.wgsl",
+    "synth_composite.wgsl",
     "uv_mesh_to_uv.wgsl",
-    "uv_to_mesh.wgsl"
+    "uv_to_mesh.wgsl",
+    "infer_preprocess.wgsl"
 ];
 
 /// The source of `shaders/<file>`.

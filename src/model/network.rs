@@ -485,6 +485,12 @@ impl Forward {
         self.recording.submit(ctx)
     }
 
+    /// Submits the recorded forward on whatever `self.input` holds now: for callers that
+    /// write the input on the GPU (pre-processing kernels) instead of uploading it.
+    pub fn submit_resident(&self, ctx: &GpuContext) -> Result<()> {
+        self.recording.submit(ctx)
+    }
+
     /// Runs the forward and waits for it.
     pub fn run(&self, ctx: &GpuContext, image: &[f32]) -> Result<()> {
         self.submit(ctx, image)?;

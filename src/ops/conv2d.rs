@@ -6,19 +6,21 @@
 //! decoder's fuse convs), without materialising the concatenation.
 //!
 //! The kernel (`shaders/conv2d.wgsl`) is a direct convolution where each invocation holds a
-//! register block of output channels × output pixels of one row; the block shape is a per-adapter
-//! choice ([`Tile::choose`]) passed as shader constants. Weights are packed once, at creation,
-//! so that the output channels of a block are contiguous vec4s.
+//! register block of `4·cv` output channels × `units` runs of 8 output pixels; the block shape is
+//! a per-adapter choice ([`Tile::choose`]) passed as shader constants. Weights are packed once, at
+//! creation, so that the output channels of a block are contiguous vec4s. Inputs or outputs whose
+//! width is not a multiple of 4 go to a simpler kernel (`shaders/conv2d_generic.wgsl`).
 
 use crate::cpu::HostTensor;
 use crate::error::{Error, Result};
 use crate::gpu::{grid_1d, Access, GpuContext, KernelProfile, Recorder, ShaderSpec, Shape, Tensor};
 
 const SHADER: &str = "conv2d.wgsl";
+const GENERIC: &str = "conv2d_generic.wgsl";
 /// Most inputs one conv reads as a channel concatenation.
 pub const MAX_INPUTS: usize = 3;
 /// Largest supported kernel size.
-pub const MAX_KERNEL: usize = 11;
+pub const MAX_KERNEL: usize = 9;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Activation {
@@ -148,49 +150,54 @@ impl Conv2dParams {
     }
 }
 
-/// The register block of one invocation: `cob` output channels (a multiple of 4) by `pw`
-/// consecutive output pixels of a row, in workgroups of `wg` invocations.
+/// The register block of one invocation: `cv` vec4s of output channels (1..=4, fixed when the
+/// weights are packed) by `units` runs of 8 output pixels (1..=4), in workgroups of `wg`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Tile {
-    pub cob: usize,
-    pub pw: usize,
+    pub cv: usize,
+    pub units: usize,
     pub wg: u32,
 }
 
 impl Tile {
-    /// The block for `desc` on an adapter of kind `profile`, for output rows of width `ow`
-    /// (the width is only a hint: any tile is correct for any shape).
-    pub fn choose(profile: KernelProfile, desc: &Conv2dDesc, ow: Option<usize>) -> Tile {
+    /// The block for `desc` on an adapter of kind `profile`.
+    pub fn choose(profile: KernelProfile, desc: &Conv2dDesc) -> Tile {
+        // Never more channel vec4s than the layer has channels: the heads (3 channels) get one.
+        let cv = desc.cout.div_ceil(4).min(4);
         match profile {
-            KernelProfile::Cpu => {
-                // lavapipe: big register blocks, loads amortised over many FMAs.
-                let cob = if desc.cout >= 16 {
-                    16
-                } else {
-                    desc.cout.div_ceil(4) * 4
-                };
-                let pw = match ow {
-                    Some(w) if w < 16 => w.next_power_of_two().max(4),
-                    _ => 16,
-                };
-                Tile { cob, pw, wg: 64 }
+            // lavapipe: loads cost far more than FMAs, but every accumulator lives in the spill
+            // area, so the block is as large as it pays: 256 accumulators (16 channels × 2 rows
+            // × 8 pixels), more rows where the channel block is narrow. Kernels of 5×5 and more
+            // hold longer input windows, and do best with 8 channels × 3 rows (measured).
+            KernelProfile::Cpu if desc.kernel >= 5 && desc.stride == 1 => {
+                let cv = cv.min(2);
+                Tile {
+                    cv,
+                    units: if cv == 2 { 3 } else { 4 },
+                    wg: 32,
+                }
             }
-            // A real GPU: small blocks, many invocations.
+            KernelProfile::Cpu => Tile {
+                cv,
+                units: (8 / cv).min(4),
+                wg: 32,
+            },
+            // A real GPU: small blocks (at most 8 channels × 8 pixels), many invocations.
             KernelProfile::Gpu => Tile {
-                cob: if desc.cout >= 8 { 8 } else { 4 },
-                pw: 4,
+                cv: cv.min(2),
+                units: 1,
                 wg: 64,
             },
         }
     }
 
     fn validate(&self) -> Result<()> {
-        if self.cob == 0 || self.cob % 4 != 0 || self.cob > 64 || self.pw == 0 || self.pw > 64 {
+        if !(1..=4).contains(&self.cv) || !(1..=4).contains(&self.units) {
             return Err(Error::InvalidArgument(format!(
                 "conv2d: invalid tile {self:?}"
             )));
         }
-        if self.wg == 0 || self.wg > 256 {
+        if self.wg == 0 || self.wg > 256 || self.wg % 8 != 0 {
             return Err(Error::InvalidArgument(format!(
                 "conv2d: invalid workgroup size in {self:?}"
             )));
@@ -208,16 +215,36 @@ struct Params {
     ow: u32,
     cin: u32,
     cout: u32,
-    pad: u32,
     n: u32,
     c0: u32,
     c1: u32,
     c2: u32,
-    tiles_x: u32,
-    cblocks: u32,
-    total: u32,
+    cols: u32,
+    blocks: u32,
+    groups: u32,
+    invocations: u32,
     row: u32,
     shift_at: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct GenericParams {
+    h: u32,
+    w: u32,
+    oh: u32,
+    ow: u32,
+    cin: u32,
+    cout: u32,
+    n: u32,
+    c0: u32,
+    c1: u32,
+    c2: u32,
+    pixels: u32,
+    invocations: u32,
+    row: u32,
+    shift_at: u32,
+    _pad: [u32; 2],
 }
 
 /// The GPU layer: weights packed once at creation in whatever layout the kernel wants.
@@ -225,7 +252,7 @@ pub struct Conv2d {
     desc: Conv2dDesc,
     activation: Activation,
     tile: Tile,
-    /// [cout / cob][cin][k][k][cob], zero-padded in cout.
+    /// [cout / cob][cin][k][k][cob] with cob = 4·tile.cv, zero-padded in cout.
     weight: Tensor,
     /// cblocks·cob scales, then as many shifts.
     epilogue: Tensor,
@@ -233,20 +260,18 @@ pub struct Conv2d {
 
 impl Conv2d {
     pub fn new(ctx: &GpuContext, params: &Conv2dParams) -> Result<Self> {
-        let tile = Tile::choose(ctx.profile, &params.desc, None);
-        Self::with_tile(ctx, params, tile)
+        Self::with_tile(ctx, params, Tile::choose(ctx.profile, &params.desc))
     }
 
     /// Like [`Conv2d::new`] with an explicit register block (benchmarks and tests).
     pub fn with_tile(ctx: &GpuContext, params: &Conv2dParams, tile: Tile) -> Result<Self> {
         params.validate()?;
         tile.validate()?;
-        let d = params.desc;
-        let (packed, epi) = pack(params, tile.cob);
+        let (packed, epi) = pack(params, 4 * tile.cv);
         let weight = Tensor::from_data(ctx, Shape::flat(packed.len()), &packed, "conv2d weight")?;
         let epilogue = Tensor::from_data(ctx, Shape::flat(epi.len()), &epi, "conv2d epilogue")?;
         Ok(Self {
-            desc: d,
+            desc: params.desc,
             activation: params.activation,
             tile,
             weight,
@@ -316,6 +341,12 @@ impl Conv2d {
         Ok(Shape::new(first.n, d.cout, oh, ow))
     }
 
+    /// Whether `input` (H, W) takes the vectorised kernel: input and output widths multiples of 4.
+    pub fn is_fast_path(&self, input: Shape) -> bool {
+        let (_, ow) = self.desc.output_hw(input.h, input.w);
+        input.w % 4 == 0 && ow % 4 == 0
+    }
+
     pub fn record(
         &self,
         rec: &mut Recorder,
@@ -343,34 +374,13 @@ impl Conv2d {
         let d = &self.desc;
         let t = &self.tile;
         let input = shapes[0];
-        let tiles_x = expected.w.div_ceil(t.pw);
-        let cblocks = d.cout.div_ceil(t.cob);
-        let total = tiles_x * expected.h * cblocks * expected.n;
-        if total > u32::MAX as usize / 2 {
-            return Err(Error::shape(op, format!("output {expected} is too large")));
-        }
-        let groups = grid_1d(total, t.wg);
+        let cob = 4 * t.cv;
+        let cblocks = d.cout.div_ceil(cob);
         let channels = |i: usize| shapes.get(i).map_or(0, |s| s.c as u32);
-        let params = Params {
-            h: input.h as u32,
-            w: input.w as u32,
-            oh: expected.h as u32,
-            ow: expected.w as u32,
-            cin: d.cin as u32,
-            cout: d.cout as u32,
-            pad: d.pad as u32,
-            n: input.n as u32,
-            c0: channels(0),
-            c1: channels(1),
-            c2: channels(2),
-            tiles_x: tiles_x as u32,
-            cblocks: cblocks as u32,
-            total: total as u32,
-            row: groups[0] * t.wg,
-            shift_at: (cblocks * t.cob / 4) as u32,
-        };
+        let fast = self.is_fast_path(input);
+        let (file, wg) = if fast { (SHADER, t.wg) } else { (GENERIC, 64) };
         let spec = ShaderSpec::new(
-            SHADER,
+            file,
             "conv",
             &[
                 Access::Read,
@@ -384,22 +394,77 @@ impl Conv2d {
         )
         .with_constant("KS", d.kernel as u32)
         .with_constant("STRIDE", d.stride as u32)
-        .with_constant("COB", t.cob as u32)
-        .with_constant("PW", t.pw as u32)
+        .with_constant("PAD", d.pad as u32)
+        .with_constant("CV", t.cv as u32)
         .with_constant("ACT", self.activation.code())
         .with_constant("RES", residual.is_some() as u32)
-        .with_constant("WG", t.wg);
+        .with_constant("WG", wg);
         // Unused input slots are bound to the first input (never read).
         let x0 = inputs[0];
         let x1 = inputs.get(1).copied().unwrap_or(x0);
         let x2 = inputs.get(2).copied().unwrap_or(x0);
         let res = residual.unwrap_or(x0);
-        rec.dispatch(
-            &spec,
-            &params,
-            &[&self.weight, &self.epilogue, x0, x1, x2, res, out],
-            groups,
-        )
+        let buffers = [&self.weight, &self.epilogue, x0, x1, x2, res, out];
+        let shift_at = (cblocks * cob / 4) as u32;
+        let too_large = || Error::shape(op, format!("output {expected} is too large"));
+        if fast {
+            let cols = expected.w.div_ceil(8);
+            let blocks = expected.h.div_ceil(t.units);
+            let groups = expected.n * blocks * cols;
+            let invocations = groups * cblocks;
+            if invocations > u32::MAX as usize / 2 {
+                return Err(too_large());
+            }
+            let grid = grid_1d(invocations, wg);
+            let params = Params {
+                h: input.h as u32,
+                w: input.w as u32,
+                oh: expected.h as u32,
+                ow: expected.w as u32,
+                cin: d.cin as u32,
+                cout: d.cout as u32,
+                n: input.n as u32,
+                c0: channels(0),
+                c1: channels(1),
+                c2: channels(2),
+                cols: cols as u32,
+                blocks: blocks as u32,
+                groups: groups as u32,
+                invocations: invocations as u32,
+                row: grid[0] * wg,
+                shift_at,
+            };
+            let mut spec = spec.with_constant("U", t.units as u32);
+            if inputs.len() > 1 {
+                spec.entry = "conv_cat";
+            }
+            rec.dispatch(&spec, &params, &buffers, grid)
+        } else {
+            let pixels = expected.n * expected.h * expected.w;
+            let invocations = pixels * cblocks;
+            if invocations > u32::MAX as usize / 2 {
+                return Err(too_large());
+            }
+            let grid = grid_1d(invocations, wg);
+            let params = GenericParams {
+                h: input.h as u32,
+                w: input.w as u32,
+                oh: expected.h as u32,
+                ow: expected.w as u32,
+                cin: d.cin as u32,
+                cout: d.cout as u32,
+                n: input.n as u32,
+                c0: channels(0),
+                c1: channels(1),
+                c2: channels(2),
+                pixels: pixels as u32,
+                invocations: invocations as u32,
+                row: grid[0] * wg,
+                shift_at,
+                _pad: [0; 2],
+            };
+            rec.dispatch(&spec, &params, &buffers, grid)
+        }
     }
 }
 

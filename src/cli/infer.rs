@@ -1,0 +1,352 @@
+//! `i2uv infer` (photo → meshes, joints, overlay) and `i2uv eval` (FreiHAND metrics on a dataset).
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context};
+use clap::Args;
+
+use crate::eval::driver;
+use crate::gpu::GpuContext;
+use crate::hand::{HandModel, Intrinsics, Side};
+use crate::infer::export::{self, GlbMesh, HandJson};
+use crate::infer::preprocess::{self, HandBox};
+use crate::infer::{Camera, Frame, HandReconstructor};
+use crate::model::Weights;
+
+#[derive(Args, Debug)]
+pub struct InferArgs {
+    /// Images (PNG, JPEG) or folders of them.
+    #[arg(required = true)]
+    pub inputs: Vec<PathBuf>,
+    /// Weights file (`i2uv init` makes untrained ones).
+    #[arg(long)]
+    pub weights: PathBuf,
+    /// Hand box in pixels `x,y,w,h` (the crop is centred on it, the box's larger side 3/4 of it);
+    /// default: the whole image.
+    #[arg(long)]
+    pub bbox: Option<HandBox>,
+    /// `right` or `left` (left hands are mirrored in and out).
+    #[arg(long, default_value = "right")]
+    pub side: Side,
+    /// Output folder.
+    #[arg(long, default_value = "out")]
+    pub out: PathBuf,
+    /// Focal length in pixels (principal point at the image centre): outputs in metres.
+    #[arg(long)]
+    pub focal: Option<f64>,
+    /// Intrinsics `fx,fy,cx,cy` or the 9 numbers of K (row-major): outputs in metres.
+    #[arg(long = "K")]
+    pub k: Option<String>,
+    /// Images per GPU batch.
+    #[arg(long, default_value_t = 1)]
+    pub batch: usize,
+    /// Template directory (generic-hand.obj + rig); default: the shipped generic hand.
+    #[arg(long)]
+    pub template: Option<PathBuf>,
+}
+
+#[derive(Args, Debug)]
+pub struct EvalArgs {
+    #[arg(long)]
+    pub weights: PathBuf,
+    /// An i2uv dataset (meta.json) or a FreiHAND-layout folder (rgb/, *_K.json, *_xyz.json, *_verts.json).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Print the report as JSON.
+    #[arg(long)]
+    pub json: bool,
+    /// Write predictions in FreiHAND's format `[xyz, verts]`.
+    #[arg(long)]
+    pub dump_pred: Option<PathBuf>,
+    #[arg(long, default_value_t = 8)]
+    pub batch: usize,
+    /// Evaluate only the first N samples.
+    #[arg(long)]
+    pub limit: Option<usize>,
+    #[arg(long)]
+    pub template: Option<PathBuf>,
+}
+
+#[derive(Args, Debug)]
+pub struct EvalSrArgs {
+    #[arg(long)]
+    pub weights: PathBuf,
+    /// An i2uv dataset with depth maps (depth/%08d.png).
+    #[arg(long)]
+    pub data: PathBuf,
+    #[arg(long)]
+    pub json: bool,
+    #[arg(long, default_value_t = 8)]
+    pub batch: usize,
+    #[arg(long)]
+    pub limit: Option<usize>,
+    #[arg(long)]
+    pub template: Option<PathBuf>,
+}
+
+fn template(dir: &Option<PathBuf>) -> anyhow::Result<HandModel> {
+    Ok(match dir {
+        Some(d) => HandModel::load_dir(d).with_context(|| format!("template {}", d.display()))?,
+        None => HandModel::generic()?,
+    })
+}
+
+fn load_weights(path: &Path) -> anyhow::Result<Weights> {
+    if !path.exists() {
+        bail!("weights {}: no such file", path.display());
+    }
+    let w = Weights::load(path).with_context(|| format!("weights {}", path.display()))?;
+    if w.config.template == "none" {
+        eprintln!(
+            "note: {} is not tied to a template (untrained weights?): the output is not a real hand",
+            path.display()
+        );
+    }
+    Ok(w)
+}
+
+/// A one-line progress bar on stderr.
+pub struct Progress {
+    total: usize,
+    done: usize,
+    what: &'static str,
+    start: std::time::Instant,
+}
+
+impl Progress {
+    pub fn new(total: usize, what: &'static str) -> Self {
+        Self {
+            total,
+            done: 0,
+            what,
+            start: std::time::Instant::now(),
+        }
+    }
+
+    pub fn step(&mut self, n: usize) {
+        self.done += n;
+        if self.total < 2 {
+            return;
+        }
+        let w = 30;
+        let filled = w * self.done / self.total.max(1);
+        let rate = self.done as f64 / self.start.elapsed().as_secs_f64().max(1e-9);
+        eprint!(
+            "\r[{}{}] {}/{} {} ({rate:.1}/s)",
+            "#".repeat(filled),
+            " ".repeat(w - filled),
+            self.done,
+            self.total,
+            self.what
+        );
+        if self.done >= self.total {
+            eprintln!();
+        }
+        let _ = std::io::stderr().flush();
+    }
+}
+
+fn is_image(p: &Path) -> bool {
+    p.extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| matches!(e.to_ascii_lowercase().as_str(), "png" | "jpg" | "jpeg"))
+}
+
+/// Files and folders → the image files, folders listed in name order.
+pub fn collect_inputs(inputs: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    for p in inputs {
+        if p.is_dir() {
+            let mut v: Vec<PathBuf> = std::fs::read_dir(p)
+                .with_context(|| format!("reading {}", p.display()))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|q| q.is_file() && is_image(q))
+                .collect();
+            v.sort();
+            if v.is_empty() {
+                bail!("{}: no PNG or JPEG images in this folder", p.display());
+            }
+            out.extend(v);
+        } else if p.exists() {
+            out.push(p.clone());
+        } else {
+            bail!("{}: no such file or folder", p.display());
+        }
+    }
+    Ok(out)
+}
+
+fn parse_k(s: &str) -> anyhow::Result<Intrinsics> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|t| t.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .with_context(|| format!("--K '{s}': numbers separated by commas"))?;
+    match v.len() {
+        4 => Ok(Intrinsics {
+            fx: v[0],
+            fy: v[1],
+            cx: v[2],
+            cy: v[3],
+        }),
+        9 => Ok(Intrinsics {
+            fx: v[0],
+            fy: v[4],
+            cx: v[2],
+            cy: v[5],
+        }),
+        n => bail!("--K '{s}': 4 (fx,fy,cx,cy) or 9 numbers, {n} given"),
+    }
+}
+
+pub fn infer(args: &InferArgs) -> anyhow::Result<()> {
+    let files = collect_inputs(&args.inputs)?;
+    let weights = load_weights(&args.weights)?;
+    let model = template(&args.template)?;
+    let trained = weights.config.template != "none";
+    let ctx = GpuContext::new()?;
+    let mut rec = HandReconstructor::new(&ctx, &weights, model)?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let k_fixed = args.k.as_deref().map(parse_k).transpose()?;
+    let mut bar = Progress::new(files.len(), "images");
+    for chunk in files.chunks(args.batch.max(1)) {
+        let images = chunk
+            .iter()
+            .map(|p| preprocess::load_image(p))
+            .collect::<Result<Vec<_>, _>>()?;
+        let frames = chunk
+            .iter()
+            .zip(&images)
+            .map(|(p, img)| {
+                let crop = preprocess::crop_for(img.width(), img.height(), args.bbox)
+                    .with_context(|| p.display().to_string())?;
+                let intrinsics = k_fixed.or(args.focal.map(|f| Intrinsics {
+                    fx: f,
+                    fy: f,
+                    cx: 0.5 * (img.width() as f64 - 1.0),
+                    cy: 0.5 * (img.height() as f64 - 1.0),
+                }));
+                Ok(Frame {
+                    image: img,
+                    crop,
+                    side: args.side,
+                    camera: intrinsics.map(|intrinsics| Camera {
+                        intrinsics,
+                        root_depth: None,
+                    }),
+                })
+            })
+            .collect::<anyhow::Result<Vec<_>>>()?;
+        let hands = rec.reconstruct(&frames)?;
+        for ((path, img), hand) in chunk.iter().zip(&images).zip(&hands) {
+            let stem = path
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_else(|| "hand".into());
+            let base = |ext: &str| args.out.join(format!("{stem}.{ext}"));
+            let note = vec![
+                format!("i2uv infer {}", path.display()),
+                export::units(hand).to_string(),
+            ];
+            let coarse = rec.model.mesh(hand.vertices.clone(), hand.side)?;
+            coarse.write_obj(&base("coarse.obj"), &note)?;
+            let fine = rec.fine.mesh_for(hand.vertices_fine.clone(), hand.side)?;
+            fine.write_obj(&base("fine.obj"), &note)?;
+            export::write_glb(
+                &base("glb"),
+                &[
+                    GlbMesh {
+                        name: "fine",
+                        positions: &fine.positions,
+                        faces: &fine.faces,
+                    },
+                    GlbMesh {
+                        name: "coarse",
+                        positions: &coarse.positions,
+                        faces: &coarse.faces,
+                    },
+                ],
+            )?;
+            let json = HandJson {
+                image: path.display().to_string(),
+                side: hand.side,
+                bbox: args.bbox,
+                crop: hand.crop,
+                units: export::units(hand),
+                root_depth: hand.root_depth,
+                joints3d: &hand.joints3d,
+                joints2d: &hand.joints2d,
+                weights_trained: trained,
+            };
+            let jp = base("json");
+            std::fs::write(&jp, serde_json::to_string_pretty(&json)?)
+                .with_context(|| jp.display().to_string())?;
+            let ov = export::overlay(img, hand, &coarse.faces);
+            crate::hand::render::write_png(&base("overlay.png"), &ov)?;
+        }
+        bar.step(chunk.len());
+    }
+    println!(
+        "wrote {} hand(s) to {} (.coarse.obj, .fine.obj, .glb, .json, .overlay.png)",
+        files.len(),
+        args.out.display()
+    );
+    Ok(())
+}
+
+pub fn eval(args: &EvalArgs) -> anyhow::Result<()> {
+    let weights = load_weights(&args.weights)?;
+    let model = template(&args.template)?;
+    let mut samples = driver::read_dataset(&args.data)?;
+    if let Some(n) = args.limit {
+        samples.truncate(n);
+    }
+    if samples.is_empty() {
+        bail!("{}: no samples", args.data.display());
+    }
+    let ctx = GpuContext::new()?;
+    let mut rec = HandReconstructor::new(&ctx, &weights, model)?;
+    let mut bar = Progress::new(samples.len(), "samples");
+    let (report, pred) = driver::evaluate(&mut rec, &samples, args.batch, |n| bar.step(n))?;
+    if let Some(p) = &args.dump_pred {
+        std::fs::write(p, serde_json::to_string(&pred)?)
+            .with_context(|| p.display().to_string())?;
+    }
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print!("{}", report.table());
+    }
+    Ok(())
+}
+
+pub fn eval_sr(args: &EvalSrArgs) -> anyhow::Result<()> {
+    let weights = load_weights(&args.weights)?;
+    let model = template(&args.template)?;
+    let mut samples = driver::read_dataset(&args.data)?;
+    if let Some(n) = args.limit {
+        samples.truncate(n);
+    }
+    let ctx = GpuContext::new()?;
+    let mut rec = HandReconstructor::new(&ctx, &weights, model)?;
+    let mut bar = Progress::new(samples.len(), "samples");
+    let r = driver::evaluate_sr(&mut rec, &samples, args.batch, |n| bar.step(n))?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    } else {
+        println!("depth pixels: {}", r.pixels);
+        for (name, d) in [
+            ("coarse mesh", r.coarse),
+            ("fine mesh (SRNet)", r.fine),
+            ("fine → coarse topology", r.fine_to_coarse),
+        ] {
+            println!(
+                "{name:<24} RMSE {:>8.2} mm   PSNR {:>6.2} dB",
+                d.rmse_mm, d.psnr
+            );
+        }
+    }
+    Ok(())
+}

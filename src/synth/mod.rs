@@ -1,0 +1,243 @@
+//! Synthetic training and test data: posed hands rendered offscreen on the GPU, with ground truth
+//! for every part of the method (DESIGN.md §3–4).
+//!
+//! One sample is a function of `(seed, index)` alone ([`scene::Scene::sample`]): the side, pose and
+//! shape of the hand; a perspective camera looking at it; a square crop around the projected hand
+//! (its larger side about 3/4 of the crop, jittered in size and position); skin tone, one to three
+//! coloured lights plus hemispherical ambient; a procedural or photographic background; a forearm
+//! (sometimes in a sleeve) and random occluders in front of the hand; colour jitter. The
+//! [`render::Renderer`] draws many samples per submission into an atlas of tiles (a multisampled
+//! scene pass, an S × S label pass giving the hand's depth and visibility, and a composite pass
+//! that draws the background, filters, grades and adds sensor noise), with one readback per batch.
+//!
+//! Conventions of a sample ([`sample::Sample`]):
+//! - camera frame OpenCV (x right, y down, z forward), metres; pixel centres at integer
+//!   coordinates; `K` is the intrinsics of the S × S crop itself, so `uv = K · X / Z` directly;
+//! - `vertices` (coarse template topology), `vertices_fine` ([`crate::hand::FineHand`], with its
+//!   surface detail, the mesh that is drawn), `joints3d` = the template's regressor applied to
+//!   `vertices` (DESIGN.md §4, FreiHAND order), `joints2d` their projection;
+//! - `pose` (24 = global axis-angle + 21 joint angles) and `shape` (14 factors, [`shape_vector`])
+//!   with `translation` reproduce the vertices exactly: `vertices = HandModel::pose(pose, shape,
+//!   side).vertices + translation`;
+//! - `mask`: 255 where the hand is seen, 128 where it is hidden by an occluder or the forearm, 0
+//!   elsewhere; `depth`: the hand's depth Z (metres, amodal: behind occluders too), 0 off the hand.
+//!
+//! On disk ([`writer`]): `meta.json`, `images/%08d.png`, `masks/%08d.png`, `depth/%08d.png`
+//! (16-bit, [`DEPTH_UNIT`] metres per step), label shards `labels/%05d.safetensors`, and
+//! `scenes.jsonl`; or FreiHAND's layout (`--format freihand`). A dataset is written into
+//! `DIR.partial` and renamed when complete, `meta.json` last, so a partial one is never read
+//! ([`reader`]). [`reader::Loader`] serves shuffled batches on the GPU with UV maps at the four
+//! training scales; [`preview`] draws contact sheets.
+
+pub mod assets;
+pub mod photos;
+pub mod preview;
+pub mod reader;
+pub mod render;
+pub mod sample;
+pub mod scene;
+pub mod writer;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+use crate::hand::{HandModel, HandShape, Side};
+
+pub use assets::Assets;
+pub use photos::PhotoLibrary;
+pub use render::Renderer;
+pub use sample::{Generator, Sample};
+pub use scene::Scene;
+
+/// Bumped whenever the same (seed, index) would give a different sample.
+pub const GENERATOR_VERSION: u32 = 1;
+
+/// Metres per step of the 16-bit depth PNGs (20 µm: 0 … 1.31 m).
+pub const DEPTH_UNIT: f64 = 2e-5;
+
+/// Mask values in `masks/*.png`.
+pub const MASK_VISIBLE: u8 = 255;
+pub const MASK_HIDDEN: u8 = 128;
+
+/// Which hands a dataset holds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SideChoice {
+    Right,
+    Left,
+    Both,
+}
+
+impl std::str::FromStr for SideChoice {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "right" => Ok(Self::Right),
+            "left" => Ok(Self::Left),
+            "both" => Ok(Self::Both),
+            other => Err(Error::InvalidArgument(format!(
+                "side '{other}': right, left or both"
+            ))),
+        }
+    }
+}
+
+/// What a generator makes; everything else about a sample is drawn from (seed, index).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SynthConfig {
+    pub seed: u64,
+    /// Crop size S in pixels (16 ..= 1024).
+    pub size: usize,
+    pub side: SideChoice,
+    /// Samples per pixel of the colour image's foreground: 4 (antialiased) or 1.
+    pub msaa: u32,
+    /// Probability that a sample has at least one occluder.
+    pub occluder_rate: f64,
+    /// Probability of a photographic background when photographs are given.
+    pub photo_rate: f64,
+}
+
+impl SynthConfig {
+    pub fn new(seed: u64, size: usize) -> Self {
+        Self {
+            seed,
+            size,
+            side: SideChoice::Both,
+            msaa: 4,
+            occluder_rate: 0.5,
+            photo_rate: 0.6,
+        }
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        if !(16..=1024).contains(&self.size) {
+            return Err(Error::InvalidArgument(format!(
+                "synthetic crop size {} must be in 16..=1024",
+                self.size
+            )));
+        }
+        if self.msaa != 1 && self.msaa != 4 {
+            return Err(Error::InvalidArgument(format!(
+                "multisampling {} must be 1 or 4",
+                self.msaa
+            )));
+        }
+        for (name, p) in [
+            ("occluder rate", self.occluder_rate),
+            ("photo rate", self.photo_rate),
+        ] {
+            if !(0.0..=1.0).contains(&p) {
+                return Err(Error::InvalidArgument(format!(
+                    "{name} {p} must be in [0, 1]"
+                )));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The 14 shape factors in a fixed order: scale, palm length, width, thickness, the five finger
+/// lengths (thumb … little), the five finger thicknesses.
+pub fn shape_vector(s: &HandShape) -> [f32; 14] {
+    let mut v = [0.0; 14];
+    v[0] = s.scale;
+    v[1] = s.palm_length;
+    v[2] = s.palm_width;
+    v[3] = s.palm_thickness;
+    v[4..9].copy_from_slice(&s.finger_length);
+    v[9..14].copy_from_slice(&s.finger_thickness);
+    v
+}
+
+/// The inverse of [`shape_vector`].
+pub fn shape_from_vector(v: &[f32]) -> Result<HandShape> {
+    if v.len() != 14 {
+        return Err(Error::InvalidArgument(format!(
+            "a shape vector has 14 numbers, {} given",
+            v.len()
+        )));
+    }
+    let mut s = HandShape {
+        scale: v[0],
+        palm_length: v[1],
+        palm_width: v[2],
+        palm_thickness: v[3],
+        ..HandShape::default()
+    };
+    s.finger_length.copy_from_slice(&v[4..9]);
+    s.finger_thickness.copy_from_slice(&v[9..14]);
+    Ok(s)
+}
+
+pub fn side_code(side: Side) -> i32 {
+    match side {
+        Side::Right => 0,
+        Side::Left => 1,
+    }
+}
+
+pub fn side_from_code(code: i32) -> Result<Side> {
+    match code {
+        0 => Ok(Side::Right),
+        1 => Ok(Side::Left),
+        other => Err(Error::InvalidArgument(format!(
+            "side code {other}: 0 (right) or 1 (left)"
+        ))),
+    }
+}
+
+/// 64-bit FNV-1a, for content hashes that must not change between builds.
+#[derive(Clone, Copy, Debug)]
+pub struct Fnv(u64);
+
+impl Default for Fnv {
+    fn default() -> Self {
+        Self(0xcbf2_9ce4_8422_2325)
+    }
+}
+
+impl Fnv {
+    pub fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.0 ^= b as u64;
+            self.0 = self.0.wrapping_mul(0x0100_0000_01b3);
+        }
+    }
+
+    pub fn finish(&self) -> u64 {
+        self.0
+    }
+}
+
+/// A hash of a template's topology, texture coordinates, rest positions and rig (hex): two
+/// datasets with the same hash were made from the same hand.
+pub fn template_hash(model: &HandModel) -> Result<String> {
+    let mut h = Fnv::default();
+    let t = &model.template;
+    for p in &t.positions {
+        h.write(bytemuck::cast_slice(p));
+    }
+    for p in &t.uvs {
+        h.write(bytemuck::cast_slice(p));
+    }
+    for f in t.faces.iter().chain(&t.face_uvs) {
+        h.write(bytemuck::cast_slice(f));
+    }
+    h.write(&model.rig.to_bytes()?);
+    Ok(format!("{:016x}", h.finish()))
+}
+
+/// SplitMix64's finaliser: a bijective mix of 64 bits.
+pub(crate) fn mix64(mut z: u64) -> u64 {
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+/// The random stream for one aspect (`what`) of sample `index` of a dataset with `seed`: each
+/// aspect has its own stream, so changing how one is drawn leaves the others as they were.
+pub(crate) fn stream(seed: u64, index: u64, what: u64) -> crate::cpu::Rng {
+    crate::cpu::Rng::new(mix64(
+        mix64(seed ^ 0x5eed_0000_0000_0000) ^ mix64((index.wrapping_add(1) << 8) | what),
+    ))
+}

@@ -1,0 +1,386 @@
+//! The conv kernels against the f64 CPU reference: every kernel size and stride, odd shapes (the
+//! generic kernel), concatenated inputs, the epilogue (bias, folded BN, residual, activations),
+//! every register-block shape, and the shape errors.
+
+mod common;
+
+use common::*;
+use i2uv::cpu::{HostTensor, Rng};
+use i2uv::ops::conv2d::{conv2d_ref, Activation, Conv2d, Conv2dDesc, Conv2dParams, Tile};
+use i2uv::{Recorder, Shape};
+
+const TOLERANCE: f64 = 1e-4;
+
+fn desc(cin: usize, cout: usize, kernel: usize, stride: usize) -> Conv2dDesc {
+    Conv2dDesc {
+        cin,
+        cout,
+        kernel,
+        stride,
+        pad: kernel / 2,
+    }
+}
+
+/// Random weights scaled like a real layer, and a random folded-BN epilogue.
+fn folded(desc: Conv2dDesc, activation: Activation, rng: &mut Rng) -> Conv2dParams {
+    let bound = 1.0 / ((desc.cin * desc.kernel * desc.kernel) as f32).sqrt();
+    Conv2dParams {
+        desc,
+        weight: HostTensor::uniform(
+            Shape::new(desc.cout, desc.cin, desc.kernel, desc.kernel),
+            -bound,
+            bound,
+            rng,
+        )
+        .data,
+        scale: (0..desc.cout).map(|_| rng.uniform(0.5, 1.5)).collect(),
+        shift: (0..desc.cout).map(|_| rng.uniform(-0.5, 0.5)).collect(),
+        activation,
+    }
+}
+
+/// The input of a test conv: batch `n`, channels split over tensors as `split`, H×W = `hw`.
+struct Input<'a> {
+    n: usize,
+    split: &'a [usize],
+    hw: (usize, usize),
+}
+
+fn input(n: usize, split: &[usize], hw: (usize, usize)) -> Input<'_> {
+    Input { n, split, hw }
+}
+
+/// One conv on the GPU against conv2d_ref, with the layer's default tile or `tile`.
+fn check(
+    what: &str,
+    params: &Conv2dParams,
+    x: Input,
+    residual: bool,
+    tile: Option<Tile>,
+    rng: &mut Rng,
+) {
+    let Input { n, split, hw } = x;
+    let layer = match tile {
+        Some(t) => Conv2d::with_tile(ctx(), params, t),
+        None => Conv2d::new(ctx(), params),
+    }
+    .unwrap();
+    let hosts: Vec<HostTensor> = split
+        .iter()
+        .map(|&c| random(Shape::new(n, c, hw.0, hw.1), rng))
+        .collect();
+    let inputs: Vec<_> = hosts.iter().map(upload).collect();
+    let shapes: Vec<Shape> = inputs.iter().map(|t| t.shape()).collect();
+    let out_shape = layer.output_shape(&shapes).unwrap();
+    let res_host = residual.then(|| random(out_shape, rng));
+    let res = res_host.as_ref().map(upload);
+    let out = poisoned(out_shape);
+    let mut rec = Recorder::new(ctx());
+    let refs: Vec<_> = inputs.iter().collect();
+    layer.record(&mut rec, &refs, res.as_ref(), &out).unwrap();
+    rec.run().unwrap();
+    let got = out.download(ctx()).unwrap();
+    let host_refs: Vec<&HostTensor> = hosts.iter().collect();
+    let want = conv2d_ref(&host_refs, params, res_host.as_ref());
+    assert_eq!(want.shape, out_shape, "{what}");
+    let path = if layer.is_fast_path(shapes[0]) {
+        "fast"
+    } else {
+        "generic"
+    };
+    assert_close(
+        &format!("{what} ({path} path, tile {:?})", layer.tile()),
+        &got,
+        &want.data,
+        TOLERANCE,
+    );
+}
+
+const ACTIVATIONS: [Activation; 3] = [Activation::None, Activation::Relu, Activation::Sigmoid];
+
+fn kernel_sweep(stride: usize, seed: u64) {
+    let mut r = rng(seed);
+    for (i, k) in [1, 3, 5, 7, 9].into_iter().enumerate() {
+        // Non-square, widths multiples of 4 (the vectorised kernel), 16 output channels.
+        let d = desc(6, 16, k, stride);
+        let p = folded(d, ACTIVATIONS[i % 3], &mut r);
+        check(
+            &format!("{d:?}"),
+            &p,
+            input(1, &[6], (12, 20)),
+            i == 2,
+            None,
+            &mut r,
+        );
+    }
+}
+
+#[test]
+fn every_kernel_size_stride_1() {
+    kernel_sweep(1, 1);
+}
+
+#[test]
+fn every_kernel_size_stride_2() {
+    kernel_sweep(2, 2);
+}
+
+#[test]
+fn odd_shapes_take_the_generic_kernel() {
+    let mut r = rng(3);
+    // C = 5, H = W = 13, batch 2, 3 and 7 output channels, every kernel size.
+    for (i, (k, s, cout)) in [
+        (3, 1, 3),
+        (3, 2, 7),
+        (1, 1, 7),
+        (5, 2, 3),
+        (7, 1, 3),
+        (9, 2, 7),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let d = desc(5, cout, k, s);
+        let p = folded(d, ACTIVATIONS[i % 3], &mut r);
+        check(
+            &format!("{d:?}"),
+            &p,
+            input(2, &[5], (13, 13)),
+            i == 1,
+            None,
+            &mut r,
+        );
+    }
+    // Odd height, width a multiple of 4 but an output width that is not (stride 2 of 12 is 6).
+    let d = desc(5, 7, 3, 2);
+    let p = folded(d, Activation::Relu, &mut r);
+    check("ow = 6", &p, input(2, &[5], (13, 12)), false, None, &mut r);
+}
+
+#[test]
+fn odd_channel_counts_on_the_fast_kernel() {
+    let mut r = rng(4);
+    // Batch 2, odd channel counts, 3, 7 and 13 output channels (partial channel blocks).
+    for (cin, cout, k, s) in [(5, 3, 3, 1), (5, 7, 3, 1), (13, 13, 3, 2), (3, 13, 1, 1)] {
+        let d = desc(cin, cout, k, s);
+        let p = folded(d, Activation::Relu, &mut r);
+        check(
+            &format!("{d:?}"),
+            &p,
+            input(2, &[cin], (12, 16)),
+            false,
+            None,
+            &mut r,
+        );
+    }
+    // More rows than a block and more columns than a run of 8, not multiples of either.
+    let d = desc(5, 16, 3, 1);
+    let p = folded(d, Activation::None, &mut r);
+    check("18×28", &p, input(1, &[5], (18, 28)), true, None, &mut r);
+}
+
+#[test]
+fn bias_folded_bn_residual_and_activations() {
+    let mut r = rng(5);
+    let d = desc(8, 16, 3, 1);
+    let bound = 1.0 / (d.cin as f32 * 9.0).sqrt();
+    let weight = HostTensor::uniform(Shape::new(16, 8, 3, 3), -bound, bound, &mut r).data;
+    let bias: Vec<f32> = (0..16).map(|_| r.uniform(-1.0, 1.0)).collect();
+    let with_bias = Conv2dParams::with_bias(d, weight.clone(), Some(bias), Activation::None);
+    assert!(with_bias.scale.iter().all(|&s| s == 1.0));
+    check(
+        "bias",
+        &with_bias,
+        input(2, &[8], (8, 16)),
+        false,
+        None,
+        &mut r,
+    );
+    let no_bias = Conv2dParams::with_bias(d, weight, None, Activation::Relu);
+    assert!(no_bias.shift.iter().all(|&s| s == 0.0));
+    check(
+        "no bias, relu",
+        &no_bias,
+        input(2, &[8], (8, 16)),
+        false,
+        None,
+        &mut r,
+    );
+    for act in ACTIVATIONS {
+        let p = folded(d, act, &mut r);
+        check(
+            &format!("folded BN, residual, {act:?}"),
+            &p,
+            input(2, &[8], (8, 16)),
+            true,
+            None,
+            &mut r,
+        );
+    }
+}
+
+#[test]
+fn concatenated_inputs() {
+    let mut r = rng(6);
+    // Two and three inputs with uneven channel counts, on both kernels.
+    for (split, hw) in [
+        (vec![5, 8], (12, 16)),
+        (vec![5, 8, 3], (12, 16)),
+        (vec![5, 8, 3], (13, 13)),
+    ] {
+        let cin = split.iter().sum();
+        let d = desc(cin, 16, 3, 1);
+        let p = folded(d, Activation::Relu, &mut r);
+        check(
+            &format!("{split:?} {hw:?}"),
+            &p,
+            input(2, &split, hw),
+            false,
+            None,
+            &mut r,
+        );
+    }
+}
+
+#[test]
+fn every_register_block() {
+    let mut r = rng(7);
+    let d = desc(5, 16, 3, 1);
+    let p = folded(d, Activation::Relu, &mut r);
+    for (cv, units) in [(1, 1), (2, 3), (3, 4), (4, 1), (4, 4)] {
+        let tile = Tile { cv, units, wg: 16 };
+        check(
+            &format!("{tile:?}"),
+            &p,
+            input(2, &[5], (10, 16)),
+            false,
+            Some(tile),
+            &mut r,
+        );
+    }
+    assert!(Conv2d::with_tile(
+        ctx(),
+        &p,
+        Tile {
+            cv: 5,
+            units: 1,
+            wg: 32
+        }
+    )
+    .is_err());
+    assert!(Conv2d::with_tile(
+        ctx(),
+        &p,
+        Tile {
+            cv: 4,
+            units: 1,
+            wg: 12
+        }
+    )
+    .is_err());
+}
+
+#[test]
+fn shapes_and_macs() {
+    let d = Conv2dDesc {
+        cin: 64,
+        cout: 128,
+        kernel: 3,
+        stride: 2,
+        pad: 1,
+    };
+    assert_eq!(d.output_hw(64, 63), (32, 32));
+    assert_eq!(d.macs(2, 64, 64), 2 * 128 * 32 * 32 * 64 * 9);
+    let stem = Conv2dDesc {
+        cin: 3,
+        cout: 64,
+        kernel: 7,
+        stride: 2,
+        pad: 3,
+    };
+    assert_eq!(stem.output_hw(256, 256), (128, 128));
+    let one = Conv2dDesc {
+        cin: 1,
+        cout: 1,
+        kernel: 1,
+        stride: 1,
+        pad: 0,
+    };
+    // A 1×1 identity conv: the reference returns its input.
+    let x = random(Shape::new(1, 1, 3, 5), &mut rng(8));
+    let p = Conv2dParams::with_bias(one, vec![1.0], None, Activation::None);
+    assert_eq!(conv2d_ref(&[&x], &p, None), x);
+}
+
+#[test]
+fn bad_shapes_are_errors() {
+    let mut r = rng(9);
+    let d = desc(8, 16, 3, 1);
+    let p = folded(d, Activation::None, &mut r);
+    let layer = Conv2d::new(ctx(), &p).unwrap();
+    let err = |e: i2uv::Error| e.to_string();
+
+    // Channels that do not add up to cin.
+    let e = err(layer
+        .output_shape(&[Shape::new(1, 5, 8, 8), Shape::new(1, 4, 8, 8)])
+        .unwrap_err());
+    assert!(e.contains("9 channels") && e.contains("cin = 8"), "{e}");
+    // Concatenated inputs of different sizes.
+    let e = err(layer
+        .output_shape(&[Shape::new(1, 4, 8, 8), Shape::new(1, 4, 8, 9)])
+        .unwrap_err());
+    assert!(e.contains("differ"), "{e}");
+    // No input, too many inputs, an input smaller than the kernel.
+    assert!(layer.output_shape(&[]).is_err());
+    assert!(layer.output_shape(&[Shape::new(1, 2, 8, 8); 4]).is_err());
+    let tiny = Conv2d::new(ctx(), &folded(desc(8, 16, 5, 1), Activation::None, &mut r)).unwrap();
+    let tiny_desc = Conv2dDesc {
+        pad: 0,
+        ..tiny.desc()
+    };
+    let tiny = Conv2d::new(ctx(), &folded(tiny_desc, Activation::None, &mut r)).unwrap();
+    assert!(tiny.output_shape(&[Shape::new(1, 8, 4, 4)]).is_err());
+
+    // Wrong output or residual shape at record time.
+    let x = upload(&random(Shape::new(1, 8, 8, 8), &mut r));
+    let out = poisoned(Shape::new(1, 16, 8, 4));
+    let mut rec = Recorder::new(ctx());
+    let e = err(layer.record(&mut rec, &[&x], None, &out).unwrap_err());
+    assert!(
+        e.contains("output is [1, 16, 8, 4], expected [1, 16, 8, 8]"),
+        "{e}"
+    );
+    let out = poisoned(Shape::new(1, 16, 8, 8));
+    let res = poisoned(Shape::new(1, 8, 8, 8));
+    let e = err(layer.record(&mut rec, &[&x], Some(&res), &out).unwrap_err());
+    assert!(e.contains("residual"), "{e}");
+    // Writing the input in place is refused.
+    let same = upload(&random(Shape::new(1, 16, 8, 8), &mut r));
+    let square = Conv2d::new(ctx(), &folded(desc(16, 16, 3, 1), Activation::None, &mut r)).unwrap();
+    assert!(square.record(&mut rec, &[&same], None, &same).is_err());
+    assert_eq!(rec.dispatch_count(), 0);
+
+    // Bad parameters at creation.
+    let mut bad = p.clone();
+    bad.weight.pop();
+    let e = err(Conv2d::new(ctx(), &bad).err().unwrap());
+    assert!(e.contains("weight has 1151 values, expected 1152"), "{e}");
+    let mut bad = p.clone();
+    bad.shift.push(0.0);
+    let e = err(Conv2d::new(ctx(), &bad).err().unwrap());
+    assert!(e.contains("shift has 17 values"), "{e}");
+    for d in [
+        Conv2dDesc { stride: 3, ..d },
+        Conv2dDesc {
+            kernel: 11,
+            pad: 5,
+            ..d
+        },
+        Conv2dDesc { pad: 3, ..d },
+        Conv2dDesc { cin: 0, ..d },
+    ] {
+        let n = d.cout * d.cin * d.kernel * d.kernel;
+        let p = Conv2dParams::with_bias(d, vec![0.5; n], None, Activation::None);
+        assert!(Conv2d::new(ctx(), &p).is_err(), "{d:?} accepted");
+    }
+}
