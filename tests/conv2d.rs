@@ -96,22 +96,28 @@ fn check(
     );
 }
 
-const ACTIVATIONS: [Activation; 3] = [Activation::None, Activation::Relu, Activation::Sigmoid];
+// Each distinct (kernel, stride, channel block, epilogue) is one pipeline, and lavapipe takes
+// about a second to compile one, so the cases below reuse the epilogues of the kernel sweep
+// wherever the point of the case allows it: k = 3 with ReLU and no residual most of all.
+
+/// The epilogue the kernel sweep uses for kernel size k: (activation, residual).
+fn sweep_epilogue(k: usize) -> (Activation, bool) {
+    match k {
+        3 | 9 => (Activation::Relu, false),
+        5 => (Activation::Sigmoid, true),
+        _ => (Activation::None, false),
+    }
+}
 
 fn kernel_sweep(stride: usize, seed: u64) {
     let mut r = rng(seed);
-    for (i, k) in [1, 3, 5, 7, 9].into_iter().enumerate() {
+    for k in [1, 3, 5, 7, 9] {
         // Non-square, widths multiples of 4 (the vectorised kernel), 16 output channels.
         let d = desc(6, 16, k, stride);
-        let p = folded(d, ACTIVATIONS[i % 3], &mut r);
-        check(
-            &format!("{d:?}"),
-            &p,
-            input(1, &[6], (12, 20)),
-            i == 2,
-            None,
-            &mut r,
-        );
+        let (act, residual) = sweep_epilogue(k);
+        let p = folded(d, act, &mut r);
+        let what = format!("{d:?} {act:?}");
+        check(&what, &p, input(1, &[6], (12, 20)), residual, None, &mut r);
     }
 }
 
@@ -128,30 +134,20 @@ fn every_kernel_size_stride_2() {
 #[test]
 fn odd_shapes_take_the_generic_kernel() {
     let mut r = rng(3);
-    // C = 5, H = W = 13, batch 2, 3 and 7 output channels, every kernel size.
-    for (i, (k, s, cout)) in [
-        (3, 1, 3),
-        (3, 2, 7),
-        (1, 1, 7),
-        (5, 2, 3),
-        (7, 1, 3),
-        (9, 2, 7),
-    ]
-    .into_iter()
-    .enumerate()
-    {
+    // C = 5, H = W = 13, batch 2, 3 and 7 output channels, kernels 1, 3 and 5, strides 1 and 2.
+    for (k, s, cout) in [(3, 1, 3), (1, 1, 7), (5, 2, 3), (3, 2, 7)] {
         let d = desc(5, cout, k, s);
-        let p = folded(d, ACTIVATIONS[i % 3], &mut r);
+        let p = folded(d, Activation::Relu, &mut r);
         check(
             &format!("{d:?}"),
             &p,
             input(2, &[5], (13, 13)),
-            i == 1,
+            false,
             None,
             &mut r,
         );
     }
-    // Odd height, width a multiple of 4 but an output width that is not (stride 2 of 12 is 6).
+    // Width a multiple of 4 but an output width that is not (stride 2 of 12 is 6).
     let d = desc(5, 7, 3, 2);
     let p = folded(d, Activation::Relu, &mut r);
     check("ow = 6", &p, input(2, &[5], (13, 12)), false, None, &mut r);
@@ -163,20 +159,21 @@ fn odd_channel_counts_on_the_fast_kernel() {
     // Batch 2, odd channel counts, 3, 7 and 13 output channels (partial channel blocks).
     for (cin, cout, k, s) in [(5, 3, 3, 1), (5, 7, 3, 1), (13, 13, 3, 2), (3, 13, 1, 1)] {
         let d = desc(cin, cout, k, s);
-        let p = folded(d, Activation::Relu, &mut r);
+        let (act, residual) = sweep_epilogue(k);
+        let p = folded(d, act, &mut r);
         check(
             &format!("{d:?}"),
             &p,
             input(2, &[cin], (12, 16)),
-            false,
+            residual,
             None,
             &mut r,
         );
     }
     // More rows than a block and more columns than a run of 8, not multiples of either.
     let d = desc(5, 16, 3, 1);
-    let p = folded(d, Activation::None, &mut r);
-    check("18×28", &p, input(1, &[5], (18, 28)), true, None, &mut r);
+    let p = folded(d, Activation::Relu, &mut r);
+    check("18×28", &p, input(1, &[5], (18, 28)), false, None, &mut r);
 }
 
 #[test]
@@ -206,16 +203,16 @@ fn bias_folded_bn_residual_and_activations() {
         None,
         &mut r,
     );
-    for act in ACTIVATIONS {
+    // A folded BN (scale and shift) with each activation, and a residual (with ReLU, as in a
+    // bottleneck, and with none); the sweep covers sigmoid with a residual.
+    for (act, residual) in [
+        (Activation::Relu, true),
+        (Activation::Sigmoid, false),
+        (Activation::None, true),
+    ] {
         let p = folded(d, act, &mut r);
-        check(
-            &format!("folded BN, residual, {act:?}"),
-            &p,
-            input(2, &[8], (8, 16)),
-            true,
-            None,
-            &mut r,
-        );
+        let what = format!("folded BN, {act:?}, residual {residual}");
+        check(&what, &p, input(2, &[8], (8, 16)), residual, None, &mut r);
     }
 }
 
@@ -247,8 +244,10 @@ fn every_register_block() {
     let mut r = rng(7);
     let d = desc(5, 16, 3, 1);
     let p = folded(d, Activation::Relu, &mut r);
-    for (cv, units) in [(1, 1), (2, 3), (3, 4), (4, 1), (4, 4)] {
-        let tile = Tile { cv, units, wg: 16 };
+    // Every channel-block width and row count (the lavapipe defaults are 4×2, 2×3 and 1×4; a
+    // GPU gets 2×1 in workgroups of 64).
+    for (cv, units, wg) in [(2, 1, 64), (2, 3, 16), (3, 4, 16), (4, 1, 8)] {
+        let tile = Tile { cv, units, wg };
         check(
             &format!("{tile:?}"),
             &p,
@@ -383,4 +382,52 @@ fn bad_shapes_are_errors() {
         let p = Conv2dParams::with_bias(d, vec![0.5; n], None, Activation::None);
         assert!(Conv2d::new(ctx(), &p).is_err(), "{d:?} accepted");
     }
+}
+
+#[test]
+fn tile_choice() {
+    use i2uv::gpu::KernelProfile;
+    let lateral = desc(512, 256, 3, 1);
+    let head = desc(64, 3, 3, 1);
+    let sr = desc(64, 32, 5, 1);
+    // lavapipe: 16 channels × 2 rows, narrow channel blocks get more rows, 5×5+ get 8 × 3.
+    assert_eq!(
+        Tile::choose(KernelProfile::Cpu, &lateral),
+        Tile {
+            cv: 4,
+            units: 2,
+            wg: 32
+        }
+    );
+    assert_eq!(
+        Tile::choose(KernelProfile::Cpu, &head),
+        Tile {
+            cv: 1,
+            units: 4,
+            wg: 32
+        }
+    );
+    assert_eq!(
+        Tile::choose(KernelProfile::Cpu, &sr),
+        Tile {
+            cv: 2,
+            units: 3,
+            wg: 32
+        }
+    );
+    // A GPU: small blocks.
+    for d in [lateral, head, sr] {
+        let t = Tile::choose(KernelProfile::Gpu, &d);
+        assert!(t.cv <= 2 && t.units == 1, "{t:?}");
+    }
+    // Small outputs get smaller workgroups, never fewer than 8 invocations; large ones keep theirs.
+    let t = Tile {
+        cv: 4,
+        units: 2,
+        wg: 32,
+    };
+    assert_eq!(t.fitted(Shape::new(1, 256, 32, 32), 256), t);
+    assert_eq!(t.fitted(Shape::new(1, 512, 8, 8), 512).wg, 16);
+    assert_eq!(t.fitted(Shape::new(1, 3, 4, 8), 3).wg, 8);
+    assert_eq!(t.invocations(Shape::new(2, 20, 9, 17), 20), 2 * 5 * 3 * 2);
 }

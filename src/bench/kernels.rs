@@ -297,6 +297,19 @@ impl PreparedConv {
         })
     }
 
+    /// Shape of the (first) input tensor.
+    pub fn input_shape(&self) -> Shape {
+        Shape::new(self.batch, self.shape.split[0], self.shape.h, self.shape.w)
+    }
+
+    /// The register block the recording dispatches.
+    pub fn tile(&self) -> Tile {
+        let d = self.shape.desc;
+        let (oh, ow) = d.output_hw(self.shape.h, self.shape.w);
+        self.layer
+            .launch_tile(Shape::new(self.batch, d.cout, oh, ow))
+    }
+
     /// One submission of the recording, waited for.
     pub fn run(&self, ctx: &GpuContext) -> anyhow::Result<()> {
         Ok(self.recording.run(ctx)?)
@@ -304,27 +317,65 @@ impl PreparedConv {
 
     /// Median wall time of `iters` runs after `warmup` untimed ones, in milliseconds.
     pub fn median_ms(&self, ctx: &GpuContext, warmup: usize, iters: usize) -> anyhow::Result<f64> {
+        Ok(self.time(ctx, warmup, iters)?.wall_ms)
+    }
+
+    /// Median wall time and median process CPU time of `iters` runs after `warmup` untimed ones.
+    pub fn time(&self, ctx: &GpuContext, warmup: usize, iters: usize) -> anyhow::Result<Timing> {
         for _ in 0..warmup {
             self.run(ctx)?;
         }
-        let mut times = Vec::with_capacity(iters.max(1));
+        let mut wall = Vec::with_capacity(iters.max(1));
+        let mut cpu = Vec::with_capacity(iters.max(1));
         for _ in 0..iters.max(1) {
+            let c = process_cpu_ns();
             let t = Instant::now();
             self.run(ctx)?;
-            times.push(t.elapsed().as_secs_f64() * 1e3);
+            wall.push(t.elapsed().as_secs_f64() * 1e3);
+            if let (Some(a), Some(b)) = (c, process_cpu_ns()) {
+                cpu.push(b.saturating_sub(a) as f64 * 1e-6);
+            }
         }
-        times.sort_by(f64::total_cmp);
-        let m = times.len() / 2;
-        Ok(if times.len() % 2 == 1 {
-            times[m]
-        } else {
-            0.5 * (times[m - 1] + times[m])
+        Ok(Timing {
+            wall_ms: median(&mut wall),
+            cpu_ms: (!cpu.is_empty()).then(|| median(&mut cpu)),
         })
     }
 
     pub fn gflops(&self, ms: f64) -> f64 {
         2.0 * self.shape.macs(self.batch) as f64 / (ms * 1e6)
     }
+}
+
+/// Timings of one conv.
+#[derive(Clone, Copy, Debug)]
+pub struct Timing {
+    /// Median wall time of a submit-and-wait, in ms.
+    pub wall_ms: f64,
+    /// Median CPU time the whole process (lavapipe's worker threads included) spent per run, in
+    /// ms, where the OS reports it (Linux). On a CPU adapter shared with other work, this divided
+    /// by the core count is a steadier figure than the wall time.
+    pub cpu_ms: Option<f64>,
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let m = v.len() / 2;
+    if v.len() % 2 == 1 {
+        v[m]
+    } else {
+        0.5 * (v[m - 1] + v[m])
+    }
+}
+
+/// CPU time of every thread of this process so far, in ns (Linux: /proc/self/task/*/schedstat).
+fn process_cpu_ns() -> Option<u64> {
+    let mut total = 0u64;
+    for task in std::fs::read_dir("/proc/self/task").ok()? {
+        let stat = std::fs::read_to_string(task.ok()?.path().join("schedstat")).ok()?;
+        total += stat.split_whitespace().next()?.parse::<u64>().ok()?;
+    }
+    Some(total)
 }
 
 pub fn run(args: &KernelBenchArgs) -> anyhow::Result<()> {
@@ -339,26 +390,19 @@ pub fn run(args: &KernelBenchArgs) -> anyhow::Result<()> {
     }
     let ctx = GpuContext::new()?;
     let is_cpu = ctx.info.device_type == wgpu::DeviceType::Cpu;
+    // On a CPU adapter the process's CPU time over the cores is reported too: on a machine
+    // shared with other work it is steadier than the wall time.
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get()) as f64;
     let shapes: Vec<ConvShape> = paper_conv_shapes(args.size)
         .into_iter()
         .filter(|s| args.filter.as_deref().is_none_or(|f| s.name.contains(f)))
         .collect();
     if shapes.is_empty() {
-        anyhow::bail!("no conv shape matches the filter {:?}", args.filter);
+        anyhow::bail!(
+            "no conv shape name contains '{}'",
+            args.filter.as_deref().unwrap_or_default()
+        );
     }
-    let header = format!(
-        "adapter: {} ({:?}, {:?})\ndriver:  {} {}\nprofile: {:?}; size {}, batch {}, warmup {}, iters {} (median)",
-        ctx.info.name,
-        ctx.info.device_type,
-        ctx.info.backend,
-        ctx.info.driver,
-        ctx.info.driver_info,
-        ctx.profile,
-        args.size,
-        args.batch,
-        args.warmup,
-        args.iters
-    );
     if args.json {
         let meta = serde_json::json!({
             "adapter": ctx.info.name,
@@ -369,13 +413,34 @@ pub fn run(args: &KernelBenchArgs) -> anyhow::Result<()> {
             "profile": format!("{:?}", ctx.profile),
             "size": args.size,
             "batch": args.batch,
+            "warmup": args.warmup,
             "iters": args.iters,
+            "cores": cores,
         });
         println!("{meta}");
     } else {
-        println!("{header}");
         println!(
-            "{:<28} {:>18} {:>11} {:>2} {:>2} {:>3} {:>9} {:>8}{}",
+            "adapter: {} ({:?}, {:?})\ndriver:  {} {}\nprofile: {:?} kernels; size {}, batch {}, \
+             warmup {}, iters {} (medians)",
+            ctx.info.name,
+            ctx.info.device_type,
+            ctx.info.backend,
+            ctx.info.driver,
+            ctx.info.driver_info,
+            ctx.profile,
+            args.size,
+            args.batch,
+            args.warmup,
+            args.iters
+        );
+        if is_cpu {
+            println!(
+                "ceiling: share of the {LAVAPIPE_CEILING_GFLOPS} GFLOP/s lavapipe ceiling; \
+                 cpu GF/s: the same work over the process's CPU time / {cores} cores"
+            );
+        }
+        println!(
+            "{:<28} {:>18} {:>11} {:>2} {:>2} {:>3} {:>9} {:>8}{} {:>9}",
             "name",
             "input",
             "cin→cout",
@@ -384,21 +449,34 @@ pub fn run(args: &KernelBenchArgs) -> anyhow::Result<()> {
             "n",
             "ms",
             "GFLOP/s",
-            if is_cpu { "  of ceiling" } else { "" }
+            if is_cpu { "  ceiling cpu GF/s" } else { "" },
+            "block"
         );
     }
     let mut frame_ms = 0.0;
+    let mut frame_cpu_ms = 0.0;
     let mut frame_macs = 0u64;
     for shape in &shapes {
         let prepared = PreparedConv::new(&ctx, shape, args.batch)?;
-        let ms = prepared.median_ms(&ctx, args.warmup, args.iters)?;
+        let timing = prepared.time(&ctx, args.warmup, args.iters)?;
+        let ms = timing.wall_ms;
         let gflops = prepared.gflops(ms);
+        let cpu_gflops = timing
+            .cpu_ms
+            .filter(|_| is_cpu)
+            .map(|c| prepared.gflops(c / cores));
         frame_ms += ms * shape.count as f64;
+        frame_cpu_ms += timing.cpu_ms.unwrap_or(0.0) * shape.count as f64;
         frame_macs += shape.macs(args.batch) * shape.count as u64;
         let d = shape.desc;
         let split: Vec<String> = shape.split.iter().map(|c| c.to_string()).collect();
         let input = format!("{}×{}×{}×{}", args.batch, split.join("+"), shape.h, shape.w);
-        let tile = prepared.layer.tile();
+        let tile = prepared.tile();
+        let block = if prepared.layer.is_fast_path(prepared.input_shape()) {
+            format!("{}×{}/{}", tile.cv * 4, tile.units * 8, tile.wg)
+        } else {
+            "generic".to_string()
+        };
         if args.json {
             let row = serde_json::json!({
                 "name": shape.name,
@@ -413,13 +491,24 @@ pub fn run(args: &KernelBenchArgs) -> anyhow::Result<()> {
                 "macs": shape.macs(args.batch),
                 "ms": ms,
                 "gflops": gflops,
-                "ceiling_fraction": if is_cpu { Some(gflops / LAVAPIPE_CEILING_GFLOPS) } else { None },
-                "tile": format!("{tile:?}"),
+                "ceiling_fraction": is_cpu.then(|| gflops / LAVAPIPE_CEILING_GFLOPS),
+                "cpu_ms": timing.cpu_ms.filter(|_| is_cpu),
+                "cpu_gflops": cpu_gflops,
+                "block": block,
             });
             println!("{row}");
         } else {
+            let cpu_columns = if is_cpu {
+                format!(
+                    "  {:>6.1}% {:>8}",
+                    100.0 * gflops / LAVAPIPE_CEILING_GFLOPS,
+                    cpu_gflops.map_or("-".to_string(), |g| format!("{g:.2}"))
+                )
+            } else {
+                String::new()
+            };
             println!(
-                "{:<28} {:>18} {:>11} {:>2} {:>2} {:>3} {:>9.3} {:>8.2}{}",
+                "{:<28} {:>18} {:>11} {:>2} {:>2} {:>3} {:>9.3} {:>8.2}{} {:>9}",
                 shape.name,
                 input,
                 format!("{}→{}", d.cin, d.cout),
@@ -428,26 +517,31 @@ pub fn run(args: &KernelBenchArgs) -> anyhow::Result<()> {
                 shape.count,
                 ms,
                 gflops,
-                if is_cpu {
-                    format!("  {:>5.1}%", 100.0 * gflops / LAVAPIPE_CEILING_GFLOPS)
-                } else {
-                    String::new()
-                }
+                cpu_columns,
+                block
             );
         }
     }
-    let total_gflops = 2.0 * frame_macs as f64 / (frame_ms * 1e6);
+    let flops = 2.0 * frame_macs as f64;
+    let total_gflops = flops / (frame_ms * 1e6);
+    let cpu_total = (is_cpu && frame_cpu_ms > 0.0).then(|| flops / (frame_cpu_ms / cores * 1e6));
     if args.json {
         println!(
             "{}",
-            serde_json::json!({"total_ms": frame_ms, "total_macs": frame_macs, "total_gflops": total_gflops})
+            serde_json::json!({
+                "total_ms": frame_ms,
+                "total_macs": frame_macs,
+                "total_gflops": total_gflops,
+                "total_cpu_gflops": cpu_total,
+            })
         );
     } else {
         println!(
-            "all convs of one frame (counts applied): {:.1} ms, {:.2} GMAC, {:.2} GFLOP/s",
+            "all convs of one frame (counts applied): {:.1} ms, {:.2} GMAC, {:.2} GFLOP/s{}",
             frame_ms,
             frame_macs as f64 * 1e-9,
-            total_gflops
+            total_gflops,
+            cpu_total.map_or(String::new(), |g| format!(" ({g:.2} GFLOP/s of CPU time)"))
         );
     }
     Ok(())

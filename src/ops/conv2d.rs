@@ -191,6 +191,23 @@ impl Tile {
         }
     }
 
+    /// Invocations of the vectorised kernel for an output `out` of `cout` channels.
+    pub fn invocations(&self, out: Shape, cout: usize) -> usize {
+        out.n * out.h.div_ceil(self.units) * out.w.div_ceil(8) * cout.div_ceil(4 * self.cv)
+    }
+
+    /// The block for a small output: smaller workgroups until there are enough of them to keep
+    /// every core busy (lavapipe runs a workgroup on one thread). Fewer rows per invocation
+    /// would add workgroups too, but cost as much in efficiency as they gain in parallelism.
+    pub fn fitted(self, out: Shape, cout: usize) -> Tile {
+        const WORKGROUPS: usize = 8;
+        let mut t = self;
+        while t.wg > 8 && t.invocations(out, cout) < WORKGROUPS * t.wg as usize {
+            t.wg /= 2;
+        }
+        t
+    }
+
     fn validate(&self) -> Result<()> {
         if !(1..=4).contains(&self.cv) || !(1..=4).contains(&self.units) {
             return Err(Error::InvalidArgument(format!(
@@ -252,6 +269,8 @@ pub struct Conv2d {
     desc: Conv2dDesc,
     activation: Activation,
     tile: Tile,
+    /// Whether `record` may shrink the workgroups for small outputs (not with an explicit tile).
+    adapt: bool,
     /// [cout / cob][cin][k][k][cob] with cob = 4·tile.cv, zero-padded in cout.
     weight: Tensor,
     /// cblocks·cob scales, then as many shifts.
@@ -260,7 +279,9 @@ pub struct Conv2d {
 
 impl Conv2d {
     pub fn new(ctx: &GpuContext, params: &Conv2dParams) -> Result<Self> {
-        Self::with_tile(ctx, params, Tile::choose(ctx.profile, &params.desc))
+        let mut layer = Self::with_tile(ctx, params, Tile::choose(ctx.profile, &params.desc))?;
+        layer.adapt = true;
+        Ok(layer)
     }
 
     /// Like [`Conv2d::new`] with an explicit register block (benchmarks and tests).
@@ -274,6 +295,7 @@ impl Conv2d {
             desc: params.desc,
             activation: params.activation,
             tile,
+            adapt: false,
             weight,
             epilogue,
         })
@@ -283,6 +305,8 @@ impl Conv2d {
         self.desc
     }
 
+    /// The register block chosen at creation; [`Conv2d::record`] may use smaller workgroups for
+    /// small outputs ([`Tile::fitted`]) unless the layer was made with [`Conv2d::with_tile`].
     pub fn tile(&self) -> Tile {
         self.tile
     }
@@ -341,12 +365,24 @@ impl Conv2d {
         Ok(Shape::new(first.n, d.cout, oh, ow))
     }
 
+    /// The block [`Conv2d::record`] dispatches for an output of shape `out`.
+    pub fn launch_tile(&self, out: Shape) -> Tile {
+        if self.adapt {
+            self.tile.fitted(out, self.desc.cout)
+        } else {
+            self.tile
+        }
+    }
+
     /// Whether `input` (H, W) takes the vectorised kernel: input and output widths multiples of 4.
     pub fn is_fast_path(&self, input: Shape) -> bool {
         let (_, ow) = self.desc.output_hw(input.h, input.w);
         input.w % 4 == 0 && ow % 4 == 0
     }
 
+    /// Records the conv of `inputs` (read as one concatenation along C) into `out`, adding
+    /// `residual` before the activation. `out` must have [`Conv2d::output_shape`] and must not be
+    /// one of the inputs or the residual (the recorder refuses aliased outputs).
     pub fn record(
         &self,
         rec: &mut Recorder,
@@ -372,8 +408,8 @@ impl Conv2d {
             }
         }
         let d = &self.desc;
-        let t = &self.tile;
         let input = shapes[0];
+        let t = &self.launch_tile(expected);
         let cob = 4 * t.cv;
         let cblocks = d.cout.div_ceil(cob);
         let channels = |i: usize| shapes.get(i).map_or(0, |s| s.c as u32);

@@ -4,7 +4,7 @@
 use std::f64::consts::TAU;
 use std::ops::Range;
 
-use glam::DVec3;
+use glam::{DMat3, DQuat, DVec3};
 
 use crate::error::{Error, Result};
 use crate::hand::fine::vertex_normals;
@@ -33,7 +33,7 @@ pub const TUBE_SEGMENTS: usize = 20;
 pub const TUBE_VERTICES: usize = TUBE_RINGS * TUBE_SEGMENTS + 1;
 
 /// Where the forearm leaves the hand, in the template's rest frame (right hand).
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Debug)]
 pub struct ArmFrame {
     pub wrist: DVec3,
     /// From the knuckles toward the elbow.
@@ -44,10 +44,23 @@ pub struct ArmFrame {
     pub normal: DVec3,
     /// Section centre relative to the wrist joint, along `across` and `normal`.
     pub centre: [f64; 2],
-    /// Semi-axes along `across` and `normal` (metres).
+    /// Semi-axes of the section just before the cut, along `across` and `normal` (metres).
     pub radii: [f64; 2],
-    /// Farthest extent of the hand along `axis` from the wrist joint (the cut).
+    /// Farthest extent of the hand along `axis` from the wrist joint.
     pub cut: f64,
+    /// For each tube segment: the two fine rim vertices (the border of the wrist cap) it lies
+    /// between, and the weight of the second.
+    pub rim: Vec<(u32, u32, f64)>,
+    /// The rim points of the rest hand, per tube segment.
+    pub rim_rest: Vec<DVec3>,
+    /// Where each tube segment of the forearm starts along the axis (inside the hand, before its
+    /// rounded end).
+    pub start: Vec<f64>,
+    /// The section's outline there, per tube segment, in units of `radii` (about 1; a wrist is
+    /// not an ellipse).
+    pub profile: Vec<f64>,
+    /// Fine faces of the wrist cap.
+    pub cap_faces: Vec<bool>,
 }
 
 /// Per-template data of the generator.
@@ -132,7 +145,7 @@ impl Assets {
             .map(|n| smoothstep(-0.1, 0.6, n.dot(volar)) as f32)
             .collect();
         let mottle = fine.mesh.positions.iter().map(|&p| mottle(p)).collect();
-        let arm = arm_frame(&model)?;
+        let arm = arm_frame(&model, &fine)?;
 
         let mut indices: Vec<u32> = Vec::new();
         let push = |tris: &[[u32; 3]], flip: bool, out: &mut Vec<u32>| -> Range<u32> {
@@ -194,9 +207,46 @@ impl Assets {
     }
 }
 
+/// The faces of `mesh`'s UV island that lies farthest along `axis` (the wrist cap).
+fn cap_island(mesh: &crate::hand::TemplateMesh, wrist: DVec3, axis: DVec3) -> Vec<bool> {
+    let mut parent: Vec<usize> = (0..mesh.uvs.len()).collect();
+    fn find(p: &mut [usize], mut x: usize) -> usize {
+        while p[x] != x {
+            p[x] = p[p[x]];
+            x = p[x];
+        }
+        x
+    }
+    for f in &mesh.face_uvs {
+        let a = find(&mut parent, f[0] as usize);
+        for &t in &f[1..] {
+            let b = find(&mut parent, t as usize);
+            parent[b] = a;
+        }
+    }
+    let roots: Vec<usize> = mesh
+        .face_uvs
+        .iter()
+        .map(|f| find(&mut parent, f[0] as usize))
+        .collect();
+    let mut reach: std::collections::HashMap<usize, (f64, usize)> = Default::default();
+    for (f, &r) in mesh.faces.iter().zip(&roots) {
+        let e = reach.entry(r).or_insert((0.0, 0));
+        for &v in f {
+            e.0 += (d3(mesh.positions[v as usize]) - wrist).dot(axis);
+            e.1 += 1;
+        }
+    }
+    let cap = reach
+        .iter()
+        .max_by(|a, b| (a.1 .0 / a.1 .1 as f64).total_cmp(&(b.1 .0 / b.1 .1 as f64)))
+        .map(|(&r, _)| r);
+    roots.iter().map(|&r| Some(r) == cap).collect()
+}
+
 /// The forearm's frame from the rest hand: the axis from the middle knuckle through the wrist,
-/// the section of the hand just before its cut.
-fn arm_frame(model: &HandModel) -> Result<ArmFrame> {
+/// the section of the hand just before its cut, the rim of the wrist cap.
+fn arm_frame(model: &HandModel, fine: &FineHand) -> Result<ArmFrame> {
     let rest = model.pose(&HandPose::default(), &HandShape::default(), Side::Right)?;
     let kp = |i: usize| d3(rest.keypoints[i]);
     let wrist = kp(0);
@@ -204,63 +254,191 @@ fn arm_frame(model: &HandModel) -> Result<ArmFrame> {
     let spread = kp(5) - kp(17);
     let across = (spread - axis * spread.dot(axis)).normalize();
     let normal = axis.cross(across);
+    let mesh = &fine.mesh;
+    let cap_faces = cap_island(mesh, wrist, axis);
+    let mut in_cap = vec![false; mesh.vertex_count()];
+    let mut outside = vec![false; mesh.vertex_count()];
+    for (f, &cap) in mesh.faces.iter().zip(&cap_faces) {
+        for &v in f {
+            if cap {
+                in_cap[v as usize] = true;
+            } else {
+                outside[v as usize] = true;
+            }
+        }
+    }
+    let rim_vertices: Vec<u32> = (0..mesh.vertex_count())
+        .filter(|&v| in_cap[v] && outside[v])
+        .map(|v| v as u32)
+        .collect();
+    let cap_count = cap_faces.iter().filter(|&&c| c).count();
+    if rim_vertices.len() < 6 || cap_count * 20 > mesh.faces.len() {
+        return Err(Error::InvalidArgument(format!(
+            "template: no wrist cap to attach the forearm to ({} cap faces, {} rim vertices)",
+            cap_count,
+            rim_vertices.len()
+        )));
+    }
     let ts: Vec<f64> = rest
         .vertices
         .iter()
         .map(|&v| (d3(v) - wrist).dot(axis))
         .collect();
     let cut = ts.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    // The section just before the lowest point of the rim.
+    let rim_low = rim_vertices
+        .iter()
+        .map(|&v| (d3(mesh.positions[v as usize]) - wrist).dot(axis))
+        .fold(f64::INFINITY, f64::min);
     let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
-    let mut n = 0;
     for (v, &t) in rest.vertices.iter().zip(&ts) {
-        if t > cut - 0.02 && t < cut - 0.006 {
+        if t > rim_low - 0.012 && t < rim_low {
             let r = d3(*v) - wrist;
             let q = [r.dot(across), r.dot(normal)];
             for k in 0..2 {
                 lo[k] = lo[k].min(q[k]);
                 hi[k] = hi[k].max(q[k]);
             }
-            n += 1;
         }
     }
-    if n < 6 || !cut.is_finite() {
+    if !(lo[0] < hi[0] && lo[1] < hi[1]) || !cut.is_finite() {
         return Err(Error::InvalidArgument(
             "template: cannot find the wrist section for the forearm".into(),
         ));
     }
+    let centre = [0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1])];
+    let radii = [0.5 * (hi[0] - lo[0]), 0.5 * (hi[1] - lo[1])];
+    // Rim vertices by angle about the section centre; each tube segment interpolates the two
+    // around its own angle.
+    let angle = |v: u32| {
+        let r = d3(mesh.positions[v as usize]) - wrist;
+        let a = (r.dot(normal) - centre[1]) / radii[1];
+        let b = (r.dot(across) - centre[0]) / radii[0];
+        a.atan2(b).rem_euclid(TAU)
+    };
+    let mut by_angle: Vec<(f64, u32)> = rim_vertices.iter().map(|&v| (angle(v), v)).collect();
+    by_angle.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let rim: Vec<(u32, u32, f64)> = (0..TUBE_SEGMENTS)
+        .map(|g| {
+            let phi = TAU * g as f64 / TUBE_SEGMENTS as f64;
+            let n = by_angle.len();
+            let next = by_angle.iter().position(|&(a, _)| a > phi).unwrap_or(0);
+            let prev = (next + n - 1) % n;
+            let (a0, v0) = by_angle[prev];
+            let (mut a1, v1) = by_angle[next];
+            let mut x = phi;
+            if a1 <= a0 {
+                a1 += TAU;
+                if x < a0 {
+                    x += TAU;
+                }
+            }
+            let w = ((x - a0) / (a1 - a0).max(1e-9)).clamp(0.0, 1.0);
+            (v0, v1, w)
+        })
+        .collect();
+    let rim_rest: Vec<DVec3> = rim
+        .iter()
+        .map(|&(a, b, w)| {
+            d3(mesh.positions[a as usize]) * (1.0 - w) + d3(mesh.positions[b as usize]) * w
+        })
+        .collect();
+    // Where each segment of the forearm starts (6 mm before the rim: the template's end is
+    // rounded, the forearm hides that) and the outline of the section there: per segment, the
+    // farthest fine vertex of the band before it within the segment's sector, smoothed around.
+    let rim_rest: Vec<DVec3> = rim_rest;
+    let start: Vec<f64> = rim_rest
+        .iter()
+        .map(|r| (*r - wrist).dot(axis) - 0.006)
+        .collect();
+    let sector = TAU / TUBE_SEGMENTS as f64;
+    let mut reach = vec![0.0f64; TUBE_SEGMENTS];
+    for p in &mesh.positions {
+        let r = d3(*p) - wrist;
+        let t = r.dot(axis);
+        let a = (r.dot(across) - centre[0]) / radii[0];
+        let b = (r.dot(normal) - centre[1]) / radii[1];
+        let phi = b.atan2(a).rem_euclid(TAU);
+        let rho = a.hypot(b);
+        for (g, best) in reach.iter_mut().enumerate() {
+            let mut d = (phi - g as f64 * sector).rem_euclid(TAU);
+            if d > std::f64::consts::PI {
+                d = TAU - d;
+            }
+            if d < 0.75 * sector && t > start[g] - 0.01 && t < start[g] + 0.002 {
+                *best = best.max(rho);
+            }
+        }
+    }
+    let profile: Vec<f64> = (0..TUBE_SEGMENTS)
+        .map(|g| {
+            let at = |k: isize| reach[(g as isize + k).rem_euclid(TUBE_SEGMENTS as isize) as usize];
+            let x = 0.25 * at(-1) + 0.5 * at(0) + 0.25 * at(1);
+            if x > 0.5 {
+                x
+            } else {
+                1.0
+            }
+        })
+        .collect();
     Ok(ArmFrame {
         wrist,
         axis,
         across,
         normal,
-        centre: [0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1])],
-        radii: [0.5 * (hi[0] - lo[0]), 0.5 * (hi[1] - lo[1])],
+        centre,
+        radii,
         cut,
+        rim,
+        rim_rest,
+        start,
+        profile,
+        cap_faces,
     })
 }
 
 impl ArmFrame {
-    /// Rest-frame points of a tube from `t0` to `t1` (distances along the axis from the wrist
-    /// joint), its section the wrist's scaled by `radius(t)`, in [`tube_triangles`]' order.
-    pub fn tube(&self, t0: f64, t1: f64, radius: impl Fn(f64) -> f64) -> Vec<DVec3> {
+    fn axis_point(&self, t: f64) -> DVec3 {
+        self.wrist + self.axis * t + self.across * self.centre[0] + self.normal * self.centre[1]
+    }
+
+    /// Rest position of tube segment `g` at distance `t` along the axis: the hand's section
+    /// outline, 20 % wider toward the elbow, scaled by `k` about the axis.
+    pub fn ring_point(&self, g: usize, t: f64, k: f64) -> DVec3 {
+        let phi = TAU * g as f64 / TUBE_SEGMENTS as f64;
+        let r = k * self.profile[g] * (1.0 + 0.2 * smoothstep(self.cut, self.cut + 0.2, t));
+        self.wrist
+            + self.axis * t
+            + self.across * (self.centre[0] + self.radii[0] * r * phi.cos())
+            + self.normal * (self.centre[1] + self.radii[1] * r * phi.sin())
+    }
+
+    /// Rest points of a tube in [`tube_triangles`]' order, from `start` (`None`: the forearm,
+    /// which starts inside the hand, 3 % thinner, and emerges from it within 8 mm) to `end`
+    /// along the axis, scaled by `k`, bent at the wrist by `bend` (a scaled rotation axis,
+    /// applied fully from 5 cm past the cut on).
+    pub fn tube(&self, start: Option<f64>, end: f64, k: f64, bend: DVec3) -> Vec<DVec3> {
         let mut out = Vec::with_capacity(TUBE_VERTICES);
+        let bent = |p: DVec3, t: f64| {
+            let b = DMat3::from_quat(DQuat::from_scaled_axis(
+                bend * smoothstep(self.cut, self.cut + 0.05, t),
+            ));
+            self.wrist + b * (p - self.wrist)
+        };
         for r in 0..TUBE_RINGS {
-            let s = r as f64 / (TUBE_RINGS - 1) as f64;
             // Denser rings near the wrist, where the section changes.
-            let t = t0 + (t1 - t0) * s * s;
-            let k = radius(t);
+            let s = r as f64 / (TUBE_RINGS - 1) as f64;
             for g in 0..TUBE_SEGMENTS {
-                let phi = TAU * g as f64 / TUBE_SEGMENTS as f64;
-                let a = self.centre[0] + k * self.radii[0] * phi.cos();
-                let b = self.centre[1] + k * self.radii[1] * phi.sin();
-                out.push(self.wrist + self.axis * t + self.across * a + self.normal * b);
+                let (t0, emerge) = match start {
+                    Some(t0) => (t0, 1.0),
+                    None => (self.start[g], 0.97),
+                };
+                let t = t0 + (end - t0) * s * s;
+                let kt = k * (emerge + (1.0 - emerge + 0.02) * smoothstep(t0, t0 + 0.008, t));
+                out.push(bent(self.ring_point(g, t, kt), t));
             }
         }
-        let c = self.wrist
-            + self.axis * t1
-            + self.across * self.centre[0]
-            + self.normal * self.centre[1];
-        out.push(c);
+        out.push(bent(self.axis_point(end), end));
         out
     }
 }
@@ -460,26 +638,28 @@ mod tests {
     #[test]
     fn forearm_tube_faces_outward() {
         let assets = Assets::generic().unwrap();
-        let arm = assets.arm;
-        let pts = arm.tube(arm.cut - 0.01, arm.cut + 0.2, |_| 1.0);
-        let centre_at = |p: DVec3| {
-            let t = (p - arm.wrist).dot(arm.axis);
-            arm.wrist + arm.axis * t + arm.across * arm.centre[0] + arm.normal * arm.centre[1]
-        };
-        for tri in tube_triangles() {
-            let [a, b, c] = tri.map(|i| pts[i as usize]);
-            let n = (b - a).cross(c - a);
-            let m = (a + b + c) / 3.0;
-            let out = if tri.contains(&((TUBE_RINGS * TUBE_SEGMENTS) as u32)) {
-                arm.axis
-            } else {
-                m - centre_at(m)
-            };
-            assert!(n.dot(out) > 0.0, "tube triangle {tri:?} faces inward");
+        let arm = &assets.arm;
+        let end = arm.cut + 0.25;
+        for start in [None, Some(arm.cut + 0.05)] {
+            let pts = arm.tube(start, end, 1.3, DVec3::ZERO);
+            assert!(pts.iter().all(|p| p.is_finite()));
+            for tri in tube_triangles() {
+                let [a, b, c] = tri.map(|i| pts[i as usize]);
+                let n = (b - a).cross(c - a);
+                let m = (a + b + c) / 3.0;
+                let out = if tri.contains(&((TUBE_RINGS * TUBE_SEGMENTS) as u32)) {
+                    arm.axis
+                } else {
+                    m - arm.axis_point((m - arm.wrist).dot(arm.axis))
+                };
+                assert!(n.dot(out) > 0.0, "tube triangle {tri:?} faces inward");
+            }
         }
-        // The wrist section is a plausible size (semi-axes of 1.5–4 cm).
+        // The wrist section is a plausible size (semi-axes of 1.2–4 cm), the cap a small island.
         for r in arm.radii {
             assert!((0.012..0.04).contains(&r), "{:?}", arm.radii);
         }
+        let cap = arm.cap_faces.iter().filter(|&&c| c).count();
+        assert!(cap > 8 && cap < 200, "{cap} cap faces");
     }
 }

@@ -6,9 +6,9 @@
 //! (its larger side about 3/4 of the crop, jittered in size and position); skin tone, one to three
 //! coloured lights plus hemispherical ambient; a procedural or photographic background; a forearm
 //! (sometimes in a sleeve) and random occluders in front of the hand; colour jitter. The
-//! [`render::Renderer`] draws many samples per submission into an atlas of tiles (a multisampled
-//! scene pass, an S × S label pass giving the hand's depth and visibility, and a composite pass
-//! that draws the background, filters, grades and adds sensor noise), with one readback per batch.
+//! [`render::Renderer`] draws many samples per submission into an atlas of tiles (a scene pass
+//! writing the picture and the hand's depth and visibility, and a composite pass that blurs,
+//! grades and adds sensor noise), with one readback per batch.
 //!
 //! Conventions of a sample ([`sample::Sample`]):
 //! - camera frame OpenCV (x right, y down, z forward), metres; pixel centres at integer
@@ -89,8 +89,6 @@ pub struct SynthConfig {
     /// Crop size S in pixels (16 ..= 1024).
     pub size: usize,
     pub side: SideChoice,
-    /// Samples per pixel of the colour image's foreground: 4 (antialiased) or 1.
-    pub msaa: u32,
     /// Probability that a sample has at least one occluder.
     pub occluder_rate: f64,
     /// Probability of a photographic background when photographs are given.
@@ -103,7 +101,6 @@ impl SynthConfig {
             seed,
             size,
             side: SideChoice::Both,
-            msaa: 4,
             occluder_rate: 0.5,
             photo_rate: 0.6,
         }
@@ -114,12 +111,6 @@ impl SynthConfig {
             return Err(Error::InvalidArgument(format!(
                 "synthetic crop size {} must be in 16..=1024",
                 self.size
-            )));
-        }
-        if self.msaa != 1 && self.msaa != 4 {
-            return Err(Error::InvalidArgument(format!(
-                "multisampling {} must be 1 or 4",
-                self.msaa
             )));
         }
         for (name, p) in [

@@ -1,17 +1,21 @@
 //! The offscreen renderer: many samples per submission, one readback per batch.
 //!
 //! Samples are tiles of an atlas (`cols × rows` tiles of S × S pixels). Per batch, one command
-//! buffer with three render passes:
-//! 1. scene (S tiles, 4× multisampled `rgba8unorm-srgb` + depth, resolved): hand and forearm
-//!    (skin, back faces culled), sleeve and occluders (both sides drawn); the resolved alpha is
-//!    the foreground's coverage, its colour premultiplied by it;
-//! 2. labels (S tiles, `rg32float` + depth): the hand writes (Z, 1), then the forearm, sleeve
-//!    and occluders write only the second channel (0) where they are in front of it; so the first
-//!    channel is the hand's amodal depth and the second its visibility;
-//! 3. composite (S tiles, `rgba8unorm`): background, resolve, grade, noise (see the shader);
+//! buffer with two render passes and two copies:
+//! 1. scene (two targets: linear colour `rgba8unorm-srgb` and labels `rg32float`, plus depth):
+//!    per tile the background (a full-tile fill, then shapes or blobs as instanced quads), the
+//!    hand, the forearm, a sleeve, the occluders (`shaders/synth_background.wgsl`,
+//!    `shaders/synth_scene.wgsl`). The label target ends up holding the hand's amodal depth Z and
+//!    whether it is seen;
+//! 2. composite (`rgba8unorm`): blur, grade, vignette, noise (`shaders/synth_composite.wgsl`);
 //!
-//! then both S-atlases are copied into one mappable buffer. Two such buffers alternate, so the
-//! CPU reads batch k while batch k + 1 renders ([`Renderer::submit`] / [`Renderer::collect`]).
+//! then the output and label atlases are copied into one mappable buffer. Two such buffers
+//! alternate, so the CPU reads batch k while batch k + 1 renders ([`Renderer::submit`] /
+//! [`Renderer::collect`]).
+//!
+//! Designed for a CPU driver (lavapipe): no multisampling (the composite's blur softens edges),
+//! branch-free shaders or pipeline constants for what differs between samples, shapes drawn as
+//! geometry rather than looped over per pixel.
 
 use std::num::NonZeroU64;
 
@@ -24,14 +28,18 @@ use crate::synth::scene::{BackgroundKind, Scene, FAR, MAX_ITEMS, NEAR};
 use crate::synth::{MASK_HIDDEN, MASK_VISIBLE};
 
 const SCENE_SHADER: &str = "synth_scene.wgsl";
+const BACKGROUND_SHADER: &str = "synth_background.wgsl";
 const COMPOSITE_SHADER: &str = "synth_composite.wgsl";
 /// Object slots per sample: hand, forearm, sleeve and up to three occluders.
 const OBJECTS: usize = 6;
+/// Background pipelines: one per [`BackgroundKind`].
+const FILLS: usize = 6;
 const SCENE_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8UnormSrgb;
 const OUTPUT_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
 const LABEL_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rg32Float;
 const DEPTH_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
 
+/// Mirrors `struct Scene` of the three shaders.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
 struct SceneUniform {
@@ -52,12 +60,7 @@ struct SceneUniform {
     items: [[f32; 4]; 3 * MAX_ITEMS],
 }
 
-impl Default for SceneUniform {
-    fn default() -> Self {
-        bytemuck::Zeroable::zeroed()
-    }
-}
-
+/// Mirrors `struct Object` of `shaders/synth_scene.wgsl`.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
 struct ObjectUniform {
@@ -106,8 +109,6 @@ pub struct Pending {
 
 pub struct Renderer {
     pub size: usize,
-    /// Samples per pixel of the scene pass (1 or 4).
-    pub msaa: u32,
     /// Samples per submission.
     pub batch: usize,
     cols: usize,
@@ -115,30 +116,26 @@ pub struct Renderer {
     hand_vertices: usize,
     scene_stride: u64,
     object_stride: u64,
-    skin: wgpu::RenderPipeline,
+    hand: wgpu::RenderPipeline,
+    arm: wgpu::RenderPipeline,
     object: wgpu::RenderPipeline,
-    label_hand: wgpu::RenderPipeline,
-    label_arm: wgpu::RenderPipeline,
-    label_object: wgpu::RenderPipeline,
-    composite_module: wgpu::ShaderModule,
-    composite_layout: wgpu::PipelineLayout,
-    /// Composite pipelines by (background kind, soft), built on first use.
-    composite: Vec<Option<wgpu::RenderPipeline>>,
+    fills: Vec<wgpu::RenderPipeline>,
+    /// Item pipelines for shapes and clutter.
+    items: [wgpu::RenderPipeline; 2],
+    composite: wgpu::RenderPipeline,
     scene_group: wgpu::BindGroup,
     object_group: wgpu::BindGroup,
+    photo_group: wgpu::BindGroup,
     composite_group: wgpu::BindGroup,
     scene_uniforms: wgpu::Buffer,
     object_uniforms: wgpu::Buffer,
     vertices: wgpu::Buffer,
     occluder_vertices: wgpu::Buffer,
     indices: wgpu::Buffer,
-    /// The multisampled colour target (resolved into `scene_view`), when multisampling.
-    scene_samples: Option<wgpu::TextureView>,
-    scene_view: wgpu::TextureView,
-    scene_depth: wgpu::TextureView,
+    picture_view: wgpu::TextureView,
+    depth_view: wgpu::TextureView,
     label: wgpu::Texture,
     label_view: wgpu::TextureView,
-    label_depth: wgpu::TextureView,
     output: wgpu::Texture,
     output_view: wgpu::TextureView,
     photo: wgpu::Texture,
@@ -212,7 +209,6 @@ fn texture(
     h: usize,
     format: wgpu::TextureFormat,
     usage: wgpu::TextureUsages,
-    samples: u32,
 ) -> wgpu::Texture {
     ctx.device.create_texture(&wgpu::TextureDescriptor {
         label: Some(label),
@@ -222,7 +218,7 @@ fn texture(
             depth_or_array_layers: 1,
         },
         mip_level_count: 1,
-        sample_count: samples,
+        sample_count: 1,
         dimension: wgpu::TextureDimension::D2,
         format,
         usage,
@@ -237,27 +233,89 @@ const VERTEX_ATTRIBUTES: [wgpu::VertexAttribute; 4] = wgpu::vertex_attr_array![
     3 => Float32x4,
 ];
 
-struct MeshPipeline<'a> {
+/// How a pipeline of the scene pass draws.
+struct Draw<'a> {
+    module: &'a wgpu::ShaderModule,
+    layout: &'a wgpu::PipelineLayout,
+    vertex: &'a str,
     fragment: &'a str,
-    format: wgpu::TextureFormat,
+    constants: &'a [(&'a str, f64)],
+    /// Mesh pipelines read vertex buffers and test depth; background ones do neither.
+    mesh: bool,
     cull: bool,
-    writes: wgpu::ColorWrites,
-    samples: u32,
+    blend: Option<wgpu::BlendState>,
+    labels: wgpu::ColorWrites,
+}
+
+fn scene_pipeline(ctx: &GpuContext, d: Draw) -> wgpu::RenderPipeline {
+    let buffers = [Some(wgpu::VertexBufferLayout {
+        array_stride: std::mem::size_of::<Vertex>() as u64,
+        step_mode: wgpu::VertexStepMode::Vertex,
+        attributes: &VERTEX_ATTRIBUTES,
+    })];
+    ctx.device
+        .create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+            label: Some(d.fragment),
+            layout: Some(d.layout),
+            vertex: wgpu::VertexState {
+                module: d.module,
+                entry_point: Some(d.vertex),
+                compilation_options: wgpu::PipelineCompilationOptions {
+                    constants: d.constants,
+                    zero_initialize_workgroup_memory: false,
+                },
+                buffers: if d.mesh { &buffers } else { &[] },
+            },
+            primitive: wgpu::PrimitiveState {
+                topology: wgpu::PrimitiveTopology::TriangleList,
+                front_face: wgpu::FrontFace::Ccw,
+                cull_mode: d.cull.then_some(wgpu::Face::Back),
+                ..Default::default()
+            },
+            depth_stencil: Some(wgpu::DepthStencilState {
+                format: DEPTH_FORMAT,
+                depth_write_enabled: Some(d.mesh),
+                depth_compare: Some(if d.mesh {
+                    wgpu::CompareFunction::Less
+                } else {
+                    wgpu::CompareFunction::Always
+                }),
+                stencil: Default::default(),
+                bias: Default::default(),
+            }),
+            multisample: Default::default(),
+            fragment: Some(wgpu::FragmentState {
+                module: d.module,
+                entry_point: Some(d.fragment),
+                compilation_options: wgpu::PipelineCompilationOptions {
+                    constants: d.constants,
+                    zero_initialize_workgroup_memory: false,
+                },
+                targets: &[
+                    Some(wgpu::ColorTargetState {
+                        format: SCENE_FORMAT,
+                        blend: d.blend,
+                        write_mask: wgpu::ColorWrites::ALL,
+                    }),
+                    Some(wgpu::ColorTargetState {
+                        format: LABEL_FORMAT,
+                        blend: None,
+                        write_mask: d.labels,
+                    }),
+                ],
+            }),
+            multiview_mask: None,
+            cache: None,
+        })
 }
 
 impl Renderer {
-    /// A renderer for S = `size`, `msaa` (1 or 4) samples per pixel, up to `batch` samples per
-    /// submission (fewer if the atlas would exceed the adapter's texture size).
-    pub fn new(
-        ctx: &GpuContext,
-        assets: &Assets,
-        size: usize,
-        msaa: u32,
-        batch: usize,
-    ) -> Result<Self> {
-        if size == 0 || batch == 0 || !(msaa == 1 || msaa == 4) {
+    /// A renderer for S = `size`, up to `batch` samples per submission (fewer if the atlas would
+    /// exceed the adapter's texture size).
+    pub fn new(ctx: &GpuContext, assets: &Assets, size: usize, batch: usize) -> Result<Self> {
+        if size == 0 || batch == 0 {
             return Err(Error::InvalidArgument(format!(
-                "renderer: size {size} and batch {batch} must be positive, multisampling {msaa} 1 or 4"
+                "renderer: size {size} and batch {batch} must be positive"
             )));
         }
         let max = ctx.limits.max_texture_dimension_2d as usize;
@@ -267,133 +325,126 @@ impl Renderer {
                 "a {size}-pixel tile exceeds the adapter's {max}-pixel textures"
             )));
         }
-        let mut cols = (batch as f64).sqrt().ceil() as usize;
-        cols = cols.clamp(1, max_cols);
+        let cols = ((batch as f64).sqrt().ceil() as usize).clamp(1, max_cols);
         let rows = batch.div_ceil(cols).min(max_cols);
         let batch = batch.min(cols * rows);
         let (aw, ah) = (cols * size, rows * size);
         let hand_vertices = assets.fine.vertex_count();
         let per_sample = hand_vertices + 2 * TUBE_VERTICES;
         let align_u = ctx.limits.min_uniform_buffer_offset_alignment.max(16) as u64;
-        let scene_stride = align(std::mem::size_of::<SceneUniform>() as u64, align_u);
-        let object_stride = align(std::mem::size_of::<ObjectUniform>() as u64, align_u);
+        let scene_size = std::mem::size_of::<SceneUniform>() as u64;
+        let object_size = std::mem::size_of::<ObjectUniform>() as u64;
+        let scene_stride = align(scene_size, align_u);
+        let object_stride = align(object_size, align_u);
         ctx.scoped("building the synthetic-data renderer", || {
             let device = &ctx.device;
             let scene_module = module(ctx, SCENE_SHADER)?;
+            let background_module = module(ctx, BACKGROUND_SHADER)?;
             let composite_module = module(ctx, COMPOSITE_SHADER)?;
-            let scene_size = std::mem::size_of::<SceneUniform>() as u64;
-            let object_size = std::mem::size_of::<ObjectUniform>() as u64;
-            let scene_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-                label: Some("synth scene"),
-                entries: &[uniform_entry(0, scene_size)],
-            });
-            let object_layout =
+            let layout = |label: &str, entries: &[wgpu::BindGroupLayoutEntry]| {
                 device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-                    label: Some("synth object"),
-                    entries: &[uniform_entry(0, object_size)],
-                });
-            let composite_layout =
-                device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-                    label: Some("synth composite"),
-                    entries: &[
-                        uniform_entry(0, scene_size),
-                        texture_entry(1),
-                        texture_entry(2),
-                    ],
-                });
-            let mesh_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-                label: Some("synth mesh"),
-                bind_group_layouts: &[Some(&scene_layout), Some(&object_layout)],
-                immediate_size: 0,
-            });
-            let composite_pipeline_layout =
-                device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-                    label: Some("synth composite"),
-                    bind_group_layouts: &[Some(&composite_layout)],
-                    immediate_size: 0,
-                });
-            let mesh_pipeline = |p: MeshPipeline| {
-                device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
-                    label: Some(p.fragment),
-                    layout: Some(&mesh_layout),
-                    vertex: wgpu::VertexState {
-                        module: &scene_module,
-                        entry_point: Some("vs_mesh"),
-                        compilation_options: Default::default(),
-                        buffers: &[Some(wgpu::VertexBufferLayout {
-                            array_stride: std::mem::size_of::<Vertex>() as u64,
-                            step_mode: wgpu::VertexStepMode::Vertex,
-                            attributes: &VERTEX_ATTRIBUTES,
-                        })],
-                    },
-                    primitive: wgpu::PrimitiveState {
-                        topology: wgpu::PrimitiveTopology::TriangleList,
-                        front_face: wgpu::FrontFace::Ccw,
-                        cull_mode: p.cull.then_some(wgpu::Face::Back),
-                        ..Default::default()
-                    },
-                    depth_stencil: Some(wgpu::DepthStencilState {
-                        format: DEPTH_FORMAT,
-                        depth_write_enabled: Some(true),
-                        depth_compare: Some(wgpu::CompareFunction::Less),
-                        stencil: Default::default(),
-                        bias: Default::default(),
-                    }),
-                    multisample: wgpu::MultisampleState {
-                        count: p.samples,
-                        ..Default::default()
-                    },
-                    fragment: Some(wgpu::FragmentState {
-                        module: &scene_module,
-                        entry_point: Some(p.fragment),
-                        compilation_options: Default::default(),
-                        targets: &[Some(wgpu::ColorTargetState {
-                            format: p.format,
-                            blend: None,
-                            write_mask: p.writes,
-                        })],
-                    }),
-                    multiview_mask: None,
-                    cache: None,
+                    label: Some(label),
+                    entries,
                 })
             };
-            let all = wgpu::ColorWrites::ALL;
-            let green = wgpu::ColorWrites::GREEN;
-            let skin = mesh_pipeline(MeshPipeline {
-                fragment: "fs_skin",
-                format: SCENE_FORMAT,
-                cull: true,
-                writes: all,
-                samples: msaa,
+            let scene_layout = layout("synth scene", &[uniform_entry(0, scene_size)]);
+            let object_layout = layout("synth object", &[uniform_entry(0, object_size)]);
+            let photo_layout = layout("synth photo", &[texture_entry(0)]);
+            let composite_layout = layout(
+                "synth composite",
+                &[
+                    uniform_entry(0, scene_size),
+                    texture_entry(1),
+                    wgpu::BindGroupLayoutEntry {
+                        binding: 2,
+                        visibility: wgpu::ShaderStages::FRAGMENT,
+                        ty: wgpu::BindingType::Sampler(wgpu::SamplerBindingType::Filtering),
+                        count: None,
+                    },
+                ],
+            );
+            let pipeline_layout = |label: &str, groups: &[Option<&wgpu::BindGroupLayout>]| {
+                device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                    label: Some(label),
+                    bind_group_layouts: groups,
+                    immediate_size: 0,
+                })
+            };
+            let mesh_layout =
+                pipeline_layout("synth mesh", &[Some(&scene_layout), Some(&object_layout)]);
+            let background_layout = pipeline_layout(
+                "synth background",
+                &[Some(&scene_layout), Some(&photo_layout)],
+            );
+            let composite_pipeline_layout =
+                pipeline_layout("synth composite", &[Some(&composite_layout)]);
+
+            let mesh = |fragment, cull, labels| {
+                scene_pipeline(
+                    ctx,
+                    Draw {
+                        module: &scene_module,
+                        layout: &mesh_layout,
+                        vertex: "vs_mesh",
+                        fragment,
+                        constants: &[],
+                        mesh: true,
+                        cull,
+                        blend: None,
+                        labels,
+                    },
+                )
+            };
+            // The hand writes its labels; what is drawn after it may only mark it hidden.
+            let hand = mesh("fs_hand", true, wgpu::ColorWrites::ALL);
+            let arm = mesh("fs_arm", true, wgpu::ColorWrites::GREEN);
+            let object = mesh("fs_object", false, wgpu::ColorWrites::GREEN);
+            let background = |vertex, fragment, kind: usize, blend| {
+                scene_pipeline(
+                    ctx,
+                    Draw {
+                        module: &background_module,
+                        layout: &background_layout,
+                        vertex,
+                        fragment,
+                        constants: &[("KIND", kind as f64)],
+                        mesh: false,
+                        cull: false,
+                        blend,
+                        labels: wgpu::ColorWrites::empty(),
+                    },
+                )
+            };
+            let fills = (0..FILLS)
+                .map(|k| background("vs_fill", "fs_fill", k, None))
+                .collect();
+            let blend = Some(wgpu::BlendState::ALPHA_BLENDING);
+            let items = [
+                background("vs_item", "fs_item", BackgroundKind::Shapes as usize, blend),
+                background("vs_item", "fs_item", BackgroundKind::Clutter as usize, blend),
+            ];
+            let composite = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+                label: Some("fs_composite"),
+                layout: Some(&composite_pipeline_layout),
+                vertex: wgpu::VertexState {
+                    module: &composite_module,
+                    entry_point: Some("vs_fullscreen"),
+                    compilation_options: Default::default(),
+                    buffers: &[],
+                },
+                primitive: Default::default(),
+                depth_stencil: None,
+                multisample: Default::default(),
+                fragment: Some(wgpu::FragmentState {
+                    module: &composite_module,
+                    entry_point: Some("fs_composite"),
+                    compilation_options: Default::default(),
+                    targets: &[Some(OUTPUT_FORMAT.into())],
+                }),
+                multiview_mask: None,
+                cache: None,
             });
-            let object = mesh_pipeline(MeshPipeline {
-                fragment: "fs_object",
-                format: SCENE_FORMAT,
-                cull: false,
-                writes: all,
-                samples: msaa,
-            });
-            let label_hand = mesh_pipeline(MeshPipeline {
-                fragment: "fs_label_hand",
-                format: LABEL_FORMAT,
-                cull: true,
-                writes: all,
-                samples: 1,
-            });
-            let label_arm = mesh_pipeline(MeshPipeline {
-                fragment: "fs_label_other",
-                format: LABEL_FORMAT,
-                cull: true,
-                writes: green,
-                samples: 1,
-            });
-            let label_object = mesh_pipeline(MeshPipeline {
-                fragment: "fs_label_other",
-                format: LABEL_FORMAT,
-                cull: false,
-                writes: green,
-                samples: 1,
-            });
+
             let buffer = |label: &str, size: u64, usage: wgpu::BufferUsages| {
                 device.create_buffer(&wgpu::BufferDescriptor {
                     label: Some(label),
@@ -403,7 +454,8 @@ impl Renderer {
                 })
             };
             let uniform = wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST;
-            let scene_uniforms = buffer("synth scene uniforms", scene_stride * batch as u64, uniform);
+            let scene_uniforms =
+                buffer("synth scene uniforms", scene_stride * batch as u64, uniform);
             let object_uniforms = buffer(
                 "synth object uniforms",
                 object_stride * (batch * OBJECTS) as u64,
@@ -431,102 +483,84 @@ impl Renderer {
             ctx.queue.write_buffer(&indices, 0, index_bytes);
 
             let attach = wgpu::TextureUsages::RENDER_ATTACHMENT;
-            let scene_tex = texture(
-                ctx,
-                "synth scene colour",
-                aw,
-                ah,
-                SCENE_FORMAT,
-                attach | wgpu::TextureUsages::TEXTURE_BINDING,
-                1,
-            );
-            let scene_msaa = (msaa > 1).then(|| {
-                texture(
-                    ctx,
-                    "synth scene samples",
-                    aw,
-                    ah,
-                    SCENE_FORMAT,
-                    attach,
-                    msaa,
-                )
-            });
-            let scene_depth = texture(ctx, "synth scene depth", aw, ah, DEPTH_FORMAT, attach, msaa);
-            let label = texture(
-                ctx,
-                "synth labels",
-                aw,
-                ah,
-                LABEL_FORMAT,
-                attach | wgpu::TextureUsages::COPY_SRC,
-                1,
-            );
-            let label_depth = texture(ctx, "synth label depth", aw, ah, DEPTH_FORMAT, attach, 1);
-            let output = texture(
-                ctx,
-                "synth output",
-                aw,
-                ah,
-                OUTPUT_FORMAT,
-                attach | wgpu::TextureUsages::COPY_SRC,
-                1,
-            );
+            let copy = wgpu::TextureUsages::COPY_SRC;
+            let sampled = wgpu::TextureUsages::TEXTURE_BINDING;
+            let picture = texture(ctx, "synth picture", aw, ah, SCENE_FORMAT, attach | sampled);
+            let depth = texture(ctx, "synth depth", aw, ah, DEPTH_FORMAT, attach);
+            let label = texture(ctx, "synth labels", aw, ah, LABEL_FORMAT, attach | copy);
+            let output = texture(ctx, "synth output", aw, ah, OUTPUT_FORMAT, attach | copy);
             let photo = texture(
                 ctx,
                 "synth photos",
                 aw,
                 ah,
                 SCENE_FORMAT,
-                wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
-                1,
+                sampled | wgpu::TextureUsages::COPY_DST,
             );
             let view = |t: &wgpu::Texture| t.create_view(&Default::default());
-            let scene_view = view(&scene_tex);
+            let picture_view = view(&picture);
             let photo_view = view(&photo);
-            let scene_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
-                label: Some("synth scene"),
-                layout: &scene_layout,
-                entries: &[wgpu::BindGroupEntry {
+            let sampler = device.create_sampler(&wgpu::SamplerDescriptor {
+                label: Some("synth bilinear"),
+                mag_filter: wgpu::FilterMode::Linear,
+                min_filter: wgpu::FilterMode::Linear,
+                ..Default::default()
+            });
+            let group = |label: &str, layout, entries: &[wgpu::BindGroupEntry]| {
+                device.create_bind_group(&wgpu::BindGroupDescriptor {
+                    label: Some(label),
+                    layout,
+                    entries,
+                })
+            };
+            let scene_group = group(
+                "synth scene",
+                &scene_layout,
+                &[wgpu::BindGroupEntry {
                     binding: 0,
                     resource: binding(&scene_uniforms, scene_size),
                 }],
-            });
-            let object_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
-                label: Some("synth object"),
-                layout: &object_layout,
-                entries: &[wgpu::BindGroupEntry {
+            );
+            let object_group = group(
+                "synth object",
+                &object_layout,
+                &[wgpu::BindGroupEntry {
                     binding: 0,
                     resource: binding(&object_uniforms, object_size),
                 }],
-            });
-            let composite_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
-                label: Some("synth composite"),
-                layout: &composite_layout,
-                entries: &[
+            );
+            let photo_group = group(
+                "synth photo",
+                &photo_layout,
+                &[wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: wgpu::BindingResource::TextureView(&photo_view),
+                }],
+            );
+            let composite_group = group(
+                "synth composite",
+                &composite_layout,
+                &[
                     wgpu::BindGroupEntry {
                         binding: 0,
                         resource: binding(&scene_uniforms, scene_size),
                     },
                     wgpu::BindGroupEntry {
                         binding: 1,
-                        resource: wgpu::BindingResource::TextureView(&scene_view),
+                        resource: wgpu::BindingResource::TextureView(&picture_view),
                     },
                     wgpu::BindGroupEntry {
                         binding: 2,
-                        resource: wgpu::BindingResource::TextureView(&photo_view),
+                        resource: wgpu::BindingResource::Sampler(&sampler),
                     },
                 ],
-            });
+            );
             let output_row = align((aw * 4) as u64, 256) as u32;
             let label_row = align((aw * 8) as u64, 256) as u32;
             let staging_size = (output_row as u64 + label_row as u64) * ah as u64;
-            let staging = [0, 1].map(|i| Staging {
+            let staging = ["synth readback 0", "synth readback 1"].map(|label| Staging {
                 buffer: buffer(
-                    if i == 0 {
-                        "synth readback 0"
-                    } else {
-                        "synth readback 1"
-                    },
+                    label,
                     staging_size,
                     wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
                 ),
@@ -534,35 +568,31 @@ impl Renderer {
             });
             Ok(Self {
                 size,
-                msaa,
                 batch,
                 cols,
                 rows,
                 hand_vertices,
                 scene_stride,
                 object_stride,
-                skin,
+                hand,
+                arm,
                 object,
-                label_hand,
-                label_arm,
-                label_object,
-                composite_module,
-                composite_layout: composite_pipeline_layout,
-                composite: (0..12).map(|_| None).collect(),
+                fills,
+                items,
+                composite,
                 scene_group,
                 object_group,
+                photo_group,
                 composite_group,
                 scene_uniforms,
                 object_uniforms,
                 vertices,
                 occluder_vertices,
                 indices,
-                scene_samples: scene_msaa.as_ref().map(view),
-                scene_view,
-                scene_depth: view(&scene_depth),
+                picture_view,
+                depth_view: view(&depth),
                 label_view: view(&label),
                 label,
-                label_depth: view(&label_depth),
                 output_view: view(&output),
                 output,
                 photo,
@@ -579,58 +609,11 @@ impl Renderer {
         })
     }
 
-    fn composite_index(scene: &Scene) -> usize {
-        2 * scene.look.background.kind as usize + scene.look.grade.soft as usize
-    }
-
-    /// Builds the composite pipelines `scenes` need.
-    fn prepare_composite(&mut self, ctx: &GpuContext, scenes: &[&Scene]) -> Result<()> {
-        for s in scenes {
-            let k = Self::composite_index(s);
-            if self.composite[k].is_some() {
-                continue;
-            }
-            let constants = [("KIND", (k / 2) as f64), ("SOFT", (k % 2) as f64)];
-            let options = wgpu::PipelineCompilationOptions {
-                constants: &constants,
-                zero_initialize_workgroup_memory: false,
-            };
-            let pipeline = ctx.scoped("building a synthetic-data composite pipeline", || {
-                Ok(ctx
-                    .device
-                    .create_render_pipeline(&wgpu::RenderPipelineDescriptor {
-                        label: Some("fs_composite"),
-                        layout: Some(&self.composite_layout),
-                        vertex: wgpu::VertexState {
-                            module: &self.composite_module,
-                            entry_point: Some("vs_fullscreen"),
-                            compilation_options: Default::default(),
-                            buffers: &[],
-                        },
-                        primitive: Default::default(),
-                        depth_stencil: None,
-                        multisample: Default::default(),
-                        fragment: Some(wgpu::FragmentState {
-                            module: &self.composite_module,
-                            entry_point: Some("fs_composite"),
-                            compilation_options: options,
-                            targets: &[Some(OUTPUT_FORMAT.into())],
-                        }),
-                        multiview_mask: None,
-                        cache: None,
-                    }))
-            })?;
-            self.composite[k] = Some(pipeline);
-        }
-        Ok(())
-    }
-
     fn tile(&self, i: usize) -> (usize, usize) {
         ((i % self.cols) * self.size, (i / self.cols) * self.size)
     }
 
     fn scene_uniform(&self, i: usize, scene: &Scene) -> SceneUniform {
-        let s = self.size as f32;
         let (x, y) = self.tile(i);
         let l = &scene.look;
         let mut light_dir = [[0.0; 4]; 3];
@@ -641,7 +624,6 @@ impl Renderer {
         }
         let bg = &l.background;
         let g = &l.grade;
-        let m = g.matrix();
         let mut items = [[0.0; 4]; 3 * MAX_ITEMS];
         for (k, item) in bg.items.iter().take(MAX_ITEMS).enumerate() {
             items[3 * k..3 * k + 3].copy_from_slice(item);
@@ -653,18 +635,18 @@ impl Renderer {
                 scene.k.cx as f32,
                 scene.k.cy as f32,
             ],
-            frame: [s, self.msaa as f32, NEAR, FAR],
+            frame: [self.size as f32, g.blur, NEAR, FAR],
             tile: [x as f32, y as f32, 0.0, 0.0],
             ambient_up: v4(l.ambient[0], 0.0),
             ambient_down: v4(l.ambient[1], 0.0),
             light_dir,
             light_col,
-            bg: [bg.kind.code(), bg.params[0], bg.params[1], 0.0],
+            bg: [bg.kind.code(), bg.params[0], bg.params[1], bg.outline],
             bg_params: bg.params,
             palette: bg.palette.map(|c| v4(c, 0.0)),
-            grade: m.map(|r| v4(r, 0.0)),
+            grade: g.matrix().map(|r| v4(r, 0.0)),
             tone: [g.gain, g.contrast, g.gamma, g.noise],
-            post: [if g.soft { 1.0 } else { 0.0 }, g.vignette, 0.0, 0.0],
+            post: [g.vignette, 0.0, 0.0, 0.0],
             seeds: [
                 bg.seed,
                 (scene.index as u32) ^ 0x9e37_79b9,
@@ -697,6 +679,10 @@ impl Renderer {
         let mut out = [ObjectUniform::default(); OBJECTS];
         out[0] = hand;
         out[1] = hand;
+        if std::env::var("I2UV_DEBUG_ARM").is_ok() {
+            out[1].albedo = [0.0, 0.0, 1.0, 0.0];
+            out[1].albedo2 = [0.0, 0.0, 1.0, 0.0];
+        }
         if let Some(m) = &l.sleeve {
             out[2] = material(m, IDENTITY, IDENTITY);
         }
@@ -733,101 +719,22 @@ impl Renderer {
                 )));
             }
         }
-        self.prepare_composite(ctx, scenes)?;
-        ctx.scoped("rendering synthetic samples", || {
-            let mut scene_bytes = vec![0u8; self.scene_stride as usize * n];
-            let mut object_bytes = vec![0u8; self.object_stride as usize * n * OBJECTS];
-            let mut vertex_bytes: Vec<u8> =
-                Vec::with_capacity(n * per_sample * std::mem::size_of::<Vertex>());
-            for (i, s) in scenes.iter().enumerate() {
-                let u = self.scene_uniform(i, s);
-                let at = i * self.scene_stride as usize;
-                scene_bytes[at..at + std::mem::size_of::<SceneUniform>()]
-                    .copy_from_slice(bytemuck::bytes_of(&u));
-                for (j, o) in self.object_uniforms(s).iter().enumerate() {
-                    let at = (i * OBJECTS + j) * self.object_stride as usize;
-                    object_bytes[at..at + std::mem::size_of::<ObjectUniform>()]
-                        .copy_from_slice(bytemuck::bytes_of(o));
-                }
-                vertex_bytes.extend_from_slice(bytemuck::cast_slice(&s.mesh));
-                if let (BackgroundKind::Photo, Some(rgba)) =
-                    (s.look.background.kind, &s.photo_rgba)
-                {
-                    let (x, y) = self.tile(i);
-                    ctx.queue.write_texture(
-                        wgpu::TexelCopyTextureInfo {
-                            texture: &self.photo,
-                            mip_level: 0,
-                            origin: wgpu::Origin3d {
-                                x: x as u32,
-                                y: y as u32,
-                                z: 0,
-                            },
-                            aspect: wgpu::TextureAspect::All,
-                        },
-                        rgba,
-                        wgpu::TexelCopyBufferLayout {
-                            offset: 0,
-                            bytes_per_row: Some(self.size as u32 * 4),
-                            rows_per_image: None,
-                        },
-                        wgpu::Extent3d {
-                            width: self.size as u32,
-                            height: self.size as u32,
-                            depth_or_array_layers: 1,
-                        },
-                    );
-                }
-            }
-            ctx.queue.write_buffer(&self.scene_uniforms, 0, &scene_bytes);
-            ctx.queue.write_buffer(&self.object_uniforms, 0, &object_bytes);
-            ctx.queue.write_buffer(&self.vertices, 0, &vertex_bytes);
-
+        let pending = ctx.scoped("rendering synthetic samples", || {
+            self.upload(ctx, scenes);
             let mut encoder = ctx
                 .device
                 .create_command_encoder(&wgpu::CommandEncoderDescriptor {
                     label: Some("synth batch"),
                 });
-            let skip = std::env::var("I2UV_SYNTH_SKIP").unwrap_or_default();
-            if !skip.contains("scene") { self.encode_meshes(&mut encoder, scenes, false); }
-            if !skip.contains("labels") { self.encode_meshes(&mut encoder, scenes, true); }
-            if !skip.contains("composite") {
-                let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
-                    label: Some("synth composite"),
-                    color_attachments: &[Some(wgpu::RenderPassColorAttachment {
-                        view: &self.output_view,
-                        depth_slice: None,
-                        resolve_target: None,
-                        ops: wgpu::Operations {
-                            load: wgpu::LoadOp::Clear(wgpu::Color::BLACK),
-                            store: wgpu::StoreOp::Store,
-                        },
-                    })],
-                    depth_stencil_attachment: None,
-                    timestamp_writes: None,
-                    occlusion_query_set: None,
-                    multiview_mask: None,
-                });
-                for (i, scene) in scenes.iter().enumerate() {
-                    if let Some(p) = &self.composite[Self::composite_index(scene)] {
-                        pass.set_pipeline(p);
-                    }
-                    let (x, y) = self.tile(i);
-                    let s = self.size as f32;
-                    pass.set_viewport(x as f32, y as f32, s, s, 0.0, 1.0);
-                    pass.set_scissor_rect(x as u32, y as u32, self.size as u32, self.size as u32);
-                    pass.set_bind_group(
-                        0,
-                        &self.composite_group,
-                        &[(i as u64 * self.scene_stride) as u32],
-                    );
-                    pass.draw(0..3, 0..1);
-                }
-            }
-            let rows_used = n.div_ceil(self.cols);
-            let height = (rows_used * self.size) as u32;
-            let width = (self.cols * self.size) as u32;
+            self.encode_scene(&mut encoder, scenes);
+            self.encode_composite(&mut encoder, n);
             let staging = &self.staging[slot].buffer;
+            let rows_used = n.div_ceil(self.cols);
+            let extent = wgpu::Extent3d {
+                width: (self.cols * self.size) as u32,
+                height: (rows_used * self.size) as u32,
+                depth_or_array_layers: 1,
+            };
             let label_offset = self.output_row as u64 * (self.rows * self.size) as u64;
             for (texture, offset, row) in [
                 (&self.output, 0, self.output_row),
@@ -848,11 +755,7 @@ impl Renderer {
                             rows_per_image: None,
                         },
                     },
-                    wgpu::Extent3d {
-                        width,
-                        height,
-                        depth_or_array_layers: 1,
-                    },
+                    extent,
                 );
             }
             let submission = ctx.queue.submit([encoder.finish()]);
@@ -866,36 +769,79 @@ impl Renderer {
                 submission,
                 mapped: rx,
             })
-        })
-        .inspect(|_| {
-            self.staging[slot].busy = true;
-            self.next_slot = 1 - slot;
-        })
+        })?;
+        self.staging[slot].busy = true;
+        self.next_slot = 1 - slot;
+        Ok(pending)
     }
 
-    fn encode_meshes(&self, encoder: &mut wgpu::CommandEncoder, scenes: &[&Scene], labels: bool) {
-        let (colour, resolve, depth) = match (&self.scene_samples, labels) {
-            (_, true) => (&self.label_view, None, &self.label_depth),
-            (Some(samples), false) => (samples, Some(&self.scene_view), &self.scene_depth),
-            (None, false) => (&self.scene_view, None, &self.scene_depth),
-        };
-        let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
-            label: Some(if labels { "synth labels" } else { "synth scene" }),
-            color_attachments: &[Some(wgpu::RenderPassColorAttachment {
-                view: colour,
+    fn upload(&self, ctx: &GpuContext, scenes: &[&Scene]) {
+        let n = scenes.len();
+        let per_sample = self.hand_vertices + 2 * TUBE_VERTICES;
+        let mut scene_bytes = vec![0u8; self.scene_stride as usize * n];
+        let mut object_bytes = vec![0u8; self.object_stride as usize * n * OBJECTS];
+        let mut vertex_bytes: Vec<u8> =
+            Vec::with_capacity(n * per_sample * std::mem::size_of::<Vertex>());
+        for (i, s) in scenes.iter().enumerate() {
+            let u = self.scene_uniform(i, s);
+            let at = i * self.scene_stride as usize;
+            scene_bytes[at..at + std::mem::size_of::<SceneUniform>()]
+                .copy_from_slice(bytemuck::bytes_of(&u));
+            for (j, o) in self.object_uniforms(s).iter().enumerate() {
+                let at = (i * OBJECTS + j) * self.object_stride as usize;
+                object_bytes[at..at + std::mem::size_of::<ObjectUniform>()]
+                    .copy_from_slice(bytemuck::bytes_of(o));
+            }
+            vertex_bytes.extend_from_slice(bytemuck::cast_slice(&s.mesh));
+            if let (BackgroundKind::Photo, Some(rgba)) = (s.look.background.kind, &s.photo_rgba) {
+                let (x, y) = self.tile(i);
+                ctx.queue.write_texture(
+                    wgpu::TexelCopyTextureInfo {
+                        texture: &self.photo,
+                        mip_level: 0,
+                        origin: wgpu::Origin3d {
+                            x: x as u32,
+                            y: y as u32,
+                            z: 0,
+                        },
+                        aspect: wgpu::TextureAspect::All,
+                    },
+                    rgba,
+                    wgpu::TexelCopyBufferLayout {
+                        offset: 0,
+                        bytes_per_row: Some(self.size as u32 * 4),
+                        rows_per_image: None,
+                    },
+                    wgpu::Extent3d {
+                        width: self.size as u32,
+                        height: self.size as u32,
+                        depth_or_array_layers: 1,
+                    },
+                );
+            }
+        }
+        ctx.queue.write_buffer(&self.scene_uniforms, 0, &scene_bytes);
+        ctx.queue.write_buffer(&self.object_uniforms, 0, &object_bytes);
+        ctx.queue.write_buffer(&self.vertices, 0, &vertex_bytes);
+    }
+
+    fn encode_scene(&self, encoder: &mut wgpu::CommandEncoder, scenes: &[&Scene]) {
+        let clear = |view| {
+            Some(wgpu::RenderPassColorAttachment {
+                view,
                 depth_slice: None,
-                resolve_target: resolve,
+                resolve_target: None,
                 ops: wgpu::Operations {
                     load: wgpu::LoadOp::Clear(wgpu::Color::TRANSPARENT),
-                    store: if resolve.is_some() {
-                        wgpu::StoreOp::Discard
-                    } else {
-                        wgpu::StoreOp::Store
-                    },
+                    store: wgpu::StoreOp::Store,
                 },
-            })],
+            })
+        };
+        let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+            label: Some("synth scene"),
+            color_attachments: &[clear(&self.picture_view), clear(&self.label_view)],
             depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
-                view: depth,
+                view: &self.depth_view,
                 depth_ops: Some(wgpu::Operations {
                     load: wgpu::LoadOp::Clear(1.0),
                     store: wgpu::StoreOp::Discard,
@@ -909,12 +855,23 @@ impl Renderer {
         pass.set_index_buffer(self.indices.slice(..), wgpu::IndexFormat::Uint32);
         let per_sample = (self.hand_vertices + 2 * TUBE_VERTICES) as i32;
         let vf = self.hand_vertices as i32;
+        let t = self.size;
         for (i, s) in scenes.iter().enumerate() {
             let (x, y) = self.tile(i);
-            let t = self.size;
             pass.set_viewport(x as f32, y as f32, t as f32, t as f32, 0.0, 1.0);
             pass.set_scissor_rect(x as u32, y as u32, t as u32, t as u32);
             pass.set_bind_group(0, &self.scene_group, &[(i as u64 * self.scene_stride) as u32]);
+            // The background: a fill, then shapes or blobs.
+            let bg = &s.look.background;
+            pass.set_bind_group(1, &self.photo_group, &[]);
+            pass.set_pipeline(&self.fills[bg.kind as usize]);
+            pass.draw(0..3, 0..1);
+            let items = bg.items.len().min(MAX_ITEMS) as u32;
+            if items > 0 {
+                let k = usize::from(bg.kind == BackgroundKind::Clutter);
+                pass.set_pipeline(&self.items[k]);
+                pass.draw(0..6, 0..items);
+            }
             let object = |j: usize| ((i * OBJECTS + j) as u64 * self.object_stride) as u32;
             let base = i as i32 * per_sample;
             let (fine, tube) = match s.side {
@@ -922,18 +879,14 @@ impl Renderer {
                 Side::Left => (self.fine_left.clone(), self.tube_left.clone()),
             };
             pass.set_vertex_buffer(0, self.vertices.slice(..));
-            // The hand first: in the label pass, what follows may only hide it.
-            pass.set_pipeline(if labels { &self.label_hand } else { &self.skin });
+            // The hand first: what follows may only mark it hidden in the labels.
+            pass.set_pipeline(&self.hand);
             pass.set_bind_group(1, &self.object_group, &[object(0)]);
             pass.draw_indexed(fine, base, 0..1);
-            pass.set_pipeline(if labels { &self.label_arm } else { &self.skin });
+            pass.set_pipeline(&self.arm);
             pass.set_bind_group(1, &self.object_group, &[object(1)]);
             pass.draw_indexed(tube.clone(), base + vf, 0..1);
-            pass.set_pipeline(if labels {
-                &self.label_object
-            } else {
-                &self.object
-            });
+            pass.set_pipeline(&self.object);
             if s.look.sleeve.is_some() {
                 pass.set_bind_group(1, &self.object_group, &[object(2)]);
                 pass.draw_indexed(tube, base + vf + TUBE_VERTICES as i32, 0..1);
@@ -946,6 +899,38 @@ impl Renderer {
                     pass.draw_indexed(range, base, 0..1);
                 }
             }
+        }
+    }
+
+    fn encode_composite(&self, encoder: &mut wgpu::CommandEncoder, n: usize) {
+        let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+            label: Some("synth composite"),
+            color_attachments: &[Some(wgpu::RenderPassColorAttachment {
+                view: &self.output_view,
+                depth_slice: None,
+                resolve_target: None,
+                ops: wgpu::Operations {
+                    load: wgpu::LoadOp::Clear(wgpu::Color::BLACK),
+                    store: wgpu::StoreOp::Store,
+                },
+            })],
+            depth_stencil_attachment: None,
+            timestamp_writes: None,
+            occlusion_query_set: None,
+            multiview_mask: None,
+        });
+        pass.set_pipeline(&self.composite);
+        let t = self.size;
+        for i in 0..n {
+            let (x, y) = self.tile(i);
+            pass.set_viewport(x as f32, y as f32, t as f32, t as f32, 0.0, 1.0);
+            pass.set_scissor_rect(x as u32, y as u32, t as u32, t as u32);
+            pass.set_bind_group(
+                0,
+                &self.composite_group,
+                &[(i as u64 * self.scene_stride) as u32],
+            );
+            pass.draw(0..3, 0..1);
         }
     }
 

@@ -94,13 +94,7 @@ impl Generator {
         batch: usize,
     ) -> Result<Self> {
         config.validate()?;
-        let renderer = Renderer::new(
-            ctx,
-            &assets,
-            config.size,
-            config.msaa,
-            batch,
-        )?;
+        let renderer = Renderer::new(ctx, &assets, config.size, batch)?;
         Ok(Self {
             config,
             assets,

@@ -19,7 +19,7 @@ use crate::hand::pose::random_rotation;
 use crate::hand::skinning::mirror_points;
 use crate::hand::{CropBox, HandPose, HandShape, Intrinsics, Side, NAMED_POSES};
 use crate::synth::assets::{
-    f3, mottle, normals_of, tube_triangles, Assets, Vertex, TUBE_VERTICES,
+    f3, mottle, normals_of, tube_triangles, Assets, Vertex, TUBE_SEGMENTS, TUBE_VERTICES,
 };
 use crate::synth::photos::{mean_linear, PhotoCrop, PhotoLibrary};
 use crate::synth::{stream, SideChoice, SynthConfig};
@@ -83,9 +83,11 @@ pub struct Background {
     pub photo: Option<PhotoCrop>,
     /// Mean linear colour (tints the ambient light).
     pub mean: [f32; 3],
-    /// Shapes / blobs: (centre, size), (cos, sin of the rotation, form), colour.
+    /// Shapes / blobs: (centre, half size), (cos, sin of the rotation, rounding, ring), colour.
     #[serde(skip)]
     pub items: Vec<[[f32; 4]; 3]>,
+    /// Shapes: dark outlines (0 or 1).
+    pub outline: f32,
 }
 
 /// Most shapes or blobs a background holds.
@@ -134,8 +136,8 @@ pub struct Grade {
     /// Standard deviation of the added noise (display units).
     pub noise: f32,
     pub vignette: f32,
-    /// A wider (tent) reconstruction filter: a slightly soft image.
-    pub soft: bool,
+    /// Spread t of the 3 × 3 blur [t/2, 1 − t, t/2]² (0 … 0.5): a lens's softness.
+    pub blur: f32,
 }
 
 impl Grade {
@@ -320,12 +322,14 @@ fn sample_skin(rng: &mut Rng) -> Skin {
 /// A light colour: a colour temperature (warm … cool), sometimes a tint of any hue.
 fn light_colour(rng: &mut Rng, tint_chance: f64) -> [f64; 3] {
     let c = if chance(rng, tint_chance) {
-        hsv(rng.next_f64(), u(rng, 0.25, 0.8), 1.0)
+        hsv(rng.next_f64(), u(rng, 0.15, 0.6), 1.0)
     } else {
-        lerp3([1.0, 0.76, 0.52], [0.76, 0.87, 1.0], rng.next_f64())
+        lerp3([1.0, 0.8, 0.6], [0.8, 0.88, 1.0], rng.next_f64())
     };
+    // Normalised between luma and the largest channel: a tinted light is not a blinding one.
     let luma = 0.2126 * c[0] + 0.7152 * c[1] + 0.0722 * c[2];
-    c.map(|x| x / luma.max(1e-3))
+    let peak = c[0].max(c[1]).max(c[2]);
+    c.map(|x| x / (0.5 * luma + 0.5 * peak).max(1e-3))
 }
 
 fn unit(v: DVec3) -> [f32; 3] {
@@ -405,6 +409,7 @@ fn sample_background(
                 photo: Some(crop),
                 mean,
                 items: Vec::new(),
+                outline: 0.0,
             },
             Some(rgba),
         ));
@@ -457,17 +462,18 @@ fn sample_background(
     if matches!(kind, BackgroundKind::Shapes | BackgroundKind::Clutter) {
         for i in 0..params[0] as usize {
             let angle = u(rng, 0.0, TAU);
-            let (centre, size, form, colour) = if kind == BackgroundKind::Shapes {
+            // Shapes: discs (full rounding), boxes (little), rings (hollow discs).
+            let (centre, size, rounding, ring, colour) = if kind == BackgroundKind::Shapes {
                 let r = (0.04 + 0.18 * rng.next_f64()) * params[1];
                 let form = pick(rng, [0.4, 0.4, 0.2]);
-                let size = if form == 1 {
-                    [r * u(rng, 0.5, 1.5), r * u(rng, 0.3, 1.0)]
-                } else {
-                    [r, r]
+                let (size, rounding) = match form {
+                    1 => ([r * u(rng, 0.5, 1.5), r * u(rng, 0.3, 1.0)], u(rng, 0.0, 0.3)),
+                    _ => ([r, r], 1.0),
                 };
                 let shade = u(rng, 0.6, 1.4) as f32;
                 let c = palette[1 + i % 3].map(|x| (x * shade).min(1.0));
-                ([u(rng, -0.1, 1.1), u(rng, -0.1, 1.1)], size, form, c)
+                let centre = [u(rng, -0.1, 1.1), u(rng, -0.1, 1.1)];
+                (centre, size, rounding, (form == 2) as u8 as f64, c)
             } else {
                 let size = [
                     (0.05 + 0.25 * rng.next_f64()) * params[2],
@@ -475,7 +481,7 @@ fn sample_background(
                 ];
                 let shade = u(rng, 0.5, 1.3) as f32;
                 let c = palette[i % 4].map(|x| (x * shade).min(1.0));
-                ([u(rng, -0.15, 1.15), u(rng, -0.15, 1.15)], size, 0, c)
+                ([u(rng, -0.15, 1.15), u(rng, -0.15, 1.15)], size, 1.0, 0.0, c)
             };
             items.push([
                 [
@@ -484,7 +490,12 @@ fn sample_background(
                     size[0] as f32,
                     size[1] as f32,
                 ],
-                [angle.cos() as f32, angle.sin() as f32, form as f32, 0.0],
+                [
+                    angle.cos() as f32,
+                    angle.sin() as f32,
+                    rounding as f32,
+                    ring as f32,
+                ],
                 [colour[0], colour[1], colour[2], 0.0],
             ]);
         }
@@ -504,6 +515,11 @@ fn sample_background(
             photo: None,
             mean,
             items,
+            outline: if kind == BackgroundKind::Shapes {
+                params[3] as f32
+            } else {
+                0.0
+            },
         },
         None,
     ))
@@ -552,7 +568,11 @@ fn sample_grade(rng: &mut Rng) -> Grade {
         } else {
             0.0
         },
-        soft: chance(rng, 0.3),
+        blur: if chance(rng, 0.3) {
+            u(rng, 0.35, 0.5)
+        } else {
+            u(rng, 0.2, 0.35)
+        } as f32,
     }
 }
 
@@ -832,7 +852,7 @@ impl Scene {
             "photo": l.background.photo.and_then(|p| photos.map(|lib| lib.name(p.photo))),
             "occluders": l.occluders.iter().map(|o| crate::synth::assets::OCCLUDER_KINDS[o.kind]).collect::<Vec<_>>(),
             "sleeve": l.sleeve.is_some(),
-            "soft": l.grade.soft,
+            "blur": (l.grade.blur * 1000.0).round() / 1000.0,
             "hand_depth": (self.joints[0][2] * 1000.0).round() / 1000.0,
         })
     }
@@ -971,13 +991,11 @@ fn build_mesh(
             ],
         });
     }
-    // The forearm rides on the wrist joint: bend, then the wrist's shape map and transform.
+    // The forearm rides on the wrist joint: its shape map and transform, after the bend.
     let skel = model.skeleton(pose, shape)?;
-    let bend = rot(arm.across, arm_bend[0] as f64) * rot(arm.normal, arm_bend[1] as f64);
-    let bend = DAffine3::from_mat3_translation(bend, arm.wrist - bend * arm.wrist);
-    let to_camera = skel.transforms[0] * skel.shape_maps[0] * bend;
+    let to_camera = skel.transforms[0] * skel.shape_maps[0];
+    let bend = arm.across * arm_bend[0] as f64 + arm.normal * arm_bend[1] as f64;
     let volar = -model.rig.bind_frames[0].y_axis;
-    let grow = |t: f64| 1.0 + 0.22 * smoothstep(arm.cut, arm.cut + 0.2, t);
     let tube_tris = || {
         tube_triangles().into_iter().map(move |f| match side {
             Side::Right => f,
@@ -985,17 +1003,40 @@ fn build_mesh(
         })
     };
     let end = arm.cut + ARM_LENGTH;
-    let mut tube = |rest: Vec<DVec3>, skin: bool| {
+    let rigid = |rest: &[DVec3]| -> Vec<DVec3> {
         let posed: Vec<[f32; 3]> = rest
             .iter()
             .map(|&p| f3(to_camera.transform_point3(p)))
             .collect();
-        let posed: Vec<[f32; 3]> = mirror_points(posed, side)
+        mirror_points(posed, side)
             .into_iter()
-            .map(|p| f3(d3(p) + translation))
+            .map(|p| d3(p) + translation)
+            .collect()
+    };
+    // The hand's end is skinned (its shape follows the palm's too), the forearm rigid on the
+    // wrist: each segment of the tube is shifted by its rim point's difference, so the tube stays
+    // where the hand's end is.
+    let rim_rigid = rigid(&arm.rim_rest);
+    let shift: Vec<DVec3> = arm
+        .rim
+        .iter()
+        .zip(&rim_rigid)
+        .map(|(&(a, b, w), &r)| {
+            d3(fine[a as usize]) * (1.0 - w) + d3(fine[b as usize]) * w - r
+        })
+        .collect();
+    let mean_shift = shift.iter().fold(DVec3::ZERO, |a, &b| a + b) / shift.len() as f64;
+    let mut tube = |rest: Vec<DVec3>, skin: bool| {
+        let posed: Vec<[f32; 3]> = rigid(&rest)
+            .into_iter()
+            .enumerate()
+            .map(|(i, p)| {
+                let s = shift.get(i % TUBE_SEGMENTS).filter(|_| i < TUBE_VERTICES - 1);
+                f3(p + *s.unwrap_or(&mean_shift))
+            })
             .collect();
-        let normals = normals_of(&posed, tube_tris());
-        for ((p, nrm), r) in posed.iter().zip(&normals).zip(&rest) {
+        let tube_normals = normals_of(&posed, tube_tris());
+        for ((p, nrm), r) in posed.iter().zip(&tube_normals).zip(&rest) {
             let rel = *r - arm.wrist;
             let palm = if skin {
                 let radial = rel - arm.axis * rel.dot(arm.axis);
@@ -1012,9 +1053,9 @@ fn build_mesh(
             });
         }
     };
-    tube(arm.tube(arm.cut - 0.012, end, |t| 0.97 * grow(t)), true);
+    tube(arm.tube(None, end, 1.0, bend), true);
     match sleeve {
-        Some((start, k)) => tube(arm.tube(arm.cut + start, end, |t| k * grow(t)), false),
+        Some((start, k)) => tube(arm.tube(Some(arm.cut + start), end, k, bend), false),
         None => tube(vec![arm.wrist; TUBE_VERTICES], false),
     }
     Ok(mesh)
