@@ -2,6 +2,7 @@
 
 pub mod hand;
 pub mod infer;
+pub mod synth;
 
 use std::process::ExitCode;
 
@@ -46,6 +47,8 @@ enum Command {
     Eval(infer::EvalArgs),
     /// The SR evaluation of the paper's Table 3: depth RMSE / PSNR of coarse, fine, fine→coarse.
     EvalSr(infer::EvalSrArgs),
+    /// Synthetic training data: rendered hands with ground truth (`synth preview DIR`: a contact sheet).
+    Synth(synth::SynthArgs),
 }
 
 #[derive(Args, Debug)]
@@ -149,6 +152,7 @@ pub fn main() -> ExitCode {
         Command::Infer(args) => infer::infer(&args),
         Command::Eval(args) => infer::eval(&args),
         Command::EvalSr(args) => infer::eval_sr(&args),
+        Command::Synth(args) => synth::synth(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -22,6 +22,7 @@ shader_files![
     "synth_scene.wgsl",
     "synth_background.wgsl",
     "synth_composite.wgsl",
+    "synth_normalize.wgsl",
     "uv_mesh_to_uv.wgsl",
     "uv_to_mesh.wgsl",
     "infer_preprocess.wgsl"

@@ -301,7 +301,7 @@ fn arm_frame(model: &HandModel, fine: &FineHand) -> Result<ArmFrame> {
             }
         }
     }
-    if !(lo[0] < hi[0] && lo[1] < hi[1]) || !cut.is_finite() {
+    if !(lo[0] < hi[0] && lo[1] < hi[1] && cut.is_finite()) {
         return Err(Error::InvalidArgument(
             "template: cannot find the wrist section for the forearm".into(),
         ));
@@ -352,7 +352,7 @@ fn arm_frame(model: &HandModel, fine: &FineHand) -> Result<ArmFrame> {
         .map(|r| (*r - wrist).dot(axis) - 0.006)
         .collect();
     let sector = TAU / TUBE_SEGMENTS as f64;
-    let mut reach = vec![0.0f64; TUBE_SEGMENTS];
+    let mut reach = [0.0f64; TUBE_SEGMENTS];
     for p in &mesh.positions {
         let r = d3(*p) - wrist;
         let t = r.dot(axis);
@@ -615,7 +615,7 @@ mod tests {
     /// from the centre.
     #[test]
     fn occluder_meshes_face_outward() {
-        for kind in 0..OCCLUDER_KINDS.len() {
+        for (kind, name) in OCCLUDER_KINDS.iter().enumerate() {
             let (v, t) = occluder_mesh(kind);
             let mut outward = 0.0;
             for tri in &t {
@@ -631,7 +631,7 @@ mod tests {
                 };
                 outward += n.dot(reference);
             }
-            assert!(outward > 0.0, "{} is wound inward", OCCLUDER_KINDS[kind]);
+            assert!(outward > 0.0, "{name} is wound inward");
         }
     }
 

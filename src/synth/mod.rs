@@ -45,9 +45,11 @@ use crate::hand::{HandModel, HandShape, Side};
 
 pub use assets::Assets;
 pub use photos::PhotoLibrary;
+pub use reader::{Batch, Dataset, Loader, LoaderOptions};
 pub use render::Renderer;
 pub use sample::{Generator, Sample};
 pub use scene::Scene;
+pub use writer::{write_dataset, DatasetFormat, Meta, WriteOptions, WriteReport};
 
 /// Bumped whenever the same (seed, index) would give a different sample.
 pub const GENERATOR_VERSION: u32 = 1;

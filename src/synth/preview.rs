@@ -19,6 +19,9 @@ pub struct Overlay<'a> {
     pub edges: &'a [[u32; 2]],
     /// The hand's depth map (metres, 0 off the hand), when known: hidden edges are skipped.
     pub depth: Option<&'a [f32]>,
+    /// The mask (255 seen, 128 hidden by something else), when known: the mesh is drawn fainter
+    /// where something hides the hand.
+    pub mask: Option<&'a image::GrayImage>,
 }
 
 /// The unique edges of a triangle list.
@@ -99,7 +102,16 @@ pub fn annotate(o: &Overlay) -> RgbImage {
                 }
             }
             drawn[k] = true;
-            blend(&mut img, xi, yi, [120, 235, 255], 0.42);
+            let hidden = o
+                .mask
+                .is_some_and(|m| m.as_raw()[k] == crate::synth::MASK_HIDDEN);
+            blend(
+                &mut img,
+                xi,
+                yi,
+                [70, 225, 255],
+                if hidden { 0.12 } else { 0.3 },
+            );
         }
     }
     let joints: Vec<[f64; 3]> = o.joints.iter().map(|&j| project(j)).collect();

@@ -1,1 +1,898 @@
-//! stub
+//! Reading datasets back: [`Dataset`] (an i2uv synthetic dataset, or a FreiHAND-layout directory)
+//! and [`Loader`], which serves shuffled batches on the GPU for training and evaluation.
+//!
+//! A [`Batch`] holds, for N samples at the network's input size S (images are resized, and K
+//! with them, when the dataset's size differs):
+//! - `image` [N, 3, S, S]: RGB / 255 normalised with ImageNet's mean and std (DESIGN.md §1);
+//! - `mask` / `silhouette` [N, 1, S, S]: 1 where the hand is seen / where it is at all (0 or 1;
+//!   masks.png's 255 / ≥ 128), when the dataset has masks;
+//! - `uv[l]` [N, 3, R, R] for the four training scales l = 0 … 3, R = S / 2^l: the GT UV position
+//!   maps I^0 … I^3, each rasterised at its own resolution on the GPU ([`MeshToUv`]);
+//!   `uv_fine` [N, 3, S, S] the fine topology's map (SRNet's target) when the dataset has fine
+//!   vertices and the loader a fine template;
+//! - `vertices` [N, V, 3] and `joints` [N, 21, 3] in UV-map units (DESIGN.md §3: x = col / S,
+//!   y = row / S, z = 0.5 + (Z − Z_root)·f / (Z_root·S)), the units of E_verts;
+//! - `depth` [N, 1, S, S] (metres, 0 off the hand) when asked for and known;
+//! - `labels`: the same in metres and the camera, on the host, for metrics.
+//!
+//! Shapes follow `crate::hand::uv`: vertices [N, V, 3] are `Shape { n: N, c: V, h: 3, w: 1 }`.
+
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{channel, Receiver, Sender};
+use std::sync::Arc;
+
+use image::{GrayImage, RgbImage};
+
+use crate::cpu::Rng;
+use crate::error::{Error, Result};
+use crate::gpu::{grid_1d, Access, GpuContext, Recorder, ShaderSpec, Shape, Tensor};
+use crate::hand::uv::{map_shape, vertex_shape, DEFAULT_PADDING};
+use crate::hand::{CropBox, Intrinsics, MeshToUv, Side, TemplateMesh, UvFrame, UvLayout};
+use crate::synth::writer::{Meta, FORMAT_FREIHAND, FORMAT_I2UV, META_FILE};
+use crate::synth::{side_from_code, DEPTH_UNIT, MASK_VISIBLE};
+
+/// torchvision's ImageNet normalisation.
+pub const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
+pub const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
+
+/// One sample as stored.
+#[derive(Clone, Debug)]
+pub struct SampleData {
+    pub index: usize,
+    pub image: RgbImage,
+    /// Intrinsics of `image`.
+    pub k: Intrinsics,
+    pub side: Side,
+    pub joints3d: Vec<[f32; 3]>,
+    pub vertices: Vec<[f32; 3]>,
+    pub vertices_fine: Option<Vec<[f32; 3]>>,
+    /// [`MASK_VISIBLE`] / [`MASK_HIDDEN`] / 0, when known.
+    pub mask: Option<GrayImage>,
+    /// Hand depth in metres, 0 off the hand, when known.
+    pub depth: Option<Vec<f32>>,
+}
+
+/// A memory-mapped label shard.
+struct ShardFile {
+    path: PathBuf,
+    map: memmap2::Mmap,
+    start: usize,
+    count: usize,
+}
+
+impl ShardFile {
+    fn open(path: PathBuf, start: usize, count: usize) -> Result<Self> {
+        let file = std::fs::File::open(&path).map_err(|e| Error::io(&path, e))?;
+        // SAFETY: read-only map of a file we do not modify; a file truncated underneath would
+        // fault, the usual caveat of mapped reads.
+        let map = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| Error::io(&path, e))?;
+        let s = Self {
+            path,
+            map,
+            start,
+            count,
+        };
+        let t = s.tensors()?;
+        let n = t
+            .tensor("index")
+            .map_err(|e| Error::format(&s.path, format!("no 'index' tensor: {e}")))?
+            .shape()[0];
+        if n != count {
+            return Err(Error::format(
+                &s.path,
+                format!("holds {n} samples, meta.json says {count}"),
+            ));
+        }
+        Ok(s)
+    }
+
+    fn tensors(&self) -> Result<safetensors::SafeTensors<'_>> {
+        safetensors::SafeTensors::deserialize(&self.map)
+            .map_err(|e| Error::format(&self.path, format!("not a readable label shard: {e}")))
+    }
+
+    /// Row `i` of tensor `name` as raw bytes.
+    fn row(&self, name: &str, i: usize) -> Result<Vec<u8>> {
+        let t = self.tensors()?;
+        let v = t
+            .tensor(name)
+            .map_err(|e| Error::format(&self.path, format!("tensor '{name}': {e}")))?;
+        let data = v.data();
+        let row = data.len() / self.count.max(1);
+        Ok(data[i * row..(i + 1) * row].to_vec())
+    }
+
+    fn f32_row(&self, name: &str, i: usize) -> Result<Vec<f32>> {
+        Ok(self
+            .row(name, i)?
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect())
+    }
+}
+
+fn triples(v: Vec<f32>) -> Vec<[f32; 3]> {
+    v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect()
+}
+
+enum Source {
+    Synth {
+        shards: Vec<ShardFile>,
+    },
+    FreiHand {
+        k: Vec<[[f64; 3]; 3]>,
+        xyz: Vec<Vec<[f32; 3]>>,
+        verts: Vec<Vec<[f32; 3]>>,
+        sides: Vec<Side>,
+        set: String,
+    },
+}
+
+/// A dataset on disk.
+pub struct Dataset {
+    pub dir: PathBuf,
+    /// `meta.json`, when the dataset was written by i2uv.
+    pub meta: Option<Meta>,
+    len: usize,
+    size: usize,
+    source: Source,
+}
+
+fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    serde_json::from_str(&text).map_err(|e| Error::format(path, e.to_string()))
+}
+
+fn read_image(path: &Path) -> Result<image::DynamicImage> {
+    image::open(path).map_err(|e| Error::format(path, format!("cannot read the image: {e}")))
+}
+
+impl Dataset {
+    /// A dataset written by `i2uv synth` (either format). A directory without `meta.json` is
+    /// refused: it is incomplete (still `DIR.partial`) or not ours ([`Dataset::open_freihand`]
+    /// reads FreiHAND's own).
+    pub fn open(dir: &Path) -> Result<Self> {
+        let meta_path = dir.join(META_FILE);
+        if !meta_path.exists() {
+            let partial = crate::synth::writer::partial_dir(dir);
+            return Err(Error::InvalidArgument(format!(
+                "{}: no {META_FILE}, so not a complete i2uv dataset{}",
+                dir.display(),
+                if partial.exists() {
+                    format!(" ({} is one still being written)", partial.display())
+                } else {
+                    String::new()
+                }
+            )));
+        }
+        let meta: Meta = read_json(&meta_path)?;
+        let len = meta.count as usize;
+        let size = meta.size;
+        let source = match meta.format.as_str() {
+            FORMAT_I2UV => {
+                let mut shards = Vec::new();
+                let mut next = 0u64;
+                for s in &meta.shards {
+                    if s.start != next {
+                        return Err(Error::format(
+                            &meta_path,
+                            format!("shard {} starts at {}, expected {next}", s.file, s.start),
+                        ));
+                    }
+                    next += s.count;
+                    shards.push(ShardFile::open(
+                        dir.join(&s.file),
+                        s.start as usize,
+                        s.count as usize,
+                    )?);
+                }
+                if next != meta.count {
+                    return Err(Error::format(
+                        &meta_path,
+                        format!("shards hold {next} samples, count is {}", meta.count),
+                    ));
+                }
+                Source::Synth { shards }
+            }
+            FORMAT_FREIHAND => {
+                let mut d = Self::open_freihand(dir, "training")?;
+                // Our FreiHAND-layout datasets record each sample's side in scenes.jsonl.
+                if let Ok(text) = std::fs::read_to_string(dir.join("scenes.jsonl")) {
+                    let sides: Vec<Side> = text
+                        .lines()
+                        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+                        .map(|v| {
+                            if v["side"] == "left" {
+                                Side::Left
+                            } else {
+                                Side::Right
+                            }
+                        })
+                        .collect();
+                    if let Source::FreiHand { sides: s, .. } = &mut d.source {
+                        if sides.len() == s.len() {
+                            *s = sides;
+                        }
+                    }
+                }
+                d.meta = Some(meta);
+                return Ok(d);
+            }
+            other => {
+                return Err(Error::format(
+                    &meta_path,
+                    format!("format '{other}': expected {FORMAT_I2UV} or {FORMAT_FREIHAND}"),
+                ))
+            }
+        };
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            meta: Some(meta),
+            len,
+            size,
+            source,
+        })
+    }
+
+    /// A FreiHAND-layout directory (`{set}_K.json`, `{set}_xyz.json`, `{set}_verts.json`,
+    /// `{set}/rgb/%08d.jpg`, optionally `{set}/mask/%08d.jpg`): FreiHAND's own or one written
+    /// with `--format freihand`. When `{set}/rgb` holds a whole multiple of the labels (FreiHAND's
+    /// training set has four versions of each image), every image is a sample, image i using
+    /// label i mod n. Hands are right hands.
+    pub fn open_freihand(dir: &Path, set: &str) -> Result<Self> {
+        let k: Vec<[[f64; 3]; 3]> = read_json(&dir.join(format!("{set}_K.json")))?;
+        let xyz: Vec<Vec<[f32; 3]>> = read_json(&dir.join(format!("{set}_xyz.json")))?;
+        let verts: Vec<Vec<[f32; 3]>> = read_json(&dir.join(format!("{set}_verts.json")))?;
+        let n = k.len();
+        if xyz.len() != n || verts.len() != n || n == 0 {
+            return Err(Error::format(
+                dir,
+                format!(
+                    "{set}: {} K, {} xyz and {} verts entries (must be equal and non-zero)",
+                    n,
+                    xyz.len(),
+                    verts.len()
+                ),
+            ));
+        }
+        let rgb = dir.join(set).join("rgb");
+        let images = std::fs::read_dir(&rgb)
+            .map_err(|e| Error::io(&rgb, e))?
+            .filter(|e| {
+                e.as_ref()
+                    .map(|e| e.file_name().to_string_lossy().ends_with(".jpg"))
+                    .unwrap_or(false)
+            })
+            .count();
+        let len = if images >= n && images % n == 0 {
+            images
+        } else {
+            n
+        };
+        let first = read_image(&rgb.join("00000000.jpg"))?;
+        if first.width() != first.height() {
+            return Err(Error::format(
+                &rgb,
+                format!(
+                    "images must be square, found {}×{}",
+                    first.width(),
+                    first.height()
+                ),
+            ));
+        }
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            meta: None,
+            len,
+            size: first.width() as usize,
+            source: Source::FreiHand {
+                k,
+                xyz,
+                verts,
+                sides: vec![Side::Right; n],
+                set: set.to_string(),
+            },
+        })
+    }
+
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// The stored images' size.
+    pub fn size(&self) -> usize {
+        self.size
+    }
+
+    /// Vertices per sample.
+    pub fn vertex_count(&self) -> Result<usize> {
+        Ok(self.sample(0)?.vertices.len())
+    }
+
+    pub fn sample(&self, i: usize) -> Result<SampleData> {
+        if i >= self.len {
+            return Err(Error::InvalidArgument(format!(
+                "sample {i} of a dataset of {}",
+                self.len
+            )));
+        }
+        match &self.source {
+            Source::Synth { shards } => {
+                let shard = shards
+                    .iter()
+                    .find(|s| i >= s.start && i < s.start + s.count)
+                    .ok_or_else(|| Error::format(&self.dir, format!("no shard holds {i}")))?;
+                let r = i - shard.start;
+                let k = shard.f32_row("K", r)?;
+                let side = shard.row("side", r)?;
+                let side =
+                    side_from_code(i32::from_le_bytes([side[0], side[1], side[2], side[3]]))?;
+                let image = read_image(&self.dir.join(format!("images/{i:08}.png")))?.to_rgb8();
+                let mask = read_image(&self.dir.join(format!("masks/{i:08}.png")))?.to_luma8();
+                let depth_path = self.dir.join(format!("depth/{i:08}.png"));
+                let depth = read_image(&depth_path)?.to_luma16();
+                let depth = depth
+                    .as_raw()
+                    .iter()
+                    .map(|&d| (d as f64 * DEPTH_UNIT) as f32)
+                    .collect();
+                Ok(SampleData {
+                    index: i,
+                    image,
+                    k: Intrinsics {
+                        fx: k[0] as f64,
+                        fy: k[4] as f64,
+                        cx: k[2] as f64,
+                        cy: k[5] as f64,
+                    },
+                    side,
+                    joints3d: triples(shard.f32_row("joints3d", r)?),
+                    vertices: triples(shard.f32_row("vertices", r)?),
+                    vertices_fine: Some(triples(shard.f32_row("vertices_fine", r)?)),
+                    mask: Some(mask),
+                    depth: Some(depth),
+                })
+            }
+            Source::FreiHand {
+                k,
+                xyz,
+                verts,
+                sides,
+                set,
+            } => {
+                let n = k.len();
+                let label = i % n;
+                let dir = self.dir.join(set);
+                let image = read_image(&dir.join(format!("rgb/{i:08}.jpg")))?.to_rgb8();
+                let mask_path = dir.join(format!("mask/{label:08}.jpg"));
+                let mask = if mask_path.exists() {
+                    let m = read_image(&mask_path)?.to_luma8();
+                    // JPEG: threshold back to the two values.
+                    Some(GrayImage::from_fn(m.width(), m.height(), |x, y| {
+                        image::Luma([if m.get_pixel(x, y)[0] >= 128 {
+                            MASK_VISIBLE
+                        } else {
+                            0
+                        }])
+                    }))
+                } else {
+                    None
+                };
+                let m = k[label];
+                Ok(SampleData {
+                    index: i,
+                    image,
+                    k: Intrinsics {
+                        fx: m[0][0],
+                        fy: m[1][1],
+                        cx: m[0][2],
+                        cy: m[1][2],
+                    },
+                    side: sides[label],
+                    joints3d: xyz[label].clone(),
+                    vertices: verts[label].clone(),
+                    vertices_fine: None,
+                    mask,
+                    depth: None,
+                })
+            }
+        }
+    }
+}
+
+/// How a [`Loader`] serves batches.
+#[derive(Clone, Debug)]
+pub struct LoaderOptions {
+    pub batch: usize,
+    /// The network's input size S (a multiple of 8; of 32 for the network).
+    pub size: usize,
+    /// Shuffle every epoch (from `seed` and the epoch), or keep the dataset's order.
+    pub shuffle: bool,
+    pub seed: u64,
+    /// Leave out the last, smaller batch of an epoch.
+    pub drop_last: bool,
+    /// Also make depth tensors (when the dataset has depth maps).
+    pub depth: bool,
+    /// Mirror left hands into right ones (image, masks, depth, K, vertices, joints).
+    pub mirror_left: bool,
+}
+
+impl LoaderOptions {
+    pub fn new(batch: usize, size: usize) -> Self {
+        Self {
+            batch,
+            size,
+            shuffle: true,
+            seed: 0,
+            drop_last: true,
+            depth: false,
+            mirror_left: false,
+        }
+    }
+}
+
+/// Ground truth of a batch on the host (metres, camera frame of the resized image).
+#[derive(Clone, Debug)]
+pub struct HostLabels {
+    pub k: Vec<Intrinsics>,
+    pub side: Vec<Side>,
+    pub root_depth: Vec<f32>,
+    pub joints3d: Vec<Vec<[f32; 3]>>,
+    pub vertices: Vec<Vec<[f32; 3]>>,
+    pub vertices_fine: Option<Vec<Vec<[f32; 3]>>>,
+}
+
+/// One batch on the GPU (see the module documentation).
+pub struct Batch {
+    pub indices: Vec<usize>,
+    pub epoch: u64,
+    pub image: Tensor,
+    pub mask: Option<Tensor>,
+    pub silhouette: Option<Tensor>,
+    /// I^0 … I^3.
+    pub uv: Vec<Tensor>,
+    pub uv_fine: Option<Tensor>,
+    pub vertices: Tensor,
+    pub joints: Tensor,
+    pub depth: Option<Tensor>,
+    pub labels: HostLabels,
+}
+
+/// A batch decoded on the CPU, waiting for upload.
+struct HostBatch {
+    indices: Vec<usize>,
+    epoch: u64,
+    /// RGBA8 per pixel, alpha = mask byte.
+    pixels: Vec<u32>,
+    has_mask: bool,
+    depth: Option<Vec<f32>>,
+    uv_vertices: Vec<f32>,
+    uv_fine: Option<Vec<f32>>,
+    uv_joints: Vec<f32>,
+    labels: HostLabels,
+}
+
+/// A sample brought to the network's size (and mirrored when asked).
+fn prepare(mut s: SampleData, size: usize, mirror_left: bool) -> Result<SampleData> {
+    let from = s.image.width() as usize;
+    if from != size {
+        let r = size as f64 / from as f64;
+        let (w, h) = (size as u32, size as u32);
+        s.image = image::imageops::resize(&s.image, w, h, image::imageops::FilterType::Triangle);
+        s.mask = s
+            .mask
+            .map(|m| image::imageops::resize(&m, w, h, image::imageops::FilterType::Nearest));
+        s.depth = s.depth.map(|d| {
+            (0..size * size)
+                .map(|p| {
+                    let (x, y) = (p % size, p / size);
+                    let sx = (((x as f64 + 0.5) / r) as usize).min(from - 1);
+                    let sy = (((y as f64 + 0.5) / r) as usize).min(from - 1);
+                    d[sy * from + sx]
+                })
+                .collect()
+        });
+        // Pixel centres at integers: u' + 0.5 = (u + 0.5)·r.
+        s.k = Intrinsics {
+            fx: s.k.fx * r,
+            fy: s.k.fy * r,
+            cx: (s.k.cx + 0.5) * r - 0.5,
+            cy: (s.k.cy + 0.5) * r - 0.5,
+        };
+    }
+    if mirror_left && s.side == Side::Left {
+        image::imageops::flip_horizontal_in_place(&mut s.image);
+        if let Some(m) = &mut s.mask {
+            image::imageops::flip_horizontal_in_place(m);
+        }
+        if let Some(d) = &mut s.depth {
+            for row in d.chunks_exact_mut(size) {
+                row.reverse();
+            }
+        }
+        s.k.cx = (size as f64 - 1.0) - s.k.cx;
+        let flip = |v: &mut Vec<[f32; 3]>| v.iter_mut().for_each(|p| p[0] = -p[0]);
+        flip(&mut s.joints3d);
+        flip(&mut s.vertices);
+        if let Some(f) = &mut s.vertices_fine {
+            flip(f);
+        }
+        s.side = Side::Right;
+    }
+    Ok(s)
+}
+
+fn decode(
+    dataset: &Dataset,
+    indices: Vec<usize>,
+    epoch: u64,
+    opts: &LoaderOptions,
+    fine: bool,
+) -> Result<HostBatch> {
+    let s = opts.size;
+    let n = indices.len();
+    let mut pixels = Vec::with_capacity(n * s * s);
+    let mut depth = opts.depth.then(|| Vec::with_capacity(n * s * s));
+    let mut has_mask = true;
+    let mut uv_vertices = Vec::new();
+    let mut uv_fine = fine.then(Vec::new);
+    let mut uv_joints = Vec::new();
+    let mut labels = HostLabels {
+        k: Vec::new(),
+        side: Vec::new(),
+        root_depth: Vec::new(),
+        joints3d: Vec::new(),
+        vertices: Vec::new(),
+        vertices_fine: fine.then(Vec::new),
+    };
+    for &i in &indices {
+        let d = prepare(dataset.sample(i)?, s, opts.mirror_left)?;
+        has_mask &= d.mask.is_some();
+        let mask = d.mask.as_ref();
+        for (p, px) in d.image.pixels().enumerate() {
+            let m = mask.map_or(0, |m| m.as_raw()[p]) as u32;
+            pixels.push(px[0] as u32 | (px[1] as u32) << 8 | (px[2] as u32) << 16 | m << 24);
+        }
+        if let Some(out) = &mut depth {
+            match &d.depth {
+                Some(z) => out.extend_from_slice(z),
+                None => out.extend(std::iter::repeat_n(0.0, s * s)),
+            }
+        }
+        let root = d.joints3d[0][2] as f64;
+        let frame = UvFrame {
+            intrinsics: d.k,
+            crop: CropBox {
+                x0: 0.0,
+                y0: 0.0,
+                size: s as f64,
+            },
+            root_depth: root,
+        };
+        uv_vertices.extend(frame.to_uv_values(&d.vertices)?.iter().flatten());
+        uv_joints.extend(frame.to_uv_values(&d.joints3d)?.iter().flatten());
+        if let (Some(out), Some(f)) = (&mut uv_fine, &d.vertices_fine) {
+            out.extend(frame.to_uv_values(f)?.iter().flatten());
+        }
+        labels.k.push(d.k);
+        labels.side.push(d.side);
+        labels.root_depth.push(root as f32);
+        if let (Some(out), Some(f)) = (&mut labels.vertices_fine, d.vertices_fine) {
+            out.push(f);
+        }
+        labels.joints3d.push(d.joints3d);
+        labels.vertices.push(d.vertices);
+    }
+    Ok(HostBatch {
+        indices,
+        epoch,
+        pixels,
+        has_mask,
+        depth,
+        uv_vertices,
+        uv_fine,
+        uv_joints,
+        labels,
+    })
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct NormalizeParams {
+    len: u32,
+    row: u32,
+    plane: u32,
+    pad: u32,
+    mean: [f32; 4],
+    inv_std: [f32; 4],
+}
+
+/// Serves batches of a [`Dataset`] on the GPU, decoding the next batch on a worker thread while
+/// the current one is used.
+pub struct Loader {
+    pub options: LoaderOptions,
+    dataset: Arc<Dataset>,
+    vertex_count: usize,
+    fine_count: Option<usize>,
+    to_uv: Vec<MeshToUv>,
+    to_uv_fine: Option<MeshToUv>,
+    uv_masks: Vec<Tensor>,
+    uv_mask_fine: Option<Tensor>,
+    order: Vec<usize>,
+    position: usize,
+    epoch: u64,
+    requests: Option<Sender<(Vec<usize>, u64)>>,
+    results: Receiver<Result<HostBatch>>,
+    in_flight: usize,
+    worker: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Loader {
+    /// A loader for `dataset` whose vertices have `template`'s topology; `fine` is the fine
+    /// topology (for `uv_fine`, used when the dataset has fine vertices).
+    pub fn new(
+        ctx: &GpuContext,
+        dataset: Arc<Dataset>,
+        template: &TemplateMesh,
+        fine: Option<&TemplateMesh>,
+        options: LoaderOptions,
+    ) -> Result<Self> {
+        let s = options.size;
+        if s < 16 || s % 8 != 0 || options.batch == 0 {
+            return Err(Error::InvalidArgument(format!(
+                "loader: size {s} must be a multiple of 8 (≥ 16), batch {} positive",
+                options.batch
+            )));
+        }
+        if dataset.is_empty() {
+            return Err(Error::InvalidArgument("loader: empty dataset".into()));
+        }
+        let first = dataset.sample(0)?;
+        if first.vertices.len() != template.vertex_count() {
+            return Err(Error::InvalidArgument(format!(
+                "{}: samples have {} vertices, the template {} (give the UV template of the dataset's topology)",
+                dataset.dir.display(),
+                first.vertices.len(),
+                template.vertex_count()
+            )));
+        }
+        let fine = match (fine, &first.vertices_fine) {
+            (Some(f), Some(v)) if f.vertex_count() == v.len() => Some(f),
+            _ => None,
+        };
+        let mut to_uv = Vec::new();
+        let mut uv_masks = Vec::new();
+        for l in 0..4 {
+            let layout = UvLayout::build(template, s >> l, DEFAULT_PADDING)?;
+            to_uv.push(MeshToUv::new(ctx, &layout)?);
+            let r = s >> l;
+            uv_masks.push(Tensor::from_data(
+                ctx,
+                Shape::new(1, 1, r, r),
+                &layout.mask(),
+                "uv mask",
+            )?);
+        }
+        let (to_uv_fine, uv_mask_fine) = match fine {
+            Some(f) => {
+                let layout = UvLayout::build(f, s, DEFAULT_PADDING)?;
+                let mask =
+                    Tensor::from_data(ctx, Shape::new(1, 1, s, s), &layout.mask(), "uv mask")?;
+                (Some(MeshToUv::new(ctx, &layout)?), Some(mask))
+            }
+            None => (None, None),
+        };
+        let (req_tx, req_rx) = channel::<(Vec<usize>, u64)>();
+        let (res_tx, res_rx) = channel();
+        let worker_data = dataset.clone();
+        let worker_opts = options.clone();
+        let with_fine = fine.is_some();
+        let worker = std::thread::spawn(move || {
+            for (indices, epoch) in req_rx {
+                let r = decode(&worker_data, indices, epoch, &worker_opts, with_fine);
+                if res_tx.send(r).is_err() {
+                    break;
+                }
+            }
+        });
+        let mut loader = Self {
+            options,
+            vertex_count: template.vertex_count(),
+            fine_count: fine.map(|f| f.vertex_count()),
+            dataset,
+            to_uv,
+            to_uv_fine,
+            uv_masks,
+            uv_mask_fine,
+            order: Vec::new(),
+            position: 0,
+            epoch: 0,
+            requests: Some(req_tx),
+            results: res_rx,
+            in_flight: 0,
+            worker: Some(worker),
+        };
+        loader.shuffle();
+        Ok(loader)
+    }
+
+    pub fn dataset(&self) -> &Dataset {
+        &self.dataset
+    }
+
+    /// The UV mask M [1, 1, R, R] of training scale `level` (0 … 3).
+    pub fn uv_mask(&self, level: usize) -> &Tensor {
+        &self.uv_masks[level]
+    }
+
+    pub fn uv_mask_fine(&self) -> Option<&Tensor> {
+        self.uv_mask_fine.as_ref()
+    }
+
+    /// Batches per epoch.
+    pub fn batches_per_epoch(&self) -> usize {
+        let (n, b) = (self.dataset.len(), self.options.batch);
+        if self.options.drop_last {
+            (n / b).max(1)
+        } else {
+            n.div_ceil(b)
+        }
+    }
+
+    fn shuffle(&mut self) {
+        self.order = (0..self.dataset.len()).collect();
+        if self.options.shuffle {
+            let mut rng = Rng::new(crate::synth::mix64(self.options.seed) ^ self.epoch);
+            for i in (1..self.order.len()).rev() {
+                let j = (rng.next_u64() % (i as u64 + 1)) as usize;
+                self.order.swap(i, j);
+            }
+        }
+        self.position = 0;
+    }
+
+    /// The indices of the next batch, moving to a new (reshuffled) epoch when this one is done.
+    fn next_indices(&mut self) -> (Vec<usize>, u64) {
+        let (n, b) = (self.order.len(), self.options.batch);
+        let left = n - self.position;
+        if left == 0 || (self.options.drop_last && left < b && n >= b) {
+            self.epoch += 1;
+            self.shuffle();
+        }
+        let take = b.min(self.order.len() - self.position);
+        let idx = self.order[self.position..self.position + take].to_vec();
+        self.position += take;
+        (idx, self.epoch)
+    }
+
+    fn request(&mut self) -> Result<()> {
+        let job = self.next_indices();
+        self.requests
+            .as_ref()
+            .and_then(|r| r.send(job).ok())
+            .ok_or_else(|| Error::InvalidArgument("the loader's worker has stopped".into()))?;
+        self.in_flight += 1;
+        Ok(())
+    }
+
+    /// The next batch (endless: epochs follow each other; see [`Batch::epoch`]).
+    pub fn next_batch(&mut self, ctx: &GpuContext) -> Result<Batch> {
+        while self.in_flight < 2 {
+            self.request()?;
+        }
+        let host = self
+            .results
+            .recv()
+            .map_err(|_| Error::InvalidArgument("the loader's worker has stopped".into()))??;
+        self.in_flight -= 1;
+        self.request()?;
+        self.upload(ctx, host)
+    }
+
+    fn upload(&self, ctx: &GpuContext, h: HostBatch) -> Result<Batch> {
+        let n = h.indices.len();
+        let s = self.options.size;
+        let plane = s * s;
+        let pixel_bits: &[f32] = bytemuck::cast_slice(&h.pixels);
+        let pixels = Tensor::from_data(ctx, Shape::new(n, 1, s, s), pixel_bits, "pixels")?;
+        let image = Tensor::empty(ctx, Shape::new(n, 3, s, s), "image")?;
+        let mask = Tensor::empty(ctx, Shape::new(n, 1, s, s), "mask")?;
+        let silhouette = Tensor::empty(ctx, Shape::new(n, 1, s, s), "silhouette")?;
+        let vertices = Tensor::from_data(
+            ctx,
+            vertex_shape(n, self.vertex_count),
+            &h.uv_vertices,
+            "gt vertices",
+        )?;
+        let joints = Tensor::from_data(ctx, vertex_shape(n, 21), &h.uv_joints, "gt joints")?;
+        let fine_vertices = match (&h.uv_fine, self.fine_count) {
+            (Some(v), Some(vf)) => Some(Tensor::from_data(
+                ctx,
+                vertex_shape(n, vf),
+                v,
+                "gt fine vertices",
+            )?),
+            _ => None,
+        };
+        let uv = (0..4)
+            .map(|l| Tensor::empty(ctx, map_shape(n, s >> l), "gt uv"))
+            .collect::<Result<Vec<_>>>()?;
+        let uv_fine = match &fine_vertices {
+            Some(_) => Some(Tensor::empty(ctx, map_shape(n, s), "gt uv fine")?),
+            None => None,
+        };
+        let mut rec = Recorder::new(ctx);
+        let len = n * plane;
+        let groups = grid_1d(len, 256);
+        let params = NormalizeParams {
+            len: len as u32,
+            row: groups[0] * 256,
+            plane: plane as u32,
+            pad: 0,
+            mean: [IMAGENET_MEAN[0], IMAGENET_MEAN[1], IMAGENET_MEAN[2], 0.0],
+            inv_std: [
+                1.0 / IMAGENET_STD[0],
+                1.0 / IMAGENET_STD[1],
+                1.0 / IMAGENET_STD[2],
+                0.0,
+            ],
+        };
+        let spec = ShaderSpec::new(
+            "synth_normalize.wgsl",
+            "normalize",
+            &[
+                Access::Read,
+                Access::ReadWrite,
+                Access::ReadWrite,
+                Access::ReadWrite,
+            ],
+        );
+        rec.dispatch(
+            &spec,
+            &params,
+            &[&pixels, &image, &mask, &silhouette],
+            groups,
+        )?;
+        for (op, out) in self.to_uv.iter().zip(&uv) {
+            op.record(&mut rec, &vertices, out)?;
+        }
+        if let (Some(op), Some(v), Some(out)) = (&self.to_uv_fine, &fine_vertices, &uv_fine) {
+            op.record(&mut rec, v, out)?;
+        }
+        rec.run()?;
+        let depth = match &h.depth {
+            Some(d) => Some(Tensor::from_data(ctx, Shape::new(n, 1, s, s), d, "depth")?),
+            None => None,
+        };
+        Ok(Batch {
+            indices: h.indices,
+            epoch: h.epoch,
+            image,
+            mask: h.has_mask.then_some(mask.clone()),
+            silhouette: h.has_mask.then_some(silhouette),
+            uv,
+            uv_fine,
+            vertices,
+            joints,
+            depth,
+            labels: h.labels,
+        })
+    }
+}
+
+impl Drop for Loader {
+    fn drop(&mut self) {
+        self.requests = None;
+        // Drain so the worker's pending sends do not block, then wait for it.
+        while self.in_flight > 0 && self.results.recv().is_ok() {
+            self.in_flight -= 1;
+        }
+        if let Some(w) = self.worker.take() {
+            let _ = w.join();
+        }
+    }
+}

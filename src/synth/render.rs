@@ -421,7 +421,12 @@ impl Renderer {
             let blend = Some(wgpu::BlendState::ALPHA_BLENDING);
             let items = [
                 background("vs_item", "fs_item", BackgroundKind::Shapes as usize, blend),
-                background("vs_item", "fs_item", BackgroundKind::Clutter as usize, blend),
+                background(
+                    "vs_item",
+                    "fs_item",
+                    BackgroundKind::Clutter as usize,
+                    blend,
+                ),
             ];
             let composite = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
                 label: Some("fs_composite"),
@@ -473,7 +478,8 @@ impl Renderer {
                 occluder_bytes.len() as u64,
                 vertex_usage,
             );
-            ctx.queue.write_buffer(&occluder_vertices, 0, occluder_bytes);
+            ctx.queue
+                .write_buffer(&occluder_vertices, 0, occluder_bytes);
             let index_bytes: &[u8] = bytemuck::cast_slice(&assets.indices);
             let indices = buffer(
                 "synth indices",
@@ -679,10 +685,6 @@ impl Renderer {
         let mut out = [ObjectUniform::default(); OBJECTS];
         out[0] = hand;
         out[1] = hand;
-        if std::env::var("I2UV_DEBUG_ARM").is_ok() {
-            out[1].albedo = [0.0, 0.0, 1.0, 0.0];
-            out[1].albedo2 = [0.0, 0.0, 1.0, 0.0];
-        }
         if let Some(m) = &l.sleeve {
             out[2] = material(m, IDENTITY, IDENTITY);
         }
@@ -820,8 +822,10 @@ impl Renderer {
                 );
             }
         }
-        ctx.queue.write_buffer(&self.scene_uniforms, 0, &scene_bytes);
-        ctx.queue.write_buffer(&self.object_uniforms, 0, &object_bytes);
+        ctx.queue
+            .write_buffer(&self.scene_uniforms, 0, &scene_bytes);
+        ctx.queue
+            .write_buffer(&self.object_uniforms, 0, &object_bytes);
         ctx.queue.write_buffer(&self.vertices, 0, &vertex_bytes);
     }
 
@@ -860,7 +864,11 @@ impl Renderer {
             let (x, y) = self.tile(i);
             pass.set_viewport(x as f32, y as f32, t as f32, t as f32, 0.0, 1.0);
             pass.set_scissor_rect(x as u32, y as u32, t as u32, t as u32);
-            pass.set_bind_group(0, &self.scene_group, &[(i as u64 * self.scene_stride) as u32]);
+            pass.set_bind_group(
+                0,
+                &self.scene_group,
+                &[(i as u64 * self.scene_stride) as u32],
+            );
             // The background: a fill, then shapes or blobs.
             let bg = &s.look.background;
             pass.set_bind_group(1, &self.photo_group, &[]);
@@ -956,10 +964,13 @@ impl Renderer {
                 context: "mapping a synthetic batch".into(),
                 message: e.to_string(),
             })?;
-            let bytes = staging.slice(..).get_mapped_range().map_err(|e| Error::Gpu {
-                context: "reading a synthetic batch".into(),
-                message: e.to_string(),
-            })?;
+            let bytes = staging
+                .slice(..)
+                .get_mapped_range()
+                .map_err(|e| Error::Gpu {
+                    context: "reading a synthetic batch".into(),
+                    message: e.to_string(),
+                })?;
             let s = self.size;
             let label_offset = self.output_row as usize * self.rows * s;
             let mut out = Vec::with_capacity(pending.count);

@@ -71,7 +71,14 @@ impl Sample {
             .iter()
             .filter(|&&m| m == MASK_VISIBLE)
             .count();
-        (hand, if hand > 0 { seen as f32 / hand as f32 } else { 0.0 })
+        (
+            hand,
+            if hand > 0 {
+                seen as f32 / hand as f32
+            } else {
+                0.0
+            },
+        )
     }
 }
 

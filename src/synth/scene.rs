@@ -151,20 +151,15 @@ impl Grade {
         let back = to.inverse();
         let (s, c) = (self.hue as f64).sin_cos();
         let k = self.saturation as f64;
-        let chroma = DMat3::from_cols_array(&[1.0, 0.0, 0.0, 0.0, k * c, k * s, 0.0, -k * s, k * c]);
+        let chroma =
+            DMat3::from_cols_array(&[1.0, 0.0, 0.0, 0.0, k * c, k * s, 0.0, -k * s, k * c]);
         let w = DMat3::from_diagonal(DVec3::new(
             self.white[0] as f64,
             self.white[1] as f64,
             self.white[2] as f64,
         ));
         let m = w * back * chroma * to;
-        let r = |i: usize| {
-            [
-                m.col(0)[i] as f32,
-                m.col(1)[i] as f32,
-                m.col(2)[i] as f32,
-            ]
-        };
+        let r = |i: usize| [m.col(0)[i] as f32, m.col(1)[i] as f32, m.col(2)[i] as f32];
         [r(0), r(1), r(2)]
     }
 }
@@ -467,7 +462,10 @@ fn sample_background(
                 let r = (0.04 + 0.18 * rng.next_f64()) * params[1];
                 let form = pick(rng, [0.4, 0.4, 0.2]);
                 let (size, rounding) = match form {
-                    1 => ([r * u(rng, 0.5, 1.5), r * u(rng, 0.3, 1.0)], u(rng, 0.0, 0.3)),
+                    1 => (
+                        [r * u(rng, 0.5, 1.5), r * u(rng, 0.3, 1.0)],
+                        u(rng, 0.0, 0.3),
+                    ),
                     _ => ([r, r], 1.0),
                 };
                 let shade = u(rng, 0.6, 1.4) as f32;
@@ -481,7 +479,13 @@ fn sample_background(
                 ];
                 let shade = u(rng, 0.5, 1.3) as f32;
                 let c = palette[i % 4].map(|x| (x * shade).min(1.0));
-                ([u(rng, -0.15, 1.15), u(rng, -0.15, 1.15)], size, 1.0, 0.0, c)
+                (
+                    [u(rng, -0.15, 1.15), u(rng, -0.15, 1.15)],
+                    size,
+                    1.0,
+                    0.0,
+                    c,
+                )
             };
             items.push([
                 [
@@ -628,8 +632,8 @@ impl Scene {
         let mut rng = stream(seed, index, 2);
         let dofs = &model.rig.dofs;
         let mut pose = if chance(&mut rng, 0.12) {
-            let name = NAMED_POSES[(rng.next_f64() * NAMED_POSES.len() as f64) as usize
-                % NAMED_POSES.len()];
+            let name = NAMED_POSES
+                [(rng.next_f64() * NAMED_POSES.len() as f64) as usize % NAMED_POSES.len()];
             let named = HandPose::named(name)?;
             let mut d = named.dofs();
             for a in &mut d {
@@ -696,15 +700,10 @@ impl Scene {
             (py - camera.cy) * depth / camera.fy,
             depth,
         );
-        let centre = posed
-            .keypoints
-            .iter()
-            .fold(DVec3::ZERO, |a, &k| a + d3(k))
+        let centre = posed.keypoints.iter().fold(DVec3::ZERO, |a, &k| a + d3(k))
             / posed.keypoints.len() as f64;
         let t = target - centre;
-        let add = |v: &[[f32; 3]]| -> Vec<[f32; 3]> {
-            v.iter().map(|&p| f3(d3(p) + t)).collect()
-        };
+        let add = |v: &[[f32; 3]]| -> Vec<[f32; 3]> { v.iter().map(|&p| f3(d3(p) + t)).collect() };
         let vertices = add(&posed.vertices);
         let fine_local = assets.fine.pose(model, &pose, &shape, side, true)?;
         let vertices_fine = add(&fine_local);
@@ -827,8 +826,9 @@ impl Scene {
         camera_project(&self.k)(p)
     }
 
-    /// A short JSON description of the scene (for `scenes.jsonl`).
-    pub fn summary(&self, photos: Option<&PhotoLibrary>) -> serde_json::Value {
+    /// A short JSON description of the scene (for `scenes.jsonl`); `photo` names the
+    /// background photograph.
+    pub fn summary(&self, photo: Option<&str>) -> serde_json::Value {
         let l = &self.look;
         let hex = |c: [f32; 3]| {
             let b = c.map(|x| {
@@ -845,17 +845,21 @@ impl Scene {
         serde_json::json!({
             "index": self.index,
             "side": self.side,
-            "skin_tone": (l.skin.tone * 1000.0).round() / 1000.0,
+            "skin_tone": round3(l.skin.tone),
             "skin": hex(l.skin.albedo),
             "lights": l.lights.len(),
             "background": l.background.kind,
-            "photo": l.background.photo.and_then(|p| photos.map(|lib| lib.name(p.photo))),
+            "photo": photo,
             "occluders": l.occluders.iter().map(|o| crate::synth::assets::OCCLUDER_KINDS[o.kind]).collect::<Vec<_>>(),
             "sleeve": l.sleeve.is_some(),
-            "blur": (l.grade.blur * 1000.0).round() / 1000.0,
-            "hand_depth": (self.joints[0][2] * 1000.0).round() / 1000.0,
+            "blur": round3(l.grade.blur),
+            "hand_depth": round3(self.joints[0][2]),
         })
     }
+}
+
+fn round3(x: f32) -> f64 {
+    (x as f64 * 1000.0).round() / 1000.0
 }
 
 fn d3(p: [f32; 3]) -> DVec3 {
@@ -865,10 +869,7 @@ fn d3(p: [f32; 3]) -> DVec3 {
 fn camera_project(k: &Intrinsics) -> impl Fn([f32; 3]) -> [f64; 2] + '_ {
     move |p| {
         let z = p[2] as f64;
-        [
-            k.fx * p[0] as f64 / z + k.cx,
-            k.fy * p[1] as f64 / z + k.cy,
-        ]
+        [k.fx * p[0] as f64 / z + k.cx, k.fy * p[1] as f64 / z + k.cy]
     }
 }
 
@@ -1021,9 +1022,7 @@ fn build_mesh(
         .rim
         .iter()
         .zip(&rim_rigid)
-        .map(|(&(a, b, w), &r)| {
-            d3(fine[a as usize]) * (1.0 - w) + d3(fine[b as usize]) * w - r
-        })
+        .map(|(&(a, b, w), &r)| d3(fine[a as usize]) * (1.0 - w) + d3(fine[b as usize]) * w - r)
         .collect();
     let mean_shift = shift.iter().fold(DVec3::ZERO, |a, &b| a + b) / shift.len() as f64;
     let mut tube = |rest: Vec<DVec3>, skin: bool| {
@@ -1031,7 +1030,9 @@ fn build_mesh(
             .into_iter()
             .enumerate()
             .map(|(i, p)| {
-                let s = shift.get(i % TUBE_SEGMENTS).filter(|_| i < TUBE_VERTICES - 1);
+                let s = shift
+                    .get(i % TUBE_SEGMENTS)
+                    .filter(|_| i < TUBE_VERTICES - 1);
                 f3(p + *s.unwrap_or(&mean_shift))
             })
             .collect();

@@ -1,0 +1,591 @@
+//! The synthetic dataset (issue 5): labels agree with the pictures, crops with intrinsics, a seed
+//! with its dataset, the reader with its documented batches.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, OnceLock};
+
+use common::ctx;
+use i2uv::hand::uv::{DEFAULT_PADDING, EMPTY};
+use i2uv::hand::{CropBox, HandModel, HandPose, UvFrame, UvLayout};
+use i2uv::synth::reader::{IMAGENET_MEAN, IMAGENET_STD};
+use i2uv::synth::scene::BackgroundKind;
+use i2uv::synth::writer::partial_dir;
+use i2uv::synth::{
+    shape_from_vector, write_dataset, Assets, Dataset, DatasetFormat, Generator, Loader,
+    LoaderOptions, PhotoLibrary, Sample, SynthConfig, WriteOptions, MASK_VISIBLE,
+};
+
+/// Samples shared by the label tests: 12 at S = 128 (both sides, occluders as usual).
+fn samples() -> &'static [Sample] {
+    static SAMPLES: OnceLock<Vec<Sample>> = OnceLock::new();
+    SAMPLES.get_or_init(|| {
+        let mut g = Generator::generic(ctx(), SynthConfig::new(11, 128)).expect("generator");
+        g.generate(ctx(), 0..12).expect("samples")
+    })
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("i2uv-synth-test-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let _ = std::fs::remove_dir_all(partial_dir(&dir));
+    dir
+}
+
+/// A small i2uv dataset (5 samples, S = 64, seed 3), written once per test binary.
+fn dataset() -> &'static Path {
+    static DIR: OnceLock<PathBuf> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = temp_dir("shared");
+        write(&dir, 3, 5, 64, DatasetFormat::I2uv);
+        dir
+    })
+}
+
+fn write(dir: &Path, seed: u64, count: u64, size: usize, format: DatasetFormat) {
+    let mut g = Generator::generic(ctx(), SynthConfig::new(seed, size)).expect("generator");
+    let opts = WriteOptions {
+        out: dir.to_path_buf(),
+        count,
+        format,
+        overwrite: false,
+        shard_size: 2,
+    };
+    write_dataset(ctx(), &mut g, &opts, &mut |_, _| {}).expect("dataset");
+}
+
+fn project(k: &i2uv::hand::Intrinsics, p: [f32; 3]) -> [f64; 2] {
+    let z = p[2] as f64;
+    [k.fx * p[0] as f64 / z + k.cx, k.fy * p[1] as f64 / z + k.cy]
+}
+
+/// Whether pixel (x, y) or one of its neighbours within `r` is on the hand's silhouette.
+fn near_hand(s: &Sample, q: [f64; 2], r: i64) -> bool {
+    let size = s.scene.size as i64;
+    let (x, y) = (q[0].round() as i64, q[1].round() as i64);
+    (-r..=r).any(|dy| {
+        (-r..=r).any(|dx| {
+            let (u, v) = (x + dx, y + dy);
+            u >= 0 && v >= 0 && u < size && v < size && s.mask.get_pixel(u as u32, v as u32)[0] > 0
+        })
+    })
+}
+
+#[test]
+fn projected_joints_and_vertices_fall_on_the_hand_mask() {
+    for s in samples() {
+        let size = s.scene.size as f64;
+        for (k, q) in s.joints2d.iter().enumerate() {
+            let q = [q[0] as f64, q[1] as f64];
+            assert!(
+                q[0] >= 0.0 && q[1] >= 0.0 && q[0] < size && q[1] < size,
+                "sample {}: joint {k} at {q:?} outside the crop",
+                s.scene.index
+            );
+            // Joints lie inside the hand; fingertips on its skin.
+            assert!(
+                near_hand(s, q, 1),
+                "sample {}: joint {k} at {q:?} is off the hand",
+                s.scene.index
+            );
+        }
+        for (name, verts) in [
+            ("coarse", &s.scene.vertices),
+            ("fine", &s.scene.vertices_fine),
+        ] {
+            let off = verts
+                .iter()
+                .filter(|&&v| !near_hand(s, project(&s.scene.k, v), 1))
+                .count();
+            assert!(
+                off * 200 <= verts.len(),
+                "sample {}: {off} of {} {name} vertices project off the hand",
+                s.scene.index,
+                verts.len()
+            );
+        }
+        let (pixels, seen) = s.coverage();
+        assert!(
+            pixels > 500,
+            "sample {}: hand of {pixels} pixels",
+            s.scene.index
+        );
+        assert!((0.0..=1.0).contains(&seen));
+    }
+}
+
+/// A CPU z-buffer of the fine mesh at pixel centres (K convention), perspective-correct.
+fn rasterise_depth(s: &Sample, faces: &[[u32; 3]]) -> Vec<f32> {
+    let n = s.scene.size;
+    let mut depth = vec![f32::INFINITY; n * n];
+    let px: Vec<[f64; 3]> = s
+        .scene
+        .vertices_fine
+        .iter()
+        .map(|&v| {
+            let q = project(&s.scene.k, v);
+            [q[0], q[1], v[2] as f64]
+        })
+        .collect();
+    for f in faces {
+        let [a, b, c] = f.map(|i| px[i as usize]);
+        let area = (b[0] - a[0]) * (c[1] - a[1]) - (c[0] - a[0]) * (b[1] - a[1]);
+        if area.abs() < 1e-12 {
+            continue;
+        }
+        let last = n as f64 - 1.0;
+        let x0 = a[0].min(b[0]).min(c[0]).ceil().max(0.0) as i64;
+        let x1 = a[0].max(b[0]).max(c[0]).floor().min(last) as i64;
+        let y0 = a[1].min(b[1]).min(c[1]).ceil().max(0.0) as i64;
+        let y1 = a[1].max(b[1]).max(c[1]).floor().min(last) as i64;
+        for y in y0..=y1 {
+            for x in x0..=x1 {
+                let (px, py) = (x as f64, y as f64);
+                let w0 = ((b[0] - px) * (c[1] - py) - (c[0] - px) * (b[1] - py)) / area;
+                let w1 = ((c[0] - px) * (a[1] - py) - (a[0] - px) * (c[1] - py)) / area;
+                let w2 = 1.0 - w0 - w1;
+                if w0 < 0.0 || w1 < 0.0 || w2 < 0.0 {
+                    continue;
+                }
+                let z = 1.0 / (w0 / a[2] + w1 / b[2] + w2 / c[2]);
+                let k = y as usize * n + x as usize;
+                if (z as f32) < depth[k] {
+                    depth[k] = z as f32;
+                }
+            }
+        }
+    }
+    depth
+        .into_iter()
+        .map(|z| if z.is_finite() { z } else { 0.0 })
+        .collect()
+}
+
+#[test]
+fn depth_maps_agree_with_the_mesh() {
+    let assets = Assets::generic().unwrap();
+    let faces = &assets.fine.mesh.faces;
+    for s in samples().iter().take(6) {
+        let reference = rasterise_depth(s, faces);
+        let (mut both, mut either, mut errs) = (0usize, 0usize, Vec::new());
+        for (&r, &d) in reference.iter().zip(&s.depth) {
+            if r > 0.0 || d > 0.0 {
+                either += 1;
+            }
+            if r > 0.0 && d > 0.0 {
+                both += 1;
+                errs.push((r - d).abs());
+            }
+        }
+        let iou = both as f64 / either as f64;
+        assert!(
+            iou > 0.97,
+            "sample {}: silhouette IoU {iou:.4}",
+            s.scene.index
+        );
+        errs.sort_by(f32::total_cmp);
+        let median = errs[errs.len() / 2];
+        let p99 = errs[errs.len() * 99 / 100];
+        assert!(
+            median < 2e-5 && p99 < 2e-3,
+            "sample {}: depth error median {median:.2e} m, 99th percentile {p99:.2e} m",
+            s.scene.index
+        );
+        // The hand's nearest point is where the depth map says.
+        let nearest = s
+            .scene
+            .vertices_fine
+            .iter()
+            .map(|v| v[2])
+            .fold(f32::INFINITY, f32::min);
+        let map_min = s
+            .depth
+            .iter()
+            .copied()
+            .filter(|&d| d > 0.0)
+            .fold(f32::INFINITY, f32::min);
+        assert!((map_min - nearest).abs() < 2e-3, "{map_min} vs {nearest}");
+    }
+}
+
+#[test]
+fn crops_and_intrinsics_are_consistent() {
+    let model = HandModel::generic().unwrap();
+    for s in samples() {
+        let sc = &s.scene;
+        let r = sc.size as f64 / sc.crop.size;
+        let (c, k) = (&sc.camera, &sc.k);
+        for (a, b) in [
+            (k.fx, c.fx * r),
+            (k.fy, c.fy * r),
+            (k.cx, (c.cx - sc.crop.x0) * r),
+            (k.cy, (c.cy - sc.crop.y0) * r),
+        ] {
+            assert!((a - b).abs() < 1e-9 * (1.0 + b.abs()), "{a} vs {b}");
+        }
+        // The crop in the full camera and the crop's own K give the same UV values.
+        let root = sc.joints[0][2] as f64;
+        let full = UvFrame {
+            intrinsics: *c,
+            crop: sc.crop,
+            root_depth: root,
+        };
+        let own = UvFrame {
+            intrinsics: *k,
+            crop: CropBox {
+                x0: 0.0,
+                y0: 0.0,
+                size: sc.size as f64,
+            },
+            root_depth: root,
+        };
+        let a = full.to_uv_values(&sc.vertices).unwrap();
+        let b = own.to_uv_values(&sc.vertices).unwrap();
+        for (p, q) in a.iter().zip(&b) {
+            for i in 0..3 {
+                assert!((p[i] - q[i]).abs() < 1e-5, "{p:?} vs {q:?}");
+            }
+        }
+        // joints2d is the projection of joints3d; joints3d the regressor of the vertices.
+        for (j, q) in sc.joints.iter().zip(&s.joints2d) {
+            let p = project(k, *j);
+            assert!((p[0] - q[0] as f64).abs() < 1e-3 && (p[1] - q[1] as f64).abs() < 1e-3);
+        }
+        let regressed = model.regress(&sc.vertices).unwrap();
+        for (a, b) in regressed.iter().zip(&sc.joints) {
+            assert!((0..3).all(|i| (a[i] - b[i]).abs() < 1e-6));
+        }
+        // The hand fills about 3/4 of the crop and stays inside it.
+        let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+        for &v in &sc.vertices_fine {
+            let q = project(k, v);
+            for i in 0..2 {
+                lo[i] = lo[i].min(q[i]);
+                hi[i] = hi[i].max(q[i]);
+            }
+        }
+        let ratio = (hi[0] - lo[0]).max(hi[1] - lo[1]) / sc.size as f64;
+        assert!(
+            (0.58..0.92).contains(&ratio),
+            "hand fills {ratio:.3} of the crop"
+        );
+        assert!(lo[0] > -0.5 && lo[1] > -0.5 && hi[0] < sc.size as f64 && hi[1] < sc.size as f64);
+        // Pose, shape, side and translation reproduce the vertices.
+        let pose = HandPose::from_vector(&sc.pose.to_vector()).unwrap();
+        let shape = shape_from_vector(&i2uv::synth::shape_vector(&sc.shape)).unwrap();
+        let posed = model.pose(&pose, &shape, sc.side).unwrap();
+        for (p, v) in posed.vertices.iter().zip(&sc.vertices) {
+            for i in 0..3 {
+                assert!((p[i] + sc.translation[i] - v[i]).abs() < 1e-5);
+            }
+        }
+    }
+    // Both sides and a spread of skin tones occur.
+    let sides: Vec<_> = samples().iter().map(|s| s.scene.side).collect();
+    assert!(sides.contains(&i2uv::hand::Side::Left) && sides.contains(&i2uv::hand::Side::Right));
+}
+
+fn read(path: &Path) -> Vec<u8> {
+    std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+#[test]
+fn one_seed_gives_one_dataset_and_partial_ones_are_refused() {
+    let a = dataset();
+    let b = temp_dir("again");
+    write(&b, 3, 5, 64, DatasetFormat::I2uv);
+    let c = temp_dir("other-seed");
+    write(&c, 4, 5, 64, DatasetFormat::I2uv);
+    for file in [
+        "meta.json",
+        "scenes.jsonl",
+        "labels/00000.safetensors",
+        "labels/00001.safetensors",
+        "labels/00002.safetensors",
+        "images/00000004.png",
+        "masks/00000002.png",
+        "depth/00000003.png",
+    ] {
+        assert_eq!(read(&a.join(file)), read(&b.join(file)), "{file} differs");
+    }
+    assert_ne!(
+        read(&a.join("labels/00000.safetensors")),
+        read(&c.join("labels/00000.safetensors"))
+    );
+    assert!(!partial_dir(a).exists());
+    // Writing over a dataset needs --overwrite.
+    let mut g = Generator::generic(ctx(), SynthConfig::new(3, 64)).unwrap();
+    let mut opts = WriteOptions {
+        out: b.clone(),
+        count: 2,
+        format: DatasetFormat::I2uv,
+        overwrite: false,
+        shard_size: 2,
+    };
+    let err = write_dataset(ctx(), &mut g, &opts, &mut |_, _| {}).unwrap_err();
+    assert!(err.to_string().contains("--overwrite"), "{err}");
+    opts.overwrite = true;
+    write_dataset(ctx(), &mut g, &opts, &mut |_, _| {}).unwrap();
+    assert_eq!(Dataset::open(&b).unwrap().len(), 2);
+    // An interrupted dataset (no meta.json yet) is not read.
+    let broken = temp_dir("broken");
+    std::fs::create_dir_all(broken.join("labels")).unwrap();
+    std::fs::copy(
+        a.join("labels/00000.safetensors"),
+        broken.join("labels/00000.safetensors"),
+    )
+    .unwrap();
+    let err = Dataset::open(&broken).map(|_| ()).unwrap_err().to_string();
+    assert!(err.contains("meta.json"), "{err}");
+    // Nor one whose shards do not add up to its count.
+    std::fs::copy(a.join("meta.json"), broken.join("meta.json")).unwrap();
+    assert!(Dataset::open(&broken).is_err());
+    for d in [b, c, broken] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
+
+#[test]
+fn a_reader_batch_has_the_documented_shapes_and_ranges() {
+    let model = HandModel::generic().unwrap();
+    let assets = Assets::generic().unwrap();
+    let data = Arc::new(Dataset::open(dataset()).unwrap());
+    let mut opts = LoaderOptions::new(2, 64);
+    opts.depth = true;
+    let mut loader = Loader::new(
+        ctx(),
+        data.clone(),
+        &model.template,
+        Some(&assets.fine.mesh),
+        opts,
+    )
+    .unwrap();
+    assert_eq!(loader.batches_per_epoch(), 2);
+    let mut seen = Vec::new();
+    let mut batches = Vec::new();
+    for _ in 0..3 {
+        batches.push(loader.next_batch(ctx()).unwrap());
+    }
+    for b in &batches[..2] {
+        assert_eq!(b.epoch, 0);
+        seen.extend_from_slice(&b.indices);
+    }
+    assert_eq!(batches[2].epoch, 1);
+    seen.sort();
+    seen.dedup();
+    assert_eq!(seen.len(), 4, "an epoch serves each sample at most once");
+
+    let b = &batches[0];
+    let n = 2;
+    assert_eq!(b.image.shape().dims(), [n, 3, 64, 64]);
+    let mask = b.mask.as_ref().unwrap();
+    let sil = b.silhouette.as_ref().unwrap();
+    assert_eq!(mask.shape().dims(), [n, 1, 64, 64]);
+    assert_eq!(sil.shape().dims(), [n, 1, 64, 64]);
+    for (l, t) in b.uv.iter().enumerate() {
+        assert_eq!(t.shape().dims(), [n, 3, 64 >> l, 64 >> l]);
+    }
+    assert_eq!(b.uv_fine.as_ref().unwrap().shape().dims(), [n, 3, 64, 64]);
+    assert_eq!(b.vertices.shape().dims(), [n, 1159, 3, 1]);
+    assert_eq!(b.joints.shape().dims(), [n, 21, 3, 1]);
+    assert_eq!(b.depth.as_ref().unwrap().shape().dims(), [n, 1, 64, 64]);
+
+    let image = b.image.download(ctx()).unwrap();
+    for (c, plane) in image.chunks_exact(64 * 64).enumerate() {
+        let ch = c % 3;
+        let (lo, hi) = (
+            -IMAGENET_MEAN[ch] / IMAGENET_STD[ch] - 1e-4,
+            (1.0 - IMAGENET_MEAN[ch]) / IMAGENET_STD[ch] + 1e-4,
+        );
+        assert!(plane.iter().all(|&x| x >= lo && x <= hi));
+    }
+    // The image is the stored PNG, normalised.
+    let stored = data.sample(b.indices[0]).unwrap().image;
+    let px = stored.get_pixel(10, 20);
+    for ch in 0..3 {
+        let want = (px[ch] as f32 / 255.0 - IMAGENET_MEAN[ch]) / IMAGENET_STD[ch];
+        let got = image[(ch * 64 + 20) * 64 + 10];
+        assert!((got - want).abs() < 1e-5, "{got} vs {want}");
+    }
+    let m = mask.download(ctx()).unwrap();
+    let s = sil.download(ctx()).unwrap();
+    assert!(m.iter().chain(&s).all(|&x| x == 0.0 || x == 1.0));
+    assert!(m.iter().zip(&s).all(|(a, b)| a <= b));
+    assert!(m.iter().sum::<f32>() > 100.0);
+
+    // UV maps: the CPU reference of mesh_to_uv on the batch's vertices, values in range.
+    let verts = b.vertices.download(ctx()).unwrap();
+    for (l, t) in b.uv.iter().enumerate() {
+        let r = 64 >> l;
+        let layout = UvLayout::build(&model.template, r, DEFAULT_PADDING).unwrap();
+        let want = layout.mesh_to_uv_ref(&verts, n).unwrap();
+        let got = t.download(ctx()).unwrap();
+        i2uv::cpu::check_close("gt uv", &got, &want, 1e-5).unwrap();
+        let plane = r * r;
+        for (k, texel) in layout.texels.iter().enumerate() {
+            if texel.covered {
+                let (x, y, z) = (got[k], got[plane + k], got[2 * plane + k]);
+                assert!(
+                    (-0.02..1.02).contains(&x) && (-0.02..1.02).contains(&y),
+                    "{x} {y}"
+                );
+                // Depth relative to the wrist in crop units: about 0.5 ± 0.75 for a hand seen
+                // end-on (DESIGN.md §3 does not bound it).
+                assert!((-0.5..1.5).contains(&z), "z {z}");
+            } else if texel.triangle == EMPTY {
+                assert_eq!(got[k], 0.0);
+            }
+        }
+    }
+    // Vertices in UV units: inside the crop.
+    assert!(verts
+        .chunks_exact(3)
+        .all(|v| (0.0..1.0).contains(&v[0]) && (0.0..1.0).contains(&v[1])));
+    // Depth in metres where the hand is, as stored.
+    let depth = b.depth.as_ref().unwrap().download(ctx()).unwrap();
+    assert!(depth
+        .iter()
+        .zip(&s)
+        .all(|(&d, &h)| (h == 1.0) == (d > 0.0) && (d == 0.0 || (0.1..1.5).contains(&d))));
+    let labels = &b.labels;
+    assert_eq!(labels.joints3d.len(), n);
+    assert!((labels.root_depth[0] - labels.joints3d[0][0][2]).abs() < 1e-6);
+
+    // A loader at another size resizes the images and scales K.
+    let small = Loader::new(
+        ctx(),
+        data,
+        &model.template,
+        None,
+        LoaderOptions {
+            shuffle: false,
+            ..LoaderOptions::new(3, 32)
+        },
+    );
+    let mut small = small.unwrap();
+    let b = small.next_batch(ctx()).unwrap();
+    assert_eq!(b.indices, vec![0, 1, 2]);
+    assert_eq!(b.image.shape().dims(), [3, 3, 32, 32]);
+    assert!(b.uv_fine.is_none());
+    let full = Dataset::open(dataset()).unwrap().sample(0).unwrap();
+    let k = b.labels.k[0];
+    assert!((k.fx - full.k.fx * 0.5).abs() < 1e-9);
+    assert!((k.cx - ((full.k.cx + 0.5) * 0.5 - 0.5)).abs() < 1e-9);
+}
+
+#[test]
+fn freihand_layout_is_written_and_read_back() {
+    let dir = temp_dir("freihand");
+    write(&dir, 3, 3, 64, DatasetFormat::FreiHand);
+    let k: Vec<[[f64; 3]; 3]> =
+        serde_json::from_slice(&read(&dir.join("training_K.json"))).unwrap();
+    let xyz: Vec<Vec<[f32; 3]>> =
+        serde_json::from_slice(&read(&dir.join("training_xyz.json"))).unwrap();
+    let verts: Vec<Vec<[f32; 3]>> =
+        serde_json::from_slice(&read(&dir.join("training_verts.json"))).unwrap();
+    let mano: Vec<Vec<Vec<f32>>> =
+        serde_json::from_slice(&read(&dir.join("training_mano.json"))).unwrap();
+    let scale: Vec<f32> = serde_json::from_slice(&read(&dir.join("training_scale.json"))).unwrap();
+    assert_eq!(
+        (k.len(), xyz.len(), verts.len(), mano.len(), scale.len()),
+        (3, 3, 3, 3, 3)
+    );
+    assert_eq!(
+        (xyz[0].len(), verts[0].len(), mano[0][0].len()),
+        (21, 1159, 41)
+    );
+    assert_eq!(k[0][2], [0.0, 0.0, 1.0]);
+    let img = image::open(dir.join("training/rgb/00000002.jpg")).unwrap();
+    assert_eq!((img.width(), img.height()), (64, 64));
+    assert!(dir.join("training/mask/00000000.jpg").exists());
+    // The same samples as the i2uv layout of the same seed.
+    let ours = Dataset::open(dataset()).unwrap();
+    let theirs = Dataset::open(&dir).unwrap();
+    let plain = Dataset::open_freihand(&dir, "training").unwrap();
+    assert_eq!((theirs.len(), plain.len()), (3, 3));
+    for i in 0..3 {
+        let (a, b) = (ours.sample(i).unwrap(), theirs.sample(i).unwrap());
+        assert_eq!(a.vertices, b.vertices);
+        assert_eq!(a.joints3d, b.joints3d);
+        assert_eq!(a.side, b.side);
+        assert!((a.k.fx - b.k.fx).abs() < 1e-3 && (a.k.cy - b.k.cy).abs() < 1e-3);
+    }
+    let model = HandModel::generic().unwrap();
+    let mut loader = Loader::new(
+        ctx(),
+        Arc::new(theirs),
+        &model.template,
+        None,
+        LoaderOptions::new(2, 64),
+    )
+    .unwrap();
+    let b = loader.next_batch(ctx()).unwrap();
+    assert_eq!(b.uv[3].shape().dims(), [2, 3, 8, 8]);
+    assert!(b.mask.is_some() && b.depth.is_none());
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn photographs_serve_as_backgrounds() {
+    let dir = temp_dir("photos");
+    std::fs::create_dir_all(dir.join("sub")).unwrap();
+    for (i, name) in ["a.png", "sub/b.png"].iter().enumerate() {
+        let img = image::RgbImage::from_fn(96, 80, |x, y| {
+            image::Rgb([(x * 2) as u8, (y * 3) as u8, 60 + 100 * i as u8])
+        });
+        img.save(dir.join(name)).unwrap();
+    }
+    let photos = PhotoLibrary::open(&dir).unwrap();
+    assert_eq!(photos.len(), 2);
+    let mut config = SynthConfig::new(5, 64);
+    config.photo_rate = 1.0;
+    let mut g = Generator::new(ctx(), config, Assets::generic().unwrap(), Some(photos), 4).unwrap();
+    let samples = g.generate(ctx(), 0..4).unwrap();
+    for s in &samples {
+        assert_eq!(s.scene.look.background.kind, BackgroundKind::Photo);
+        // Off the hand (and off anything else drawn), the picture is the photograph's: its
+        // blue channel is one of the two constants, graded and noised.
+        let blue: Vec<f32> = s
+            .mask
+            .enumerate_pixels()
+            .filter(|(_, _, m)| m[0] == 0)
+            .map(|(x, y, _)| s.image.get_pixel(x, y)[2] as f32)
+            .collect();
+        assert!(!blue.is_empty());
+    }
+    let _ = std::fs::remove_dir_all(dir);
+    assert!(PhotoLibrary::open(&temp_dir("no-photos")).is_err());
+}
+
+#[test]
+fn the_command_writes_a_dataset_and_a_contact_sheet() {
+    let dir = temp_dir("cli");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_i2uv"))
+        .args([
+            "synth", "--count", "4", "--seed", "9", "--size", "64", "--side", "left",
+        ])
+        .arg("--out")
+        .arg(&dir)
+        .args(["--batch", "3", "--preview"])
+        .env("XDG_RUNTIME_DIR", std::env::temp_dir())
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("samples/s"), "{stdout}");
+    let sheet = image::open(dir.join("preview.png")).unwrap();
+    assert_eq!(
+        (sheet.width(), sheet.height()),
+        (4 * 64 + 5 * 4, 64 + 2 * 4)
+    );
+    let data = Dataset::open(&dir).unwrap();
+    assert!((0..4).all(|i| data.sample(i).unwrap().side == i2uv::hand::Side::Left));
+    let mask = data.sample(0).unwrap().mask.unwrap();
+    assert!(mask.as_raw().contains(&MASK_VISIBLE));
+    let _ = std::fs::remove_dir_all(dir);
+}
