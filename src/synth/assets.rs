@@ -28,7 +28,7 @@ pub const OCCLUDER_KINDS: [&str; 4] = ["sphere", "box", "cylinder", "torus"];
 
 /// Rings and segments of the forearm / sleeve tube.
 pub const TUBE_RINGS: usize = 9;
-pub const TUBE_SEGMENTS: usize = 20;
+pub const TUBE_SEGMENTS: usize = 40;
 /// Vertices of one tube: rings plus the centre of the far cap.
 pub const TUBE_VERTICES: usize = TUBE_RINGS * TUBE_SEGMENTS + 1;
 
@@ -53,12 +53,16 @@ pub struct ArmFrame {
     pub rim: Vec<(u32, u32, f64)>,
     /// The rim points of the rest hand, per tube segment.
     pub rim_rest: Vec<DVec3>,
-    /// Where each tube segment of the forearm starts along the axis (inside the hand, before its
-    /// rounded end).
+    /// Where each tube segment of the forearm starts along the axis: at the widest section of
+    /// the 2 cm before the rim (the template's end flares and rounds off; the forearm hides that).
     pub start: Vec<f64>,
-    /// The section's outline there, per tube segment, in units of `radii` (about 1; a wrist is
-    /// not an ellipse).
-    pub profile: Vec<f64>,
+    /// Where each segment starts on the hand's surface: a fine triangle and barycentrics, and
+    /// the point on the rest hand. The forearm's first ring lies on the skin: no gap, no step.
+    pub attach: Vec<([u32; 3], [f64; 3])>,
+    pub attach_rest: Vec<DVec3>,
+    /// The skin weights (joint, weight) there: the forearm takes the blend of those joints'
+    /// shape maps, as the hand's skin does.
+    pub attach_weights: Vec<Vec<(usize, f64)>>,
     /// Fine faces of the wrist cap.
     pub cap_faces: Vec<bool>,
 }
@@ -343,42 +347,94 @@ fn arm_frame(model: &HandModel, fine: &FineHand) -> Result<ArmFrame> {
             d3(mesh.positions[a as usize]) * (1.0 - w) + d3(mesh.positions[b as usize]) * w
         })
         .collect();
-    // Where each segment of the forearm starts (6 mm before the rim: the template's end is
-    // rounded, the forearm hides that) and the outline of the section there: per segment, the
-    // farthest fine vertex of the band before it within the segment's sector, smoothed around.
-    let rim_rest: Vec<DVec3> = rim_rest;
-    let start: Vec<f64> = rim_rest
-        .iter()
-        .map(|r| (*r - wrist).dot(axis) - 0.006)
+    // Per segment, the ray from the axis outward (in the plane across it) meets the wrist's
+    // skin, from inside, at its first hit; over the 2 cm before the rim the forearm starts about
+    // where that skin is farthest out (a plane fitted through those places): the template's end
+    // flares a little and rounds off, and a forearm starting at the widest section covers both.
+    let dirs: Vec<DVec3> = (0..TUBE_SEGMENTS)
+        .map(|g| {
+            let phi = TAU * g as f64 / TUBE_SEGMENTS as f64;
+            (across * (radii[0] * phi.cos()) + normal * (radii[1] * phi.sin())).normalize()
+        })
         .collect();
-    let sector = TAU / TUBE_SEGMENTS as f64;
-    let mut reach = [0.0f64; TUBE_SEGMENTS];
-    for p in &mesh.positions {
-        let r = d3(*p) - wrist;
-        let t = r.dot(axis);
-        let a = (r.dot(across) - centre[0]) / radii[0];
-        let b = (r.dot(normal) - centre[1]) / radii[1];
-        let phi = b.atan2(a).rem_euclid(TAU);
-        let rho = a.hypot(b);
-        for (g, best) in reach.iter_mut().enumerate() {
-            let mut d = (phi - g as f64 * sector).rem_euclid(TAU);
-            if d > std::f64::consts::PI {
-                d = TAU - d;
-            }
-            if d < 0.75 * sector && t > start[g] - 0.01 && t < start[g] + 0.002 {
-                *best = best.max(rho);
+    let skin_at = |g: usize, t0: f64| -> Option<(f64, [u32; 3], [f64; 3], DVec3)> {
+        let origin = wrist + axis * t0 + across * centre[0] + normal * centre[1];
+        let mut first: Option<(f64, [u32; 3], [f64; 3])> = None;
+        for f in &mesh.faces {
+            let [a, b, c] = f.map(|i| d3(mesh.positions[i as usize]));
+            if let Some((dist, u, v)) = ray_triangle(origin, dirs[g], a, b, c) {
+                if first.is_none_or(|x| dist < x.0) {
+                    first = Some((dist, *f, [1.0 - u - v, u, v]));
+                }
             }
         }
+        first.map(|(d, f, b)| (d, f, b, origin + dirs[g] * d))
+    };
+    let mut widest_t = Vec::with_capacity(TUBE_SEGMENTS);
+    for (g, rim_point) in rim_rest.iter().enumerate() {
+        let rim_t = (*rim_point - wrist).dot(axis);
+        let best = (0..=10)
+            .map(|j| rim_t - 0.02 + 0.002 * j as f64)
+            .filter_map(|t0| skin_at(g, t0).map(|hit| (hit.0, t0)))
+            .max_by(|a, b| a.0.total_cmp(&b.0))
+            .map_or(rim_t - 0.008, |(_, t0)| t0);
+        widest_t.push(best);
     }
-    let profile: Vec<f64> = (0..TUBE_SEGMENTS)
-        .map(|g| {
-            let at = |k: isize| reach[(g as isize + k).rem_euclid(TUBE_SEGMENTS as isize) as usize];
-            let x = 0.25 * at(-1) + 0.5 * at(0) + 0.25 * at(1);
-            if x > 0.5 {
-                x
-            } else {
-                1.0
+    // A start ring in one (tilted) plane: t0(φ) = a + b·cos φ + c·sin φ, least squares.
+    let (mut m, mut y) = (DMat3::ZERO, DVec3::ZERO);
+    for (g, &t) in widest_t.iter().enumerate() {
+        let phi = TAU * g as f64 / TUBE_SEGMENTS as f64;
+        let row = DVec3::new(1.0, phi.cos(), phi.sin());
+        m += DMat3::from_cols(row * row.x, row * row.y, row * row.z);
+        y += row * t;
+    }
+    let coef = m.inverse() * y;
+    let mut start = Vec::with_capacity(TUBE_SEGMENTS);
+    let mut attach = Vec::with_capacity(TUBE_SEGMENTS);
+    let mut attach_rest = Vec::with_capacity(TUBE_SEGMENTS);
+    for g in 0..TUBE_SEGMENTS {
+        let phi = TAU * g as f64 / TUBE_SEGMENTS as f64;
+        let t0 = coef.x + coef.y * phi.cos() + coef.z * phi.sin();
+        let (_, face, bary, point) = skin_at(g, t0).ok_or_else(|| {
+            Error::InvalidArgument("template: the forearm's start ring misses the hand".into())
+        })?;
+        start.push(t0);
+        attach.push((face, bary));
+        attach_rest.push(point);
+    }
+    // Skin weights of fine vertices: a coarse vertex's own, a midpoint's the mean of its ends'.
+    let coarse = model.vertex_count();
+    let weight_of = |v: usize| -> Vec<(usize, f64)> {
+        if v < coarse {
+            model.skin()[v].clone()
+        } else {
+            let [a, b] = fine.midpoints[v - coarse];
+            let mut w: Vec<(usize, f64)> = Vec::new();
+            for &(j, x) in model.skin()[a as usize]
+                .iter()
+                .chain(&model.skin()[b as usize])
+            {
+                match w.iter_mut().find(|e| e.0 == j) {
+                    Some(e) => e.1 += 0.5 * x,
+                    None => w.push((j, 0.5 * x)),
+                }
             }
+            w
+        }
+    };
+    let attach_weights = attach
+        .iter()
+        .map(|(f, b)| {
+            let mut w: Vec<(usize, f64)> = Vec::new();
+            for k in 0..3 {
+                for (j, x) in weight_of(f[k] as usize) {
+                    match w.iter_mut().find(|e| e.0 == j) {
+                        Some(e) => e.1 += b[k] * x,
+                        None => w.push((j, b[k] * x)),
+                    }
+                }
+            }
+            w
         })
         .collect();
     Ok(ArmFrame {
@@ -392,7 +448,9 @@ fn arm_frame(model: &HandModel, fine: &FineHand) -> Result<ArmFrame> {
         rim,
         rim_rest,
         start,
-        profile,
+        attach,
+        attach_rest,
+        attach_weights,
         cap_faces,
     })
 }
@@ -402,21 +460,24 @@ impl ArmFrame {
         self.wrist + self.axis * t + self.across * self.centre[0] + self.normal * self.centre[1]
     }
 
-    /// Rest position of tube segment `g` at distance `t` along the axis: the hand's section
-    /// outline, 20 % wider toward the elbow, scaled by `k` about the axis.
+    /// Rest position of tube segment `g` at distance `t` along the axis: the hand's surface at
+    /// the segment's start carried along the axis, widening toward the elbow, scaled by `k`
+    /// about the axis.
     pub fn ring_point(&self, g: usize, t: f64, k: f64) -> DVec3 {
-        let phi = TAU * g as f64 / TUBE_SEGMENTS as f64;
-        let r = k * self.profile[g] * (1.0 + 0.2 * smoothstep(self.cut, self.cut + 0.2, t));
-        self.wrist
-            + self.axis * t
-            + self.across * (self.centre[0] + self.radii[0] * r * phi.cos())
-            + self.normal * (self.centre[1] + self.radii[1] * r * phi.sin())
+        let t0 = self.start[g];
+        let start = self.attach_rest[g];
+        // 6 % over the first 4 mm covers what is left of the flare between the fitted start
+        // ring and the widest section (under 1 mm); 20 % more toward the elbow.
+        let widen = (1.0 + 0.06 * smoothstep(t0, t0 + 0.004, t))
+            * (1.0 + 0.2 * smoothstep(self.cut + 0.02, self.cut + 0.2, t));
+        let c = self.axis_point(t);
+        let p = start + self.axis * (t - t0);
+        c + (p - c) * (k * widen)
     }
 
     /// Rest points of a tube in [`tube_triangles`]' order, from `start` (`None`: the forearm,
-    /// which starts inside the hand, 3 % thinner, and emerges from it within 8 mm) to `end`
-    /// along the axis, scaled by `k`, bent at the wrist by `bend` (a scaled rotation axis,
-    /// applied fully from 5 cm past the cut on).
+    /// starting on the hand's skin) to `end` along the axis, scaled by `k`, bent at the wrist by
+    /// `bend` (a scaled rotation axis, applied fully from 5 cm past the cut on).
     pub fn tube(&self, start: Option<f64>, end: f64, k: f64, bend: DVec3) -> Vec<DVec3> {
         let mut out = Vec::with_capacity(TUBE_VERTICES);
         let bent = |p: DVec3, t: f64| {
@@ -429,18 +490,43 @@ impl ArmFrame {
             // Denser rings near the wrist, where the section changes.
             let s = r as f64 / (TUBE_RINGS - 1) as f64;
             for g in 0..TUBE_SEGMENTS {
-                let (t0, emerge) = match start {
-                    Some(t0) => (t0, 1.0),
-                    None => (self.start[g], 0.97),
-                };
+                let t0 = start.unwrap_or(self.start[g]);
                 let t = t0 + (end - t0) * s * s;
-                let kt = k * (emerge + (1.0 - emerge + 0.02) * smoothstep(t0, t0 + 0.008, t));
-                out.push(bent(self.ring_point(g, t, kt), t));
+                out.push(bent(self.ring_point(g, t, k), t));
             }
         }
         out.push(bent(self.axis_point(end), end));
         out
     }
+}
+
+/// Möller–Trumbore: the distance along `dir` and the barycentrics (u, v) of the hit, if any.
+fn ray_triangle(
+    origin: DVec3,
+    dir: DVec3,
+    a: DVec3,
+    b: DVec3,
+    c: DVec3,
+) -> Option<(f64, f64, f64)> {
+    let (e1, e2) = (b - a, c - a);
+    let p = dir.cross(e2);
+    let det = e1.dot(p);
+    if det.abs() < 1e-15 {
+        return None;
+    }
+    let inv = 1.0 / det;
+    let s = origin - a;
+    let u = s.dot(p) * inv;
+    if !(0.0..=1.0).contains(&u) {
+        return None;
+    }
+    let q = s.cross(e1);
+    let v = dir.dot(q) * inv;
+    if v < 0.0 || u + v > 1.0 {
+        return None;
+    }
+    let t = e2.dot(q) * inv;
+    (t > 0.0).then_some((t, u, v))
 }
 
 /// Triangles of a tube (outward, counter-clockwise seen from outside for a right-handed frame):

@@ -994,7 +994,26 @@ fn build_mesh(
     }
     // The forearm rides on the wrist joint: its shape map and transform, after the bend.
     let skel = model.skeleton(pose, shape)?;
-    let to_camera = skel.transforms[0] * skel.shape_maps[0];
+    // Per segment, the blend of the shape maps its start's skin weights give (so the forearm
+    // keeps the hand's proportions at the wrist), then the wrist's transform.
+    let blend = |weights: &[(usize, f64)]| {
+        let (mut m, mut t, mut total) = (DMat3::ZERO, DVec3::ZERO, 0.0);
+        for &(b, w) in weights {
+            m += skel.shape_maps[b].matrix3 * w;
+            t += skel.shape_maps[b].translation * w;
+            total += w;
+        }
+        if total > 0.0 {
+            skel.transforms[0] * DAffine3::from_mat3_translation(m / total, t / total)
+        } else {
+            skel.transforms[0] * skel.shape_maps[0]
+        }
+    };
+    let maps: Vec<DAffine3> = arm.attach_weights.iter().map(|w| blend(w)).collect();
+    let mean_map = {
+        let all: Vec<(usize, f64)> = arm.attach_weights.iter().flatten().copied().collect();
+        blend(&all)
+    };
     let bend = arm.across * arm_bend[0] as f64 + arm.normal * arm_bend[1] as f64;
     let volar = -model.rig.bind_frames[0].y_axis;
     let tube_tris = || {
@@ -1007,22 +1026,33 @@ fn build_mesh(
     let rigid = |rest: &[DVec3]| -> Vec<DVec3> {
         let posed: Vec<[f32; 3]> = rest
             .iter()
-            .map(|&p| f3(to_camera.transform_point3(p)))
+            .enumerate()
+            .map(|(i, &p)| {
+                let map = if rest.len() == TUBE_SEGMENTS || i < TUBE_VERTICES - 1 {
+                    &maps[i % TUBE_SEGMENTS]
+                } else {
+                    &mean_map
+                };
+                f3(map.transform_point3(p))
+            })
             .collect();
         mirror_points(posed, side)
             .into_iter()
             .map(|p| d3(p) + translation)
             .collect()
     };
-    // The hand's end is skinned (its shape follows the palm's too), the forearm rigid on the
-    // wrist: each segment of the tube is shifted by its rim point's difference, so the tube stays
-    // where the hand's end is.
-    let rim_rigid = rigid(&arm.rim_rest);
+    // The hand is skinned (its shape follows the palm's too), the forearm rigid on the wrist:
+    // each segment of the tube is shifted by the difference at its start, so the first ring
+    // lies on the posed hand's skin and the rest keep their shape relative to it.
+    let start_rigid = rigid(&arm.attach_rest);
     let shift: Vec<DVec3> = arm
-        .rim
+        .attach
         .iter()
-        .zip(&rim_rigid)
-        .map(|(&(a, b, w), &r)| d3(fine[a as usize]) * (1.0 - w) + d3(fine[b as usize]) * w - r)
+        .zip(&start_rigid)
+        .map(|((f, b), &r)| {
+            let on_skin = (0..3).fold(DVec3::ZERO, |acc, k| acc + d3(fine[f[k] as usize]) * b[k]);
+            on_skin - r
+        })
         .collect();
     let mean_shift = shift.iter().fold(DVec3::ZERO, |a, &b| a + b) / shift.len() as f64;
     let mut tube = |rest: Vec<DVec3>, skin: bool| {
