@@ -37,6 +37,16 @@ fn temp_dir(name: &str) -> PathBuf {
 fn dataset() -> &'static Path {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
     DIR.get_or_init(|| {
+        // Leftovers of earlier runs of this binary.
+        let mine = format!("i2uv-synth-test-{}-", std::process::id());
+        if let Ok(entries) = std::fs::read_dir(std::env::temp_dir()) {
+            for e in entries.flatten() {
+                let name = e.file_name().to_string_lossy().into_owned();
+                if name.starts_with("i2uv-synth-test-") && !name.starts_with(&mine) {
+                    let _ = std::fs::remove_dir_all(e.path());
+                }
+            }
+        }
         let dir = temp_dir("shared");
         write(&dir, 3, 5, 64, DatasetFormat::I2uv);
         dir
