@@ -25,7 +25,17 @@ shader_files![
     "synth_normalize.wgsl",
     "uv_mesh_to_uv.wgsl",
     "uv_to_mesh.wgsl",
-    "infer_preprocess.wgsl"
+    "infer_preprocess.wgsl",
+    "conv2d_grad.wgsl",
+    "conv2d_grad_util.wgsl",
+    "batch_norm_train.wgsl",
+    "activation_grad.wgsl",
+    "pool_grad.wgsl",
+    "upsample_grad.wgsl",
+    "grid_sample_grad.wgsl",
+    "loss.wgsl",
+    "optim.wgsl",
+    "augment.wgsl",
 ];
 
 /// The source of `shaders/<file>`.

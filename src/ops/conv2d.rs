@@ -315,6 +315,33 @@ impl Conv2d {
         self.activation
     }
 
+    /// A layer with zero weights (scale 1, shift 0) whose packed buffers are then written on
+    /// the GPU: training re-packs its weights every step (`ops::conv2d_grad::TrainConv`).
+    pub fn zeroed(ctx: &GpuContext, desc: Conv2dDesc, activation: Activation) -> Result<Self> {
+        desc.validate()?;
+        let weight = vec![0.0; desc.cout * desc.cin * desc.kernel * desc.kernel];
+        Self::new(
+            ctx,
+            &Conv2dParams::with_bias(desc, weight, None, activation),
+        )
+    }
+
+    /// The packed weights, `[cout / cob][cin][k][k][cob]` with cob = [`Conv2d::packed_block`],
+    /// zero-padded in cout.
+    pub fn packed_weight(&self) -> &Tensor {
+        &self.weight
+    }
+
+    /// The packed epilogue: `cblocks · cob` scales, then as many shifts.
+    pub fn packed_epilogue(&self) -> &Tensor {
+        &self.epilogue
+    }
+
+    /// Output channels per packed block (cob).
+    pub fn packed_block(&self) -> usize {
+        4 * self.tile.cv
+    }
+
     /// `inputs` are read as if concatenated along C (their channel counts must sum to cin; same N,H,W);
     /// up to 3 inputs, never materialised. `residual` (same shape as out) is added before the activation.
     pub fn output_shape(&self, inputs: &[Shape]) -> Result<Shape> {

@@ -1,0 +1,327 @@
+// Weight gradient of a conv (ops/conv2d_grad.rs), vectorised: input and output widths multiples
+// of 4 (other shapes take dw_generic in conv2d_grad_util.wgsl).
+//
+//   dW[co, ci, ky, kx] = sum over n, oy, ox of dy[n, co, oy, ox] * x[n, ci, oy*S + ky - PAD, ox*S + kx - PAD]
+//
+// One invocation holds CO output channels × CI input channels × the KS taps of one kernel row ky
+// in registers (vec4 accumulators over 4 pixel lanes, summed at the end), for one chunk of the
+// N * OH output rows. It walks its rows in order and each row in runs of 8 output pixels: per run
+// it loads 2 vec4s of dy for each of its CO channels, then for each of its CI input channels one
+// window of input row iy (QV aligned vec4s, zero outside the image, exactly as conv2d.wgsl reads
+// it) and does 2 * CO * KS vec4 FMAs with it. The host sums the chunks in order afterwards
+// (reduce in conv2d_grad_util.wgsl), so the result does not depend on scheduling.
+//
+// The input may be split along C over up to three tensors x0, x1, x2 (never concatenated).
+
+const KS: u32 = 3u;
+const STRIDE: u32 = 1u;
+const PAD: u32 = 1u;
+// Output channels (1..8) and input channels (1..4) per invocation.
+const CO: u32 = 8u;
+const CI: u32 = 4u;
+const WG: u32 = 32u;
+// 1: the input is split over x0, x1, x2 (entry point dw reads x0 only when 0).
+const CAT: u32 = 0u;
+
+const PRE: u32 = (4u - PAD % 4u) % 4u;
+const QV: u32 = (PRE + KS + 7u * STRIDE + 3u) / 4u;
+const NACC: u32 = CO * CI * KS;
+
+struct Params {
+    h: u32,
+    w: u32,
+    oh: u32,
+    ow: u32,
+    cin: u32,
+    cout: u32,
+    c0: u32,
+    c1: u32,
+    c2: u32,
+    // N * OH output rows, rows per chunk, chunks.
+    rows: u32,
+    rpc: u32,
+    chunks: u32,
+    // Runs of 8 pixels per output row.
+    cols: u32,
+    // Blocks of CO output and CI input channels.
+    cob_blocks: u32,
+    cib_blocks: u32,
+    // cout * cin * KS * KS: the stride between chunks in `out`.
+    total: u32,
+    invocations: u32,
+    row: u32,
+    _pad0: u32,
+    _pad1: u32,
+}
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> x0: array<vec4<f32>>;
+@group(0) @binding(2) var<storage, read> x1: array<vec4<f32>>;
+@group(0) @binding(3) var<storage, read> x2: array<vec4<f32>>;
+@group(0) @binding(4) var<storage, read> dy: array<vec4<f32>>;
+@group(0) @binding(5) var<storage, read_write> out: array<f32>;
+
+alias Win = array<vec4<f32>, 7>;
+
+struct Px {
+    a: vec4<f32>,
+    b: vec4<f32>,
+}
+
+// Accumulator (co, ci, kx) at (co * CI + ci) * KS + kx.
+var<private> acc: array<vec4<f32>, NACC>;
+// dy of the current run: channel k at [2k] (pixels 0..3) and [2k + 1] (pixels 4..7).
+var<private> dyv: array<vec4<f32>, 16>;
+// The window of the current input channel.
+var<private> q: Win;
+// First window column of the current run, in vec4s.
+var<private> at_col: i32;
+
+fn ld0(base: u32, j: i32) -> vec4<f32> {
+    let w4 = i32(p.w / 4u);
+    let v = x0[base + u32(clamp(j, 0, w4 - 1))];
+    return select(vec4<f32>(0.0), v, j >= 0 && j < w4);
+}
+
+// A single input: channels past cin read as zeros, without branches.
+fn ld_single(base: u32, ok: bool, j: i32) -> vec4<f32> {
+    let w4 = i32(p.w / 4u);
+    let v = x0[base + u32(clamp(j, 0, w4 - 1))];
+    return select(vec4<f32>(0.0), v, ok && j >= 0 && j < w4);
+}
+
+fn win_single(base: u32, ok: bool) -> Win {
+    let k = at_col;
+    var w: Win;
+    w[0] = ld_single(base, ok, k);
+    w[1] = ld_single(base, ok, k + 1);
+    if QV > 2u { w[2] = ld_single(base, ok, k + 2); }
+    if QV > 3u { w[3] = ld_single(base, ok, k + 3); }
+    if QV > 4u { w[4] = ld_single(base, ok, k + 4); }
+    if QV > 5u { w[5] = ld_single(base, ok, k + 5); }
+    if QV > 6u { w[6] = ld_single(base, ok, k + 6); }
+    return w;
+}
+
+fn ld1(base: u32, j: i32) -> vec4<f32> {
+    let w4 = i32(p.w / 4u);
+    let v = x1[base + u32(clamp(j, 0, w4 - 1))];
+    return select(vec4<f32>(0.0), v, j >= 0 && j < w4);
+}
+
+fn ld2(base: u32, j: i32) -> vec4<f32> {
+    let w4 = i32(p.w / 4u);
+    let v = x2[base + u32(clamp(j, 0, w4 - 1))];
+    return select(vec4<f32>(0.0), v, j >= 0 && j < w4);
+}
+
+// Where row iy of channel ci (of a tensor of c channels) of image n starts, in vec4s.
+fn row_base(n: u32, c: u32, ci: u32, iy: u32) -> u32 {
+    return ((n * c + ci) * p.h + iy) * (p.w / 4u);
+}
+
+fn win0(base: u32) -> Win {
+    let k = at_col;
+    var w: Win;
+    w[0] = ld0(base, k);
+    w[1] = ld0(base, k + 1);
+    if QV > 2u { w[2] = ld0(base, k + 2); }
+    if QV > 3u { w[3] = ld0(base, k + 3); }
+    if QV > 4u { w[4] = ld0(base, k + 4); }
+    if QV > 5u { w[5] = ld0(base, k + 5); }
+    if QV > 6u { w[6] = ld0(base, k + 6); }
+    return w;
+}
+
+fn win1(base: u32) -> Win {
+    let k = at_col;
+    var w: Win;
+    w[0] = ld1(base, k);
+    w[1] = ld1(base, k + 1);
+    if QV > 2u { w[2] = ld1(base, k + 2); }
+    if QV > 3u { w[3] = ld1(base, k + 3); }
+    if QV > 4u { w[4] = ld1(base, k + 4); }
+    if QV > 5u { w[5] = ld1(base, k + 5); }
+    if QV > 6u { w[6] = ld1(base, k + 6); }
+    return w;
+}
+
+fn win2(base: u32) -> Win {
+    let k = at_col;
+    var w: Win;
+    w[0] = ld2(base, k);
+    w[1] = ld2(base, k + 1);
+    if QV > 2u { w[2] = ld2(base, k + 2); }
+    if QV > 3u { w[3] = ld2(base, k + 3); }
+    if QV > 4u { w[4] = ld2(base, k + 4); }
+    if QV > 5u { w[5] = ld2(base, k + 5); }
+    if QV > 6u { w[6] = ld2(base, k + 6); }
+    return w;
+}
+
+// The window of channel ci of the concatenation (zeros past cin), row iy of image n.
+fn fetch(n: u32, ci: u32, iy: u32) -> Win {
+    if CAT == 0u {
+        return win_single(row_base(n, p.cin, min(ci, p.cin - 1u), iy), ci < p.cin);
+    }
+    if ci < p.c0 {
+        return win0(row_base(n, p.c0, ci, iy));
+    }
+    if ci < p.c0 + p.c1 {
+        return win1(row_base(n, p.c1, ci - p.c0, iy));
+    }
+    if ci < p.cin {
+        return win2(row_base(n, p.c2, ci - p.c0 - p.c1, iy));
+    }
+    var z: Win;
+    return z;
+}
+
+fn at(j: u32) -> f32 {
+    return q[j / 4u][j % 4u];
+}
+
+// The inputs of the run's 8 pixels for tap kx: window positions PRE + kx + i * S.
+fn pixels(kx: u32) -> Px {
+    let o = PRE + kx;
+    let s = STRIDE;
+    return Px(
+        vec4<f32>(at(o), at(o + s), at(o + 2u * s), at(o + 3u * s)),
+        vec4<f32>(at(o + 4u * s), at(o + 5u * s), at(o + 6u * s), at(o + 7u * s)),
+    );
+}
+
+// acc[co, ci, kx] += dy[co] · x for the 8 pixels (k a literal).
+fn mac1(k: u32, b: u32, x: Px) {
+    let i = k * CI * KS + b;
+    acc[i] = fma(dyv[2u * k], x.a, fma(dyv[2u * k + 1u], x.b, acc[i]));
+}
+
+// Tap kx of input channel slot ci (literals) for all CO output channels.
+fn tap(ci: u32, kx: u32) {
+    let x = pixels(kx);
+    let b = ci * KS + kx;
+    mac1(0u, b, x);
+    if CO > 1u { mac1(1u, b, x); }
+    if CO > 2u { mac1(2u, b, x); }
+    if CO > 3u { mac1(3u, b, x); }
+    if CO > 4u { mac1(4u, b, x); }
+    if CO > 5u { mac1(5u, b, x); }
+    if CO > 6u { mac1(6u, b, x); }
+    if CO > 7u { mac1(7u, b, x); }
+}
+
+// Every tap of the row for the window in q, input channel slot ci (a literal).
+fn taps(ci: u32) {
+    tap(ci, 0u);
+    if KS > 1u { tap(ci, 1u); }
+    if KS > 2u { tap(ci, 2u); }
+    if KS > 3u { tap(ci, 3u); }
+    if KS > 4u { tap(ci, 4u); }
+    if KS > 5u { tap(ci, 5u); }
+    if KS > 6u { tap(ci, 6u); }
+    if KS > 7u { tap(ci, 7u); }
+    if KS > 8u { tap(ci, 8u); }
+}
+
+// dy of output channel slot k (a literal) for the run at (n, oy, ox0); zeros past cout or OW.
+fn load_dy(k: u32, co0: u32, n: u32, oy: u32, ox0: u32) {
+    let co = co0 + k;
+    let ok = co < p.cout;
+    let base = ((n * p.cout + min(co, p.cout - 1u)) * p.oh + oy) * (p.ow / 4u) + ox0 / 4u;
+    let has_b = ox0 + 4u < p.ow;
+    let a = dy[base];
+    let b = dy[base + select(0u, 1u, has_b)];
+    dyv[2u * k] = select(vec4<f32>(0.0), a, ok);
+    dyv[2u * k + 1u] = select(vec4<f32>(0.0), b, ok && has_b);
+}
+
+// Writes accumulator (k, ci, kx) (literals) of the invocation's block.
+fn store(k: u32, ci: u32, kx: u32, co0: u32, ci0: u32, ky: u32, g: u32) {
+    let co = co0 + k;
+    let c = ci0 + ci;
+    if co < p.cout && c < p.cin {
+        let v = acc[(k * CI + ci) * KS + kx];
+        out[g * p.total + ((co * p.cin + c) * KS + ky) * KS + kx] = (v.x + v.y) + (v.z + v.w);
+    }
+}
+
+fn store_row(k: u32, ci: u32, co0: u32, ci0: u32, ky: u32, g: u32) {
+    store(k, ci, 0u, co0, ci0, ky, g);
+    if KS > 1u { store(k, ci, 1u, co0, ci0, ky, g); }
+    if KS > 2u { store(k, ci, 2u, co0, ci0, ky, g); }
+    if KS > 3u { store(k, ci, 3u, co0, ci0, ky, g); }
+    if KS > 4u { store(k, ci, 4u, co0, ci0, ky, g); }
+    if KS > 5u { store(k, ci, 5u, co0, ci0, ky, g); }
+    if KS > 6u { store(k, ci, 6u, co0, ci0, ky, g); }
+    if KS > 7u { store(k, ci, 7u, co0, ci0, ky, g); }
+    if KS > 8u { store(k, ci, 8u, co0, ci0, ky, g); }
+}
+
+fn store_channel(k: u32, co0: u32, ci0: u32, ky: u32, g: u32) {
+    store_row(k, 0u, co0, ci0, ky, g);
+    if CI > 1u { store_row(k, 1u, co0, ci0, ky, g); }
+    if CI > 2u { store_row(k, 2u, co0, ci0, ky, g); }
+    if CI > 3u { store_row(k, 3u, co0, ci0, ky, g); }
+}
+
+@compute @workgroup_size(WG)
+fn dw(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let id = gid.x + gid.y * p.row;
+    if id >= p.invocations {
+        return;
+    }
+    // Neighbouring invocations share the input channels, kernel row and chunk (the same
+    // control flow and windows) and differ in their output channels.
+    let co0 = (id % p.cob_blocks) * CO;
+    var t = id / p.cob_blocks;
+    let ci0 = (t % p.cib_blocks) * CI;
+    t = t / p.cib_blocks;
+    let ky = t % KS;
+    let g = t / KS;
+    let r0 = g * p.rpc;
+    let r1 = min(r0 + p.rpc, p.rows);
+    for (var r = r0; r < r1; r++) {
+        let n = r / p.oh;
+        let oy = r % p.oh;
+        let iy = i32(oy * STRIDE + ky) - i32(PAD);
+        if iy < 0 || iy >= i32(p.h) {
+            continue;
+        }
+        let y = u32(iy);
+        for (var col = 0u; col < p.cols; col++) {
+            let ox0 = col * 8u;
+            at_col = i32(ox0 * STRIDE / 4u) - i32((PAD + PRE) / 4u);
+            load_dy(0u, co0, n, oy, ox0);
+            if CO > 1u { load_dy(1u, co0, n, oy, ox0); }
+            if CO > 2u { load_dy(2u, co0, n, oy, ox0); }
+            if CO > 3u { load_dy(3u, co0, n, oy, ox0); }
+            if CO > 4u { load_dy(4u, co0, n, oy, ox0); }
+            if CO > 5u { load_dy(5u, co0, n, oy, ox0); }
+            if CO > 6u { load_dy(6u, co0, n, oy, ox0); }
+            if CO > 7u { load_dy(7u, co0, n, oy, ox0); }
+            q = fetch(n, ci0, y);
+            taps(0u);
+            if CI > 1u {
+                q = fetch(n, ci0 + 1u, y);
+                taps(1u);
+            }
+            if CI > 2u {
+                q = fetch(n, ci0 + 2u, y);
+                taps(2u);
+            }
+            if CI > 3u {
+                q = fetch(n, ci0 + 3u, y);
+                taps(3u);
+            }
+        }
+    }
+    store_channel(0u, co0, ci0, ky, g);
+    if CO > 1u { store_channel(1u, co0, ci0, ky, g); }
+    if CO > 2u { store_channel(2u, co0, ci0, ky, g); }
+    if CO > 3u { store_channel(3u, co0, ci0, ky, g); }
+    if CO > 4u { store_channel(4u, co0, ci0, ky, g); }
+    if CO > 5u { store_channel(5u, co0, ci0, ky, g); }
+    if CO > 6u { store_channel(6u, co0, ci0, ky, g); }
+    if CO > 7u { store_channel(7u, co0, ci0, ky, g); }
+}
