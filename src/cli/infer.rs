@@ -46,43 +46,45 @@ pub struct InferArgs {
     pub template: Option<PathBuf>,
 }
 
+/// What `eval` and `eval-sr` share.
 #[derive(Args, Debug)]
-pub struct EvalArgs {
+pub struct EvalRun {
+    /// Weights file.
     #[arg(long)]
     pub weights: PathBuf,
-    /// An i2uv dataset (meta.json) or a FreiHAND-layout folder (rgb/, *_K.json, *_xyz.json, *_verts.json).
+    /// A dataset root: i2uv's (meta.json) or FreiHAND's ({evaluation,training}_{K,xyz,verts}.json
+    /// beside {evaluation,training}/rgb/; the evaluation set when both are complete). Also a
+    /// FreiHAND set folder (training/, evaluation/) or its rgb/ folder.
     #[arg(long)]
     pub data: PathBuf,
     /// Print the report as JSON.
     #[arg(long)]
     pub json: bool,
-    /// Write predictions in FreiHAND's format `[xyz, verts]`.
-    #[arg(long)]
-    pub dump_pred: Option<PathBuf>,
+    /// Images per GPU batch.
     #[arg(long, default_value_t = 8)]
     pub batch: usize,
     /// Evaluate only the first N samples.
     #[arg(long)]
     pub limit: Option<usize>,
+    /// Template directory; default: the shipped generic hand.
     #[arg(long)]
     pub template: Option<PathBuf>,
 }
 
 #[derive(Args, Debug)]
+pub struct EvalArgs {
+    #[command(flatten)]
+    pub run: EvalRun,
+    /// Write predictions in FreiHAND's format `[xyz, verts]`.
+    #[arg(long)]
+    pub dump_pred: Option<PathBuf>,
+}
+
+/// `--data` must have depth maps (an i2uv dataset's depth/%08d.png).
+#[derive(Args, Debug)]
 pub struct EvalSrArgs {
-    #[arg(long)]
-    pub weights: PathBuf,
-    /// An i2uv dataset with depth maps (depth/%08d.png).
-    #[arg(long)]
-    pub data: PathBuf,
-    #[arg(long)]
-    pub json: bool,
-    #[arg(long, default_value_t = 8)]
-    pub batch: usize,
-    #[arg(long)]
-    pub limit: Option<usize>,
-    #[arg(long)]
-    pub template: Option<PathBuf>,
+    #[command(flatten)]
+    pub run: EvalRun,
 }
 
 fn template(dir: &Option<PathBuf>) -> anyhow::Result<HandModel> {
@@ -296,25 +298,54 @@ pub fn infer(args: &InferArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-pub fn eval(args: &EvalArgs) -> anyhow::Result<()> {
-    let weights = load_weights(&args.weights)?;
-    let model = template(&args.template)?;
-    let mut samples = driver::read_dataset(&args.data)?;
-    if let Some(n) = args.limit {
+/// The samples of `--data DIR` (see [`driver::locate`]), cut to `--limit`; says on stderr what
+/// was found.
+fn eval_samples(run: &EvalRun) -> anyhow::Result<Vec<driver::GtSample>> {
+    let loc = driver::locate(&run.data)?;
+    let mut samples = driver::read_location(&loc)?;
+    let total = samples.len();
+    if let Some(n) = run.limit {
         samples.truncate(n);
     }
     if samples.is_empty() {
-        bail!("{}: no samples", args.data.display());
+        bail!("{}: no samples", run.data.display());
     }
+    let what = match &loc {
+        driver::DatasetLocation::I2uv(dir) => format!("i2uv dataset {}", dir.display()),
+        driver::DatasetLocation::Freihand { set, .. } => format!(
+            "FreiHAND-layout set '{}' in {}",
+            set.set,
+            set.root.display()
+        ),
+    };
+    eprintln!("{what}: {} of {total} samples", samples.len());
+    Ok(samples)
+}
+
+/// Runs `f` with a reconstructor for `--weights` and `--template` on a fresh GPU context.
+fn with_reconstructor<T>(
+    run: &EvalRun,
+    f: impl FnOnce(&mut HandReconstructor) -> anyhow::Result<T>,
+) -> anyhow::Result<T> {
+    let weights = load_weights(&run.weights)?;
+    let model = template(&run.template)?;
     let ctx = GpuContext::new()?;
     let mut rec = HandReconstructor::new(&ctx, &weights, model)?;
-    let mut bar = Progress::new(samples.len(), "samples");
-    let (report, pred) = driver::evaluate(&mut rec, &samples, args.batch, |n| bar.step(n))?;
+    f(&mut rec)
+}
+
+pub fn eval(args: &EvalArgs) -> anyhow::Result<()> {
+    let run = &args.run;
+    let samples = eval_samples(run)?;
+    let (report, pred) = with_reconstructor(run, |rec| {
+        let mut bar = Progress::new(samples.len(), "samples");
+        Ok(driver::evaluate(rec, &samples, run.batch, |n| bar.step(n))?)
+    })?;
     if let Some(p) = &args.dump_pred {
         std::fs::write(p, serde_json::to_string(&pred)?)
             .with_context(|| p.display().to_string())?;
     }
-    if args.json {
+    if run.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
         print!("{}", report.table());
@@ -323,20 +354,30 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<()> {
 }
 
 pub fn eval_sr(args: &EvalSrArgs) -> anyhow::Result<()> {
-    let weights = load_weights(&args.weights)?;
-    let model = template(&args.template)?;
-    let mut samples = driver::read_dataset(&args.data)?;
-    if let Some(n) = args.limit {
-        samples.truncate(n);
+    let run = &args.run;
+    let samples = eval_samples(run)?;
+    if samples.iter().all(|s| s.depth.is_none()) {
+        bail!(
+            "{}: no sample has a depth map (depth/%08d.png of an i2uv dataset)",
+            run.data.display()
+        );
     }
-    let ctx = GpuContext::new()?;
-    let mut rec = HandReconstructor::new(&ctx, &weights, model)?;
-    let mut bar = Progress::new(samples.len(), "samples");
-    let r = driver::evaluate_sr(&mut rec, &samples, args.batch, |n| bar.step(n))?;
-    if args.json {
+    let r = with_reconstructor(run, |rec| {
+        let mut bar = Progress::new(samples.len(), "samples");
+        Ok(driver::evaluate_sr(rec, &samples, run.batch, |n| {
+            bar.step(n)
+        })?)
+    })?;
+    if run.json {
         println!("{}", serde_json::to_string_pretty(&r)?);
     } else {
         println!("depth pixels: {}", r.pixels);
+        if r.pixels == 0 {
+            println!(
+                "(no pixel where the observed depth and all three renderings overlap: \
+                 untrained weights?)"
+            );
+        }
         for (name, d) in [
             ("coarse mesh", r.coarse),
             ("fine mesh (SRNet)", r.fine),

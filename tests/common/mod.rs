@@ -40,3 +40,48 @@ pub fn assert_close(what: &str, actual: &[f32], expected: &[f32], tolerance: f64
         panic!("{e}");
     }
 }
+
+/// A tiny network configuration (64-pixel input, 8 channels throughout) for end-to-end tests
+/// that need weights but not a real hand.
+pub fn tiny_config() -> i2uv::model::ModelConfig {
+    let mut c = i2uv::model::ModelConfig::small();
+    c.backbone = i2uv::model::Backbone::ResNet18;
+    c.backbone_width = 8;
+    c.input_size = 64;
+    c.encoder_widths = [8; 5];
+    c.decoder_widths = [8; 5];
+    c.sr_widths = [8, 8];
+    c
+}
+
+/// The `i2uv` command with `args`, not yet run (`.output()` or `.spawn()` it).
+pub fn i2uv_command(args: &[&str]) -> std::process::Command {
+    let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_i2uv"));
+    c.args(args);
+    c
+}
+
+/// Runs `i2uv args…`: (success, stdout, stderr).
+pub fn run_i2uv(args: &[&str]) -> (bool, String, String) {
+    let o = i2uv_command(args).output().expect("run i2uv");
+    (
+        o.status.success(),
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}
+
+/// A fresh, empty folder in the temp dir for this test process (`name` tells tests apart).
+pub fn temp_dir(name: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("i2uv-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).expect("create the temp dir");
+    d
+}
+
+/// Removes a test's temp folder unless `I2UV_KEEP` is set.
+pub fn remove_temp_dir(d: &std::path::Path) {
+    if std::env::var_os("I2UV_KEEP").is_none() {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
