@@ -16,6 +16,7 @@ pub mod io;
 pub mod model;
 pub mod ops;
 pub mod synth;
+pub mod train;
 
 pub use error::{Error, Result};
 pub use gpu::{GpuContext, Recorder, Recording, Shape, Tensor};

@@ -3,6 +3,7 @@
 pub mod hand;
 pub mod infer;
 pub mod synth;
+pub mod train;
 
 use std::process::ExitCode;
 
@@ -49,6 +50,10 @@ enum Command {
     EvalSr(infer::EvalSrArgs),
     /// Synthetic training data: rendered hands with ground truth (`synth preview DIR`: a contact sheet).
     Synth(synth::SynthArgs),
+    /// Train on the GPU kernels: `--stage affine` (encoder + AffineNet) or `--stage sr` (SRNet).
+    Train(train::TrainArgs),
+    /// Gradient checks of every backward op and of the whole network, as a table.
+    Gradcheck(train::GradcheckArgs),
 }
 
 #[derive(Args, Debug)]
@@ -153,6 +158,8 @@ pub fn main() -> ExitCode {
         Command::Eval(args) => infer::eval(&args),
         Command::EvalSr(args) => infer::eval_sr(&args),
         Command::Synth(args) => synth::synth(&args),
+        Command::Train(args) => train::train(&args),
+        Command::Gradcheck(args) => train::gradcheck(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

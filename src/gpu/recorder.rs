@@ -249,39 +249,34 @@ impl Recording {
 
     /// Encodes every dispatch (one compute pass per stage) and submits one command buffer.
     pub fn submit(&self, ctx: &GpuContext) -> Result<()> {
-        ctx.scoped("submitting a recording", || {
-            let mut encoder = ctx
-                .device
-                .create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                    label: Some("recording"),
-                });
-            for (i, (name, range)) in self.stages.iter().enumerate() {
-                let timestamp_writes =
-                    self.timestamps
-                        .as_ref()
-                        .map(|t| wgpu::ComputePassTimestampWrites {
-                            query_set: &t.queries,
-                            beginning_of_pass_write_index: Some(2 * i as u32),
-                            end_of_pass_write_index: Some(2 * i as u32 + 1),
-                        });
-                let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                    label: Some(name.as_str()),
-                    timestamp_writes,
-                });
-                for d in &self.dispatches[range.clone()] {
-                    pass.set_pipeline(&d.pipeline.pipeline);
-                    pass.set_bind_group(0, &d.bind_group, &[]);
-                    let [x, y, z] = d.workgroups;
-                    pass.dispatch_workgroups(x, y, z);
-                }
+        submit_all(ctx, &[self])
+    }
+
+    fn encode(&self, encoder: &mut wgpu::CommandEncoder) {
+        for (i, (name, range)) in self.stages.iter().enumerate() {
+            let timestamp_writes =
+                self.timestamps
+                    .as_ref()
+                    .map(|t| wgpu::ComputePassTimestampWrites {
+                        query_set: &t.queries,
+                        beginning_of_pass_write_index: Some(2 * i as u32),
+                        end_of_pass_write_index: Some(2 * i as u32 + 1),
+                    });
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some(name.as_str()),
+                timestamp_writes,
+            });
+            for d in &self.dispatches[range.clone()] {
+                pass.set_pipeline(&d.pipeline.pipeline);
+                pass.set_bind_group(0, &d.bind_group, &[]);
+                let [x, y, z] = d.workgroups;
+                pass.dispatch_workgroups(x, y, z);
             }
-            if let Some(t) = &self.timestamps {
-                encoder.resolve_query_set(&t.queries, 0..t.count, &t.resolve, 0);
-                encoder.copy_buffer_to_buffer(&t.resolve, 0, &t.readback, 0, t.count as u64 * 8);
-            }
-            ctx.queue.submit([encoder.finish()]);
-            Ok(())
-        })
+        }
+        if let Some(t) = &self.timestamps {
+            encoder.resolve_query_set(&t.queries, 0..t.count, &t.resolve, 0);
+            encoder.copy_buffer_to_buffer(&t.resolve, 0, &t.readback, 0, t.count as u64 * 8);
+        }
     }
 
     /// Submits and waits for completion.
@@ -330,4 +325,21 @@ impl Recording {
                 .collect(),
         ))
     }
+}
+
+/// Encodes several recordings, in order, into one command buffer and submits it (a training
+/// step: augmentation, forward, loss, backward and optimiser in one submission).
+pub fn submit_all(ctx: &GpuContext, recordings: &[&Recording]) -> Result<()> {
+    ctx.scoped("submitting recordings", || {
+        let mut encoder = ctx
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("recording"),
+            });
+        for r in recordings {
+            r.encode(&mut encoder);
+        }
+        ctx.queue.submit([encoder.finish()]);
+        Ok(())
+    })
 }

@@ -457,6 +457,8 @@ pub struct Batch {
     pub uv: Vec<Tensor>,
     pub uv_fine: Option<Tensor>,
     pub vertices: Tensor,
+    /// The fine topology's vertices [N, V_fine, 3] in UV-map units, with `uv_fine`.
+    pub vertices_fine: Option<Tensor>,
     pub joints: Tensor,
     pub depth: Option<Tensor>,
     pub labels: HostLabels,
@@ -779,6 +781,22 @@ impl Loader {
         Ok(())
     }
 
+    /// Positions the loader as if `batches` batches had been served since it was created (the
+    /// order of every epoch follows from the seed alone): a resumed training run sees exactly
+    /// the batches the interrupted one would have. Only before the first `next_batch`.
+    pub fn skip_batches(&mut self, batches: u64) -> Result<()> {
+        if self.in_flight > 0 {
+            return Err(Error::InvalidArgument(
+                "loader: skip_batches must come before the first batch is requested".into(),
+            ));
+        }
+        let per_epoch = self.batches_per_epoch() as u64;
+        self.epoch = batches / per_epoch;
+        self.shuffle();
+        self.position = ((batches % per_epoch) as usize) * self.options.batch;
+        Ok(())
+    }
+
     /// The next batch (endless: epochs follow each other; see [`Batch::epoch`]).
     pub fn next_batch(&mut self, ctx: &GpuContext) -> Result<Batch> {
         while self.in_flight < 2 {
@@ -877,6 +895,7 @@ impl Loader {
             uv,
             uv_fine,
             vertices,
+            vertices_fine: fine_vertices,
             joints,
             depth,
             labels: h.labels,

@@ -1,0 +1,245 @@
+//! `i2uv train` and `i2uv gradcheck`.
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Context};
+use clap::Args;
+
+use crate::cpu::Rng;
+use crate::gpu::GpuContext;
+use crate::hand::HandModel;
+use crate::model::{ModelConfig, Weights};
+use crate::train::augment::AugmentConfig;
+use crate::train::gradcheck::{format_table, GradCheckRow};
+use crate::train::loss::LossWeights;
+use crate::train::net::Stage;
+use crate::train::trainer::{Event, TrainOptions, Trainer, CHECKPOINT_FILE};
+
+#[derive(Args, Debug)]
+pub struct TrainArgs {
+    /// `small` or `paper` (ignored with --weights or --resume: the file's configuration is used).
+    #[arg(long, default_value = "small")]
+    pub config: String,
+    /// Start from these weights instead of a fresh initialisation (e.g. the affine run's, for
+    /// `--stage sr`).
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    /// Training dataset (an `i2uv synth` directory).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Held-out dataset, validated (PA-MPJPE / PA-MPVPE) at each epoch's end.
+    #[arg(long)]
+    pub val: Option<PathBuf>,
+    /// Validation samples used (the first ones).
+    #[arg(long, default_value_t = 200)]
+    pub val_limit: usize,
+    /// `affine` (encoder + AffineNet) or `sr` (SRNet).
+    #[arg(long, default_value = "affine")]
+    pub stage: String,
+    #[arg(long, default_value_t = 10)]
+    pub epochs: u64,
+    #[arg(long, default_value_t = 8)]
+    pub batch: usize,
+    /// Peak learning rate (Adam), reached after the warm-up, then cosine to lr·min-lr-ratio.
+    #[arg(long, default_value_t = 1e-4)]
+    pub lr: f32,
+    #[arg(long, default_value_t = 0.05)]
+    pub min_lr_ratio: f32,
+    #[arg(long, default_value_t = 200)]
+    pub warmup: u64,
+    /// Decoupled weight decay (AdamW); 0 = plain Adam.
+    #[arg(long, default_value_t = 0.0)]
+    pub weight_decay: f32,
+    /// Keep an exponential moving average of the weights with this decay (e.g. 0.999).
+    #[arg(long)]
+    pub ema: Option<f32>,
+    /// λ of E_UV, E_grad, E_verts.
+    #[arg(long, default_value_t = 1.0)]
+    pub lambda_uv: f32,
+    #[arg(long, default_value_t = 1.0)]
+    pub lambda_grad: f32,
+    #[arg(long, default_value_t = 1.0)]
+    pub lambda_verts: f32,
+    /// Turn the augmentation (scale, rotation, colour-channel permutation) off.
+    #[arg(long)]
+    pub no_augment: bool,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Run directory: checkpoint, weights, log.jsonl, loss.png.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Continue the run in --out from its checkpoint (same options).
+    #[arg(long)]
+    pub resume: bool,
+    /// Steps between checkpoints.
+    #[arg(long, default_value_t = 250)]
+    pub checkpoint_every: u64,
+    /// Stop after this many steps (resume later with --resume).
+    #[arg(long)]
+    pub max_steps: Option<u64>,
+}
+
+pub fn train(args: &TrainArgs) -> anyhow::Result<()> {
+    let stage = Stage::parse(&args.stage)?;
+    if args.batch == 0 {
+        bail!("--batch must be at least 1");
+    }
+    if !(args.lr > 0.0 && args.lr.is_finite()) {
+        bail!("--lr must be a positive number, got {}", args.lr);
+    }
+    let checkpoint = args.out.join(CHECKPOINT_FILE);
+    if args.resume && !checkpoint.exists() {
+        bail!(
+            "--resume: {} does not exist (start the run without --resume)",
+            checkpoint.display()
+        );
+    }
+    if !args.resume && checkpoint.exists() {
+        bail!(
+            "{} already holds a run: pass --resume to continue it, or choose another --out",
+            args.out.display()
+        );
+    }
+    let weights = match &args.weights {
+        Some(p) => Weights::load(p).with_context(|| p.display().to_string())?,
+        None => Weights::init(&ModelConfig::named(&args.config)?, args.seed)?,
+    };
+    let ctx = GpuContext::new()?;
+    let opts = TrainOptions {
+        stage,
+        data: args.data.clone(),
+        val: args.val.clone(),
+        val_limit: args.val_limit,
+        epochs: args.epochs,
+        batch: args.batch,
+        lr: args.lr,
+        min_lr_ratio: args.min_lr_ratio,
+        warmup: args.warmup,
+        weight_decay: args.weight_decay,
+        ema: args.ema,
+        loss: LossWeights {
+            uv: args.lambda_uv,
+            grad: args.lambda_grad,
+            verts: args.lambda_verts,
+        },
+        augment: (!args.no_augment).then(AugmentConfig::default),
+        seed: args.seed,
+        out: args.out.clone(),
+        checkpoint_every: args.checkpoint_every.max(1),
+        max_steps: args.max_steps,
+    };
+    let mut trainer = Trainer::new(&ctx, &weights, HandModel::generic()?, opts)?;
+    if args.resume {
+        trainer.resume(&checkpoint)?;
+    }
+    let total = trainer.total_steps();
+    eprintln!(
+        "{}: {} stage, {} steps per epoch, {} steps in all (from step {}); {:.2} GFLOP per sample, {:.0} MiB of activations and gradients",
+        ctx.describe().lines().next().unwrap_or(""),
+        stage.name(),
+        trainer.steps_per_epoch,
+        total,
+        trainer.step,
+        2.0 * trainer.macs_per_sample as f64 / 1e9,
+        trainer.activation_bytes as f64 / (1 << 20) as f64
+    );
+    let flops = 2.0 * trainer.macs_per_sample as f64;
+    let bar = indicatif::ProgressBar::new(total);
+    bar.set_position(trainer.step);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:30}] {pos}/{len} steps  {msg}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    let mut rate = None::<f64>;
+    trainer.run(|event| match event {
+        Event::Step(s) => {
+            let r = rate.map_or(s.samples_per_s as f64, |r| {
+                0.9 * r + 0.1 * s.samples_per_s as f64
+            });
+            rate = Some(r);
+            bar.set_position(s.step);
+            bar.set_message(format!(
+                "loss {:.4}  lr {:.2e}  {:.1} samples/s  {:.1} GFLOP/s",
+                s.loss,
+                s.lr,
+                r,
+                r * flops / 1e9
+            ));
+        }
+        Event::Val(v) => bar.println(format!(
+            "step {} (epoch {}): validation on {} samples: PA-MPJPE {:.2} mm, PA-MPVPE {:.2} mm",
+            v.step, v.epoch, v.samples, v.pa_mpjpe_mm, v.pa_mpvpe_mm
+        )),
+        Event::Checkpoint(step) => bar.println(format!(
+            "step {step}: checkpoint written to {}",
+            args.out.display()
+        )),
+    })?;
+    bar.finish();
+    Ok(())
+}
+
+#[derive(Args, Debug)]
+pub struct GradcheckArgs {
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Only ops whose name contains this.
+    #[arg(long)]
+    pub filter: Option<String>,
+    /// Instead: write the ground truth for python/make_grad_fixture.py (the PyTorch autograd
+    /// comparison on the tiny18 parity fixture) to this file, and stop.
+    #[arg(long)]
+    pub write_torch_targets: Option<PathBuf>,
+}
+
+/// Every op's gradient checks (CPU vs finite differences, GPU vs CPU), as a table.
+pub fn gradcheck_rows(ctx: &GpuContext, seed: u64) -> crate::Result<Vec<GradCheckRow>> {
+    let mut rng = Rng::new(seed);
+    let mut rows = Vec::new();
+    rows.extend(crate::ops::conv2d_grad::gradcheck(ctx, &mut rng)?);
+    rows.extend(crate::ops::batch_norm_train::gradcheck(ctx, &mut rng)?);
+    rows.extend(crate::ops::activation_grad::gradcheck(ctx, &mut rng)?);
+    rows.extend(crate::ops::pool_grad::gradcheck(ctx, &mut rng)?);
+    rows.extend(crate::ops::upsample_grad::gradcheck(ctx, &mut rng)?);
+    rows.extend(crate::ops::grid_sample_grad::gradcheck(ctx, &mut rng)?);
+    rows.extend(crate::train::loss::gradcheck(ctx, &mut rng)?);
+    rows.extend(crate::train::netcheck::gradcheck(ctx, &mut rng)?);
+    Ok(rows)
+}
+
+pub fn gradcheck(args: &GradcheckArgs) -> anyhow::Result<()> {
+    let ctx = GpuContext::new()?;
+    if let Some(path) = &args.write_torch_targets {
+        let targets = crate::train::netcheck::torch_targets(&ctx, 64, args.seed)?;
+        let tensors = targets
+            .into_iter()
+            .map(|(k, t)| {
+                let s = t.shape;
+                (
+                    k,
+                    crate::model::weights::Param {
+                        shape: vec![s.n, s.c, s.h, s.w],
+                        data: t.data,
+                    },
+                )
+            })
+            .collect();
+        crate::model::weights::write_tensor_file(path, &tensors, Default::default())?;
+        println!("wrote {}", path.display());
+        return Ok(());
+    }
+    let mut rows = gradcheck_rows(&ctx, args.seed)?;
+    if let Some(f) = &args.filter {
+        rows.retain(|r| r.op.contains(f.as_str()));
+    }
+    print!("{}", format_table(&rows));
+    let failed = rows.iter().filter(|r| !r.passed()).count();
+    if failed > 0 {
+        bail!("{failed} of {} gradient checks failed", rows.len());
+    }
+    println!("all {} gradient checks passed", rows.len());
+    Ok(())
+}

@@ -1,0 +1,11 @@
+//! Training on the same WGSL kernels as inference: backward ops, the paper's losses, Adam, and
+//! the training loop.
+
+pub mod augment;
+pub mod gradcheck;
+pub mod loss;
+pub mod net;
+pub mod netcheck;
+pub mod optim;
+pub mod plot;
+pub mod trainer;

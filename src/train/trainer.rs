@@ -1,0 +1,898 @@
+//! The training loop: data on the GPU, augmentation, forward, the paper's losses, backward and
+//! Adam, all recorded once and replayed every step as one submission; checkpoints that resume
+//! exactly; validation in millimetres.
+//!
+//! A step: the loader's batch is copied into fixed staging buffers, the augmentation draws its
+//! per-sample parameters, the learning rate of the step is written to the optimiser's hyper
+//! buffer, and the recorded step runs. The only readback is the loss terms (a few floats).
+//!
+//! Exact resume: the data order of every epoch follows from the seed, the augmentation's RNG
+//! state, the optimiser's moments, the BN running statistics and the step are all in the
+//! checkpoint, and every kernel is deterministic (no float atomics), so an interrupted and
+//! resumed run computes bit for bit what an uninterrupted one does.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use crate::cpu::{HostTensor, Rng};
+use crate::error::{Error, Result};
+use crate::gpu::{submit_all, GpuContext, Recorder, Recording, Shape, Tensor};
+use crate::hand::{FineHand, HandModel, UvSampler};
+use crate::model::config::ModelConfig;
+use crate::model::weights::{read_tensor_file, write_tensor_file, Param, Weights};
+use crate::ops::activation_grad::copy;
+use crate::ops::batch_norm_train::BnMode;
+use crate::ops::conv2d::{Activation, Conv2d, Conv2dDesc, Conv2dParams};
+use crate::synth::reader::{Dataset, Loader, LoaderOptions};
+use crate::train::augment::{AugmentConfig, Augmenter};
+use crate::train::loss::{LossWeights, UvLoss};
+use crate::train::net::{tape, Grads, Stage, Tape, TrainNet};
+use crate::train::optim::{cosine_lr, Adam, AdamConfig};
+
+/// Everything a run is configured by (`i2uv train`'s arguments).
+#[derive(Clone, Debug)]
+pub struct TrainOptions {
+    pub stage: Stage,
+    pub data: PathBuf,
+    pub val: Option<PathBuf>,
+    /// Validation samples used each epoch (the first ones of `val`).
+    pub val_limit: usize,
+    pub epochs: u64,
+    pub batch: usize,
+    pub lr: f32,
+    /// The cosine schedule's floor, as a fraction of `lr`.
+    pub min_lr_ratio: f32,
+    /// Warm-up steps (linear from 0).
+    pub warmup: u64,
+    pub weight_decay: f32,
+    pub ema: Option<f32>,
+    pub loss: LossWeights,
+    /// None: no augmentation.
+    pub augment: Option<AugmentConfig>,
+    pub seed: u64,
+    pub out: PathBuf,
+    /// Steps between checkpoints (an epoch's end always writes one).
+    pub checkpoint_every: u64,
+    /// Stop after this many steps in this invocation (the run can be resumed).
+    pub max_steps: Option<u64>,
+}
+
+/// One logged step.
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+pub struct StepLog {
+    pub step: u64,
+    pub epoch: u64,
+    pub lr: f32,
+    /// The weighted total loss.
+    pub loss: f32,
+    /// Unweighted terms by name (`uv0`, `grad0`, `verts0`, ...).
+    pub terms: BTreeMap<String, f32>,
+    pub samples_per_s: f32,
+}
+
+/// One validation pass.
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+pub struct ValLog {
+    pub step: u64,
+    pub epoch: u64,
+    pub samples: usize,
+    pub pa_mpjpe_mm: f64,
+    pub pa_mpvpe_mm: f64,
+}
+
+/// A line of `log.jsonl`.
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+#[serde(untagged)]
+pub enum LogLine {
+    Val { val: ValLog },
+    Step(StepLog),
+}
+
+/// The fixed buffers the loader's batches are copied into (recordings bind these).
+struct Staging {
+    image: Tensor,
+    uv: Vec<Tensor>,
+    vertices: Tensor,
+    uv_fine: Option<Tensor>,
+    vertices_fine: Option<Tensor>,
+}
+
+pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
+pub const WEIGHTS_FILE: &str = "weights.safetensors";
+pub const EMA_WEIGHTS_FILE: &str = "weights-ema.safetensors";
+pub const LOG_FILE: &str = "log.jsonl";
+pub const PLOT_FILE: &str = "loss.png";
+
+pub struct Trainer<'a> {
+    ctx: &'a GpuContext,
+    pub net: TrainNet,
+    pub opts: TrainOptions,
+    model: HandModel,
+    adam: Adam,
+    loader: Loader,
+    augmenter: Augmenter,
+    staging: Staging,
+    terms: Tensor,
+    term_names: Vec<String>,
+    term_weights: Vec<f32>,
+    /// Prepared before the step: SRNet's input from one of the paper's two sources.
+    sources: Vec<Recording>,
+    augment: Recording,
+    step_recording: Recording,
+    pub step: u64,
+    rng: Rng,
+    pub steps_per_epoch: u64,
+    /// Multiply-adds of one training step per sample (forward, and both conv gradients).
+    pub macs_per_sample: u64,
+    pub activation_bytes: u64,
+    _keep: Vec<Tensor>,
+    _losses: Vec<UvLoss>,
+    _blur: Option<Conv2d>,
+}
+
+fn gaussian_blur(ctx: &GpuContext, kernel: usize, sigma: f64) -> Result<Conv2d> {
+    let k = kernel;
+    let r = (k / 2) as f64;
+    let g: Vec<f64> = (0..k)
+        .map(|i| (-((i as f64 - r).powi(2)) / (2.0 * sigma * sigma)).exp())
+        .collect();
+    let sum: f64 = g.iter().sum();
+    let mut w = vec![0.0f32; 3 * 3 * k * k];
+    for c in 0..3 {
+        for y in 0..k {
+            for x in 0..k {
+                w[((c * 3 + c) * k + y) * k + x] = (g[y] * g[x] / (sum * sum)) as f32;
+            }
+        }
+    }
+    let desc = Conv2dDesc {
+        cin: 3,
+        cout: 3,
+        kernel: k,
+        stride: 1,
+        pad: k / 2,
+    };
+    Conv2d::new(
+        ctx,
+        &Conv2dParams::with_bias(desc, w, None, Activation::None),
+    )
+}
+
+fn copy_into(ctx: &GpuContext, pairs: &[(&Tensor, &Tensor)]) -> Result<()> {
+    ctx.scoped("copying a batch", || {
+        let mut encoder = ctx
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("batch copy"),
+            });
+        for (src, dst) in pairs {
+            if src.shape() != dst.shape() {
+                return Err(Error::shape(
+                    "batch copy",
+                    format!("{} into {}", src.shape(), dst.shape()),
+                ));
+            }
+            encoder.copy_buffer_to_buffer(src.buffer(), 0, dst.buffer(), 0, src.shape().bytes());
+        }
+        ctx.queue.submit([encoder.finish()]);
+        Ok(())
+    })
+}
+
+/// What planning a stage's step needs.
+struct Setup<'s, 'a> {
+    ctx: &'a GpuContext,
+    net: &'s TrainNet,
+    model: &'s HandModel,
+    fine: &'s FineHand,
+    loader: &'s Loader,
+    augmenter: &'s Augmenter,
+    staging: &'s Staging,
+    weights: LossWeights,
+}
+
+/// A stage's recorded step (before the optimiser is appended) and what it keeps alive.
+struct Plan<'a> {
+    augment: Recorder<'a>,
+    sources: Vec<Recording>,
+    step: Recorder<'a>,
+    graph: StepGraph,
+    keep: Vec<Tensor>,
+    blur: Option<Conv2d>,
+}
+
+/// What recording a step's forward, losses and backward left: the tape, the loss terms and
+/// the buffers the recording uses. The optimiser is not part of it.
+pub struct StepGraph {
+    pub tape: Tape,
+    /// The supervised maps on the tape (I^0..I^4, or SRNet's output).
+    pub outputs: Vec<crate::train::net::Act>,
+    /// The gradient of the total loss w.r.t. each supervised output (after the backward).
+    pub output_grads: Vec<Tensor>,
+    /// The unweighted loss terms, three per supervised map (uv, grad, verts).
+    pub terms: Tensor,
+    pub term_names: Vec<String>,
+    pub term_weights: Vec<f32>,
+    pub grads_bytes: u64,
+    pub keep: Vec<Tensor>,
+    pub losses: Vec<UvLoss>,
+}
+
+impl StepGraph {
+    /// The weighted total of downloaded `terms`.
+    pub fn total(&self, terms: &[f32]) -> f32 {
+        self.term_weights
+            .iter()
+            .zip(terms)
+            .map(|(w, v)| w * v)
+            .sum()
+    }
+}
+
+fn term_names(w: LossWeights, tag: &str, names: &mut Vec<String>, weights: &mut Vec<f32>) {
+    for (n, w) in [("uv", w.uv), ("grad", w.grad), ("verts", w.verts)] {
+        names.push(format!("{n}{tag}"));
+        weights.push(w);
+    }
+}
+
+/// Records the AffineNet step on fixed buffers: forward from `image`, the losses of I^0..I^3
+/// (equal weights) against `gt_uv[l]` under `masks[l]` and `gt_vertices`, and the backward.
+#[allow(clippy::too_many_arguments)]
+pub fn record_affine_step(
+    rec: &mut Recorder,
+    net: &TrainNet,
+    template: &crate::hand::TemplateMesh,
+    masks: &[&Tensor],
+    image: &Tensor,
+    gt_uv: &[Tensor],
+    gt_vertices: &Tensor,
+    weights: LossWeights,
+    bn_mode: BnMode,
+) -> Result<StepGraph> {
+    let ctx = rec.ctx();
+    let batch = image.shape().n;
+    let size = image.shape().h;
+    let mut t = tape(bn_mode);
+    let input = t.input(image);
+    let uv = net.record_affine(rec, &mut t, input)?;
+    let terms = Tensor::empty(ctx, Shape::new(1, 4 * 3, 1, 1), "loss terms")?;
+    let mut grads = Grads::new(ctx, &t);
+    let (mut names, mut term_w, mut losses) = (Vec::new(), Vec::new(), Vec::new());
+    let mut output_grads = Vec::new();
+    for (l, &level) in uv.iter().take(4).enumerate() {
+        let sampler = UvSampler::new(template, size >> l)?;
+        let loss = UvLoss::new(ctx, masks[l], &sampler, weights, batch)?;
+        let (g, acc) = grads.seed(&t, level)?;
+        loss.record(
+            rec,
+            t.get(level),
+            &gt_uv[l],
+            gt_vertices,
+            &g,
+            acc,
+            &terms,
+            l,
+        )?;
+        output_grads.push(g);
+        losses.push(loss);
+        term_names(weights, &l.to_string(), &mut names, &mut term_w);
+    }
+    net.record_backward(rec, &t, &mut grads)?;
+    Ok(StepGraph {
+        tape: t,
+        outputs: uv,
+        output_grads,
+        terms,
+        term_names: names,
+        term_weights: term_w,
+        grads_bytes: grads.bytes(),
+        keep: grads.into_buffers(),
+        losses,
+    })
+}
+
+/// Records the SRNet step: forward from `input`, E_UV_SR + E_verts_SR against the fine map
+/// `gt_fine` (under `mask`) and the fine vertices `gt_vertices`, and the backward.
+#[allow(clippy::too_many_arguments)]
+pub fn record_sr_step(
+    rec: &mut Recorder,
+    net: &TrainNet,
+    fine: &crate::hand::TemplateMesh,
+    mask: &Tensor,
+    input: &Tensor,
+    gt_fine: &Tensor,
+    gt_vertices: &Tensor,
+    weights: LossWeights,
+) -> Result<StepGraph> {
+    let ctx = rec.ctx();
+    let batch = input.shape().n;
+    let mut t = tape(BnMode::Train);
+    let x = t.input(input);
+    let out = net.record_sr(rec, &mut t, x)?;
+    let terms = Tensor::empty(ctx, Shape::new(1, 3, 1, 1), "loss terms")?;
+    let mut grads = Grads::new(ctx, &t);
+    let sampler = UvSampler::new(fine, input.shape().h)?;
+    // SRNet's loss has no gradient term (paper §3.3).
+    let w = LossWeights {
+        grad: 0.0,
+        ..weights
+    };
+    let loss = UvLoss::new(ctx, mask, &sampler, w, batch)?;
+    let (g, acc) = grads.seed(&t, out)?;
+    loss.record(rec, t.get(out), gt_fine, gt_vertices, &g, acc, &terms, 0)?;
+    let (mut names, mut term_w) = (Vec::new(), Vec::new());
+    term_names(w, "_sr", &mut names, &mut term_w);
+    net.record_backward(rec, &t, &mut grads)?;
+    Ok(StepGraph {
+        tape: t,
+        outputs: vec![out],
+        output_grads: vec![g],
+        terms,
+        term_names: names,
+        term_weights: term_w,
+        grads_bytes: grads.bytes(),
+        keep: grads.into_buffers(),
+        losses: vec![loss],
+    })
+}
+
+impl<'a> Setup<'_, 'a> {
+    /// Augmentation of the staged batch, then the AffineNet step.
+    fn plan_affine(&self, gt_vertices: &Tensor) -> Result<Plan<'a>> {
+        let (ctx, st) = (self.ctx, self.staging);
+        let mut aug = Recorder::new(ctx);
+        let image = Tensor::empty(ctx, st.image.shape(), "image")?;
+        self.augmenter.record_image(&mut aug, &st.image, &image)?;
+        self.augmenter
+            .record_positions(&mut aug, &st.vertices, gt_vertices)?;
+        let mut gt_uv = Vec::new();
+        for src in &st.uv {
+            let dst = Tensor::empty(ctx, src.shape(), "gt uv")?;
+            self.augmenter.record_positions(&mut aug, src, &dst)?;
+            gt_uv.push(dst);
+        }
+        let masks: Vec<&Tensor> = (0..4).map(|l| self.loader.uv_mask(l)).collect();
+        let mut step = Recorder::new(ctx);
+        let graph = record_affine_step(
+            &mut step,
+            self.net,
+            &self.model.template,
+            &masks,
+            &image,
+            &gt_uv,
+            gt_vertices,
+            self.weights,
+            BnMode::Train,
+        )?;
+        let mut keep = vec![image];
+        keep.extend(gt_uv);
+        Ok(Plan {
+            augment: aug,
+            sources: Vec::new(),
+            step,
+            graph,
+            keep,
+            blur: None,
+        })
+    }
+
+    /// Augmentation, SRNet's input from one of the paper's two sources (the coarse mesh's UV
+    /// map; a Gaussian-smoothed fine map, standing in for a blurry prediction), then the step.
+    fn plan_sr(&self, data: &Path) -> Result<Plan<'a>> {
+        let (ctx, st) = (self.ctx, self.staging);
+        let (uv_fine, v_fine) = match (&st.uv_fine, &st.vertices_fine) {
+            (Some(u), Some(v)) => (u, v),
+            _ => {
+                return Err(Error::InvalidArgument(format!(
+                    "{}: the sr stage needs a dataset with fine vertices",
+                    data.display()
+                )))
+            }
+        };
+        let mask = self
+            .loader
+            .uv_mask_fine()
+            .ok_or_else(|| Error::InvalidArgument("the sr stage needs the fine UV mask".into()))?;
+        let mut aug = Recorder::new(ctx);
+        let coarse = Tensor::empty(ctx, st.uv[0].shape(), "sr coarse source")?;
+        let gt_fine = Tensor::empty(ctx, uv_fine.shape(), "gt uv fine")?;
+        let gt_vfine = Tensor::empty(ctx, v_fine.shape(), "gt fine vertices")?;
+        self.augmenter
+            .record_positions(&mut aug, &st.uv[0], &coarse)?;
+        self.augmenter
+            .record_positions(&mut aug, uv_fine, &gt_fine)?;
+        self.augmenter
+            .record_positions(&mut aug, v_fine, &gt_vfine)?;
+        let sr_in = Tensor::empty(ctx, coarse.shape(), "sr input")?;
+        let mut from_coarse = Recorder::new(ctx);
+        copy(&mut from_coarse, &coarse, &sr_in)?;
+        let blur = gaussian_blur(ctx, 5, 1.0)?;
+        let mut from_smooth = Recorder::new(ctx);
+        blur.record(&mut from_smooth, &[&gt_fine], None, &sr_in)?;
+        let sources = vec![from_coarse.finish()?, from_smooth.finish()?];
+        let mut step = Recorder::new(ctx);
+        let graph = record_sr_step(
+            &mut step,
+            self.net,
+            &self.fine.mesh,
+            mask,
+            &sr_in,
+            &gt_fine,
+            &gt_vfine,
+            self.weights,
+        )?;
+        Ok(Plan {
+            augment: aug,
+            sources,
+            step,
+            graph,
+            keep: vec![coarse, gt_fine, gt_vfine, sr_in],
+            blur: Some(blur),
+        })
+    }
+}
+
+impl<'a> Trainer<'a> {
+    /// Sets up a run from `weights` (initial or loaded) for `opts`; with `resume`, continues
+    /// from `opts.out`'s checkpoint instead.
+    pub fn new(
+        ctx: &'a GpuContext,
+        weights: &Weights,
+        model: HandModel,
+        opts: TrainOptions,
+    ) -> Result<Self> {
+        let config = weights.config.clone();
+        let s = config.input_size;
+        let b = opts.batch;
+        let dataset = Arc::new(Dataset::open(&opts.data)?);
+        let fine = FineHand::new(&model)?;
+        let mut lo = LoaderOptions::new(b, s);
+        lo.seed = opts.seed;
+        lo.mirror_left = true;
+        let loader = Loader::new(
+            ctx,
+            dataset,
+            &model.template,
+            (opts.stage == Stage::Sr).then_some(&fine.mesh),
+            lo,
+        )?;
+        let steps_per_epoch = loader.batches_per_epoch() as u64;
+        let net = TrainNet::new(ctx, weights)?;
+        let params = net.parameters(opts.stage);
+        let adam = Adam::new(
+            ctx,
+            AdamConfig {
+                lr: opts.lr,
+                beta1: 0.9,
+                beta2: 0.999,
+                eps: 1e-8,
+                weight_decay: opts.weight_decay,
+            },
+            &params,
+            opts.ema,
+        )?;
+        let augmenter = Augmenter::new(
+            ctx,
+            b,
+            s,
+            opts.augment.unwrap_or(AugmentConfig {
+                scale: (1.0, 1.0),
+                rotation: 0.0,
+                permute_channels: false,
+            }),
+        )?;
+        let v = model.template.vertex_count();
+        let map = |r: usize, label: &str| Tensor::empty(ctx, Shape::new(b, 3, r, r), label);
+        let sr = opts.stage == Stage::Sr;
+        let fine_v = fine.mesh.vertex_count();
+        let staging = Staging {
+            image: Tensor::empty(ctx, Shape::new(b, 3, s, s), "staged image")?,
+            uv: (0..4)
+                .map(|l| map(s >> l, "staged uv"))
+                .collect::<Result<Vec<_>>>()?,
+            vertices: Tensor::empty(ctx, Shape::new(b, v, 3, 1), "staged vertices")?,
+            uv_fine: if sr {
+                Some(map(s, "staged uv fine")?)
+            } else {
+                None
+            },
+            vertices_fine: if sr {
+                Some(Tensor::empty(
+                    ctx,
+                    Shape::new(b, fine_v, 3, 1),
+                    "staged fine",
+                )?)
+            } else {
+                None
+            },
+        };
+        let gt_vertices = Tensor::empty(ctx, staging.vertices.shape(), "gt vertices")?;
+        let setup = Setup {
+            ctx,
+            net: &net,
+            model: &model,
+            fine: &fine,
+            loader: &loader,
+            augmenter: &augmenter,
+            staging: &staging,
+            weights: opts.loss,
+        };
+        let mut plan = match opts.stage {
+            Stage::Affine => setup.plan_affine(&gt_vertices)?,
+            Stage::Sr => setup.plan_sr(&opts.data)?,
+        };
+        let graph = plan.graph;
+        let mut rec = plan.step;
+        adam.record_step(&mut rec)?;
+        net.record_pack(&mut rec, opts.stage)?;
+        let macs_per_sample = net.step_macs(&graph.tape) / b as u64;
+        let activation_bytes = graph.tape.activation_bytes() + graph.grads_bytes;
+        plan.keep.extend(graph.tape.tensors);
+        plan.keep.extend(graph.keep);
+        plan.keep.push(gt_vertices);
+        // The forward kernels read packed weights: pack what was uploaded.
+        let mut pack = Recorder::new(ctx);
+        net.record_pack(&mut pack, Stage::Affine)?;
+        net.record_pack(&mut pack, Stage::Sr)?;
+        pack.run()?;
+        Ok(Self {
+            ctx,
+            net,
+            rng: Rng::new(opts.seed ^ 0x05ee_da06),
+            opts,
+            model,
+            adam,
+            loader,
+            augmenter,
+            staging,
+            terms: graph.terms,
+            term_names: graph.term_names,
+            term_weights: graph.term_weights,
+            sources: plan.sources,
+            augment: plan.augment.finish()?,
+            step_recording: rec.finish()?,
+            step: 0,
+            steps_per_epoch,
+            macs_per_sample,
+            activation_bytes,
+            _keep: plan.keep,
+            _losses: graph.losses,
+            _blur: plan.blur,
+        })
+    }
+
+    pub fn total_steps(&self) -> u64 {
+        self.opts.epochs * self.steps_per_epoch
+    }
+
+    pub fn epoch(&self) -> u64 {
+        self.step / self.steps_per_epoch.max(1)
+    }
+
+    fn lr_at(&self, step: u64) -> f32 {
+        let total = self.total_steps().max(1);
+        let warmup = self.opts.warmup.min(total / 2);
+        cosine_lr(
+            step,
+            total,
+            warmup,
+            self.opts.lr,
+            self.opts.lr * self.opts.min_lr_ratio,
+        )
+    }
+
+    /// Runs one training step; returns its log line.
+    pub fn train_step(&mut self) -> Result<StepLog> {
+        let start = Instant::now();
+        let batch = self.loader.next_batch(self.ctx)?;
+        let st = &self.staging;
+        let mut pairs: Vec<(&Tensor, &Tensor)> = vec![(&batch.image, &st.image)];
+        for (src, dst) in batch.uv.iter().zip(&st.uv) {
+            pairs.push((src, dst));
+        }
+        pairs.push((&batch.vertices, &st.vertices));
+        if let (Some(dst), Some(src)) = (&st.uv_fine, &batch.uv_fine) {
+            pairs.push((src, dst));
+        }
+        if let (Some(dst), Some(src)) = (&st.vertices_fine, &batch.vertices_fine) {
+            pairs.push((src, dst));
+        }
+        copy_into(self.ctx, &pairs)?;
+        if self.opts.augment.is_some() {
+            self.augmenter.draw(self.ctx, &mut self.rng)?;
+        } else {
+            self.augmenter.set_identity(self.ctx)?;
+        }
+        let lr = self.lr_at(self.step + 1);
+        self.adam.set_step(self.ctx, self.step + 1, lr)?;
+        let mut chain: Vec<&Recording> = vec![&self.augment];
+        if !self.sources.is_empty() {
+            chain.push(&self.sources[(self.step % self.sources.len() as u64) as usize]);
+        }
+        chain.push(&self.step_recording);
+        submit_all(self.ctx, &chain)?;
+        let values = self.terms.download(self.ctx)?;
+        let epoch = self.epoch();
+        self.step += 1;
+        let mut terms = BTreeMap::new();
+        let mut loss = 0.0;
+        for ((name, w), v) in self.term_names.iter().zip(&self.term_weights).zip(&values) {
+            terms.insert(name.clone(), *v);
+            loss += w * v;
+        }
+        if !loss.is_finite() {
+            return Err(Error::InvalidArgument(format!(
+                "the loss is not finite at step {} (terms {terms:?}): lower --lr",
+                self.step
+            )));
+        }
+        Ok(StepLog {
+            step: self.step,
+            epoch,
+            lr,
+            loss,
+            terms,
+            samples_per_s: (self.opts.batch as f64 / start.elapsed().as_secs_f64()) as f32,
+        })
+    }
+
+    /// The current weights (`ema`: the moving average, when the run keeps one).
+    pub fn weights(&self, ema: bool) -> Result<Weights> {
+        let mut w = self.net.to_weights(self.ctx)?;
+        if ema {
+            for (name, p) in w.params.iter_mut() {
+                if let Some(t) = self.adam.ema(name) {
+                    p.data = t.download(self.ctx)?;
+                }
+            }
+        }
+        w.config.template = self.model.template.layout_hash();
+        Ok(w)
+    }
+
+    /// PA-MPJPE / PA-MPVPE (mm) on the first `val_limit` samples of `val`.
+    pub fn validate(&self, val: &Path) -> Result<ValLog> {
+        let weights = self.weights(self.opts.ema.is_some())?;
+        let mut samples = crate::eval::driver::read_dataset(val)?;
+        samples.truncate(self.opts.val_limit.max(1));
+        let mut rec = crate::infer::HandReconstructor::new(self.ctx, &weights, self.model.clone())?;
+        let (report, _) = crate::eval::driver::evaluate(&mut rec, &samples, 8, |_| {})?;
+        Ok(ValLog {
+            step: self.step,
+            epoch: self.epoch(),
+            samples: samples.len(),
+            pa_mpjpe_mm: report.joints_pa.mean_mm,
+            pa_mpvpe_mm: report.mesh_pa.map_or(f64::NAN, |m| m.mean_mm),
+        })
+    }
+
+    /// Writes the checkpoint (weights, optimiser state, step, RNG) and the weights files, each
+    /// atomically.
+    pub fn save_checkpoint(&self) -> Result<()> {
+        let dir = &self.opts.out;
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+        let weights = self.weights(false)?;
+        let mut tensors = weights.params.clone();
+        for (name, t) in self.adam.state(self.ctx)? {
+            tensors.insert(
+                format!("optimizer.{name}"),
+                Param {
+                    shape: vec![t.shape.n, t.shape.c, t.shape.h, t.shape.w],
+                    data: t.data,
+                },
+            );
+        }
+        let mut meta: HashMap<String, String> = weights.config.to_metadata();
+        meta.insert("checkpoint_step".into(), self.step.to_string());
+        meta.insert("checkpoint_rng".into(), self.rng.state().to_string());
+        meta.insert("checkpoint_stage".into(), self.opts.stage.name().into());
+        meta.insert("checkpoint_batch".into(), self.opts.batch.to_string());
+        meta.insert("checkpoint_seed".into(), self.opts.seed.to_string());
+        write_tensor_file(&dir.join(CHECKPOINT_FILE), &tensors, meta)?;
+        weights.save(&dir.join(WEIGHTS_FILE), false)?;
+        if self.opts.ema.is_some() {
+            self.weights(true)?
+                .save(&dir.join(EMA_WEIGHTS_FILE), false)?;
+        }
+        Ok(())
+    }
+
+    /// Restores a checkpoint written by [`Self::save_checkpoint`] with the same options.
+    pub fn resume(&mut self, path: &Path) -> Result<()> {
+        let (meta, tensors) = read_tensor_file(path)?;
+        let meta = meta.ok_or_else(|| Error::format(path, "no metadata: not a checkpoint"))?;
+        let get = |k: &str| {
+            meta.get(k)
+                .ok_or_else(|| Error::format(path, format!("not an i2uv checkpoint: lacks '{k}'")))
+        };
+        let config = ModelConfig::from_metadata(&meta, &path.display().to_string())?;
+        let mut mine = self.net.config.clone();
+        mine.template = config.template.clone();
+        if config != mine {
+            return Err(Error::format(
+                path,
+                "the checkpoint's configuration differs from this run's",
+            ));
+        }
+        for (key, want) in [
+            ("checkpoint_stage", self.opts.stage.name().to_string()),
+            ("checkpoint_batch", self.opts.batch.to_string()),
+            ("checkpoint_seed", self.opts.seed.to_string()),
+        ] {
+            let have = get(key)?;
+            if *have != want {
+                return Err(Error::format(
+                    path,
+                    format!("{key} is {have}, this run has {want}: resume with the same options"),
+                ));
+            }
+        }
+        let parse = |k: &str| -> Result<u64> {
+            get(k)?
+                .parse()
+                .map_err(|_| Error::format(path, format!("'{k}' is not a number")))
+        };
+        let step = parse("checkpoint_step")?;
+        let rng = parse("checkpoint_rng")?;
+        self.net.load_tensors(self.ctx, &tensors)?;
+        let state: Vec<(String, HostTensor)> = tensors
+            .iter()
+            .filter_map(|(k, p)| {
+                k.strip_prefix("optimizer.").map(|n| {
+                    let shape = match p.shape.as_slice() {
+                        [a, b, c, d] => Shape::new(*a, *b, *c, *d),
+                        _ => Shape::new(1, p.data.len(), 1, 1),
+                    };
+                    (n.to_string(), HostTensor::new(shape, p.data.clone()))
+                })
+            })
+            .collect();
+        self.adam.load_state(self.ctx, &state)?;
+        let mut pack = Recorder::new(self.ctx);
+        self.net.record_pack(&mut pack, Stage::Affine)?;
+        self.net.record_pack(&mut pack, Stage::Sr)?;
+        pack.run()?;
+        self.loader.skip_batches(step)?;
+        self.step = step;
+        self.rng = Rng::from_state(rng);
+        Ok(())
+    }
+}
+
+/// What [`Trainer::run`] reports as it goes.
+pub enum Event<'e> {
+    Step(&'e StepLog),
+    Val(&'e ValLog),
+    Checkpoint(u64),
+}
+
+impl Trainer<'_> {
+    /// Trains until `epochs` are done (or `max_steps` more steps were taken): logs every step
+    /// to `log.jsonl`, validates at each epoch's end, checkpoints every `checkpoint_every` steps
+    /// and at each epoch's end, and redraws the loss plot at each checkpoint.
+    pub fn run(&mut self, mut on_event: impl FnMut(Event)) -> Result<()> {
+        let dir = self.opts.out.clone();
+        std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+        let log_path = dir.join(LOG_FILE);
+        let mut lines = read_log(&log_path)?;
+        // A resumed run forgets what the interrupted one logged after its checkpoint.
+        lines.retain(|l| match l {
+            LogLine::Step(s) => s.step <= self.step,
+            LogLine::Val { val } => val.step <= self.step,
+        });
+        write_log(&log_path, &lines)?;
+        let total = self.total_steps();
+        let stop = self
+            .opts
+            .max_steps
+            .map_or(total, |m| (self.step + m).min(total));
+        let mut since_checkpoint = 0;
+        while self.step < stop {
+            let log = self.train_step()?;
+            on_event(Event::Step(&log));
+            lines.push(LogLine::Step(log));
+            since_checkpoint += 1;
+            let epoch_end = self.step % self.steps_per_epoch == 0;
+            if epoch_end {
+                if let Some(val) = self.opts.val.clone() {
+                    let v = self.validate(&val)?;
+                    on_event(Event::Val(&v));
+                    lines.push(LogLine::Val { val: v });
+                }
+            }
+            if epoch_end || since_checkpoint >= self.opts.checkpoint_every || self.step == stop {
+                write_log(&log_path, &lines)?;
+                self.save_checkpoint()?;
+                plot_log(&dir.join(PLOT_FILE), &lines)?;
+                on_event(Event::Checkpoint(self.step));
+                since_checkpoint = 0;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Reads `log.jsonl` (missing: empty).
+pub fn read_log(path: &Path) -> Result<Vec<LogLine>> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(e) => return Err(Error::io(path, e)),
+    };
+    text.lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, l)| {
+            serde_json::from_str(l).map_err(|e| Error::format(path, format!("line {}: {e}", i + 1)))
+        })
+        .collect()
+}
+
+fn write_log(path: &Path, lines: &[LogLine]) -> Result<()> {
+    let mut text = String::new();
+    for l in lines {
+        let json = serde_json::to_string(l)
+            .map_err(|e| Error::format(path, format!("cannot encode a log line: {e}")))?;
+        text.push_str(&json);
+        text.push('\n');
+    }
+    crate::io::write_atomic(path, text.as_bytes())
+}
+
+/// The loss curve (per step and smoothed) and the validation errors, as one PNG.
+pub fn plot_log(path: &Path, lines: &[LogLine]) -> Result<()> {
+    use crate::train::plot::{write_loss_plot, Series};
+    let steps: Vec<(f64, f64)> = lines
+        .iter()
+        .filter_map(|l| match l {
+            LogLine::Step(s) => Some((s.step as f64, s.loss as f64)),
+            _ => None,
+        })
+        .collect();
+    // An exponential moving average shows the trend under the per-batch noise.
+    let mut smooth = Vec::with_capacity(steps.len());
+    let mut avg = None;
+    for &(x, y) in &steps {
+        let a = avg.map_or(y, |a: f64| 0.98 * a + 0.02 * y);
+        avg = Some(a);
+        smooth.push((x, a));
+    }
+    let val = |pick: fn(&ValLog) -> f64| -> Vec<(f64, f64)> {
+        lines
+            .iter()
+            .filter_map(|l| match l {
+                LogLine::Val { val } => Some((val.step as f64, pick(val))),
+                _ => None,
+            })
+            .filter(|(_, y)| y.is_finite())
+            .collect()
+    };
+    let series = vec![
+        Series {
+            name: "train loss".into(),
+            points: steps,
+            color: [170, 190, 230],
+        },
+        Series {
+            name: "train loss (EMA)".into(),
+            points: smooth,
+            color: [30, 70, 200],
+        },
+    ];
+    let val_series = vec![
+        Series {
+            name: "val PA-MPJPE mm".into(),
+            points: val(|v| v.pa_mpjpe_mm),
+            color: [220, 60, 40],
+        },
+        Series {
+            name: "val PA-MPVPE mm".into(),
+            points: val(|v| v.pa_mpvpe_mm),
+            color: [240, 160, 30],
+        },
+    ];
+    write_loss_plot(path, "i2uv training", &series, &val_series)
+}
