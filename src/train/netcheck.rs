@@ -254,7 +254,7 @@ fn check_stage(
             .map(|v| v.abs())
             .fold(0.0f32, f32::max)
             .max(0.05);
-        let h = FD_STEP * scale;
+        let h = std::env::var("I2UV_FD").ok().and_then(|v| v.parse::<f32>().ok()).unwrap_or(FD_STEP) * scale;
         // A random sample of the tensor's entries, perturbed together along the signs of their
         // gradients: the directional derivative Σ|g_i| is far above f32's resolution.
         let mut picks: Vec<usize> = Vec::new();
