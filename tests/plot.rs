@@ -42,7 +42,10 @@ fn loss_plot_is_written_and_shows_every_series() {
         Series::new("E_verts", losses(&mut rng, 3000, 0.2, 2e-3), PALETTE[2]),
         Series::new("total", losses(&mut rng, 3000, 0.6, 1.5e-3), PALETTE[3]),
     ];
-    let path = out_dir().join("loss.png");
+    // Its own directory: the other tests write theirs concurrently.
+    let dir = out_dir().join("loss-only");
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("loss.png");
     write_loss_plot(&path, "i2uv small: training losses", &series, &[]).unwrap();
     let img = image::open(&path).unwrap().to_rgb8();
     assert_eq!(img.dimensions(), (WIDTH, 44 + PANEL_HEIGHT));
