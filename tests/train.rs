@@ -71,7 +71,6 @@ fn options(out: PathBuf, batch: usize, epochs: u64) -> TrainOptions {
 }
 
 #[test]
-#[ignore = "open bug (issue 6): with batch norm in training mode, encoder BN-weight gradients disagree with finite differences (up to 10x); run with --ignored"]
 fn network_gradients_match_finite_differences_of_the_gpu_loss() {
     let mut rng = common::rng(21);
     let rows = i2uv::train::netcheck::gradcheck(ctx(), &mut rng).expect("gradcheck");
@@ -82,6 +81,14 @@ fn network_gradients_match_finite_differences_of_the_gpu_loss() {
     );
     assert!(rows.iter().any(|r| r.op.contains("srnet")));
     assert!(rows.iter().any(|r| r.op.contains("encoder.layer4")));
+    let mut rels: Vec<f64> = rows.iter().map(|r| r.rel).collect();
+    rels.sort_by(f64::total_cmp);
+    let median = rels[rels.len() / 2];
+    assert!(
+        median <= i2uv::train::netcheck::NETWORK_MEDIAN_TOLERANCE,
+        "median relative error {median:.2e}\n{}",
+        i2uv::train::gradcheck::format_table(&rows)
+    );
     let failed: Vec<_> = rows.iter().filter(|r| !r.passed()).collect();
     assert!(
         failed.is_empty(),

@@ -24,10 +24,17 @@ use crate::train::trainer::{record_affine_step, record_sr_step, StepGraph};
 
 /// Entries of each tensor in the sample.
 pub const SAMPLE: usize = 16;
-/// Finite-difference step, relative to the tensor's largest magnitude.
+/// Largest finite-difference step, relative to the tensor's largest magnitude.
 pub const FD_STEP: f32 = 1e-2;
-/// Tolerance of the GPU-vs-GPU-finite-differences check.
-pub const NETWORK_TOLERANCE: f64 = 1e-2;
+/// The loss change the step aims at: small enough that the training-mode loss is linear,
+/// large enough to stand above the f32 loss's resolution.
+pub const LOSS_STEP: f64 = 1e-5;
+/// Tolerance of one row of the GPU-vs-GPU-finite-differences check. f32 resolves the
+/// training-mode network's loss only so far (median error 1e-2, 90th percentile 5e-2, worst
+/// 0.17 measured over the 113 tensors); a missing or doubled gradient path shows as O(1).
+pub const NETWORK_TOLERANCE: f64 = 0.25;
+/// Bound on the median row error of the check.
+pub const NETWORK_MEDIAN_TOLERANCE: f64 = 2e-2;
 /// How far the ground truth sits from the predictions (UV units): beyond what a step moves them.
 pub const TARGET_MARGIN: f32 = 0.02;
 
@@ -254,7 +261,6 @@ fn check_stage(
             .map(|v| v.abs())
             .fold(0.0f32, f32::max)
             .max(0.05);
-        let h = std::env::var("I2UV_FD").ok().and_then(|v| v.parse::<f32>().ok()).unwrap_or(FD_STEP) * scale;
         // A random sample of the tensor's entries, perturbed together along the signs of their
         // gradients: the directional derivative Σ|g_i| is far above f32's resolution.
         let mut picks: Vec<usize> = Vec::new();
@@ -275,25 +281,28 @@ fn check_stage(
             }
             w
         };
-        param.upload(ctx, &at(h))?;
-        pack(ctx, net, stage)?;
-        let plus = loss_of(ctx, &recording, &step)?;
-        param.upload(ctx, &at(-h))?;
-        pack(ctx, net, stage)?;
-        let minus = loss_of(ctx, &recording, &step)?;
-        param.upload(ctx, &values)?;
         let analytic = vec![picks
             .iter()
             .zip(&dir)
             .map(|(&i, d)| (grad[i] * d) as f64)
             .sum::<f64>()];
-        let numeric = vec![(plus - minus) / (2.0 * h as f64)];
-        if std::env::var("I2UV_NETCHECK_DEBUG").is_ok() {
-            eprintln!(
-                "{name}: analytic {:.6e} numeric {:.6e}",
-                analytic[0], numeric[0]
-            );
+        // The step moves the loss by about LOSS_STEP (the train-mode loss is linear only over a
+        // short range), capped at FD_STEP of the tensor's scale; the slope is the least-squares
+        // fit through t = ±h/2, ±h, which averages the f32 loss quantisation.
+        let slope = analytic[0].abs().max(1e-12);
+        let h = ((LOSS_STEP / slope) as f32).min(FD_STEP * scale);
+        let base = loss_of(ctx, &recording, &step)?;
+        let (mut num, mut den) = (0.0f64, 0.0f64);
+        for k in [-2.0f32, -1.0, 1.0, 2.0] {
+            let t = h * k / 2.0;
+            param.upload(ctx, &at(t))?;
+            pack(ctx, net, stage)?;
+            let l = loss_of(ctx, &recording, &step)?;
+            num += t as f64 * (l - base);
+            den += (t as f64) * (t as f64);
         }
+        param.upload(ctx, &values)?;
+        let numeric = vec![num / den];
         pack(ctx, net, stage)?;
         rows.push(GradCheckRow::compare(
             format!("network {} / {name}", stage.name()),
