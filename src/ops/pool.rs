@@ -47,32 +47,41 @@ pub fn max_pool2d_output(shape: Shape, kernel: usize, stride: usize, pad: usize)
     )
 }
 
-fn check(x: Shape, out: Shape, kernel: usize, stride: usize, pad: usize) -> Result<()> {
-    const OP: &str = "max_pool2d";
+/// Checks a max-pool's parameters and that `pooled` (named `what` in errors, e.g. "output" or
+/// "grad_y") has the pooled shape of `x`; shared by the forward and the backward (`op`).
+pub(crate) fn check_pool(
+    op: &str,
+    what: &str,
+    x: Shape,
+    pooled: Shape,
+    kernel: usize,
+    stride: usize,
+    pad: usize,
+) -> Result<()> {
     if kernel == 0 || stride == 0 {
         return Err(Error::shape(
-            OP,
+            op,
             format!("kernel {kernel} and stride {stride} must be positive"),
         ));
     }
     if 2 * pad > kernel {
         return Err(Error::shape(
-            OP,
+            op,
             format!("padding {pad} exceeds half the kernel {kernel} (PyTorch's limit)"),
         ));
     }
     let expected = max_pool2d_output(x, kernel, stride, pad);
     if expected.is_empty() {
         return Err(Error::shape(
-            OP,
+            op,
             format!("input {x} is smaller than the {kernel}×{kernel} kernel with padding {pad}"),
         ));
     }
-    if out != expected {
+    if pooled != expected {
         return Err(Error::shape(
-            OP,
+            op,
             format!(
-                "output {out} should be {expected} for input {x}, kernel {kernel}, stride {stride}, padding {pad}"
+                "{what} {pooled} should be {expected} for input {x}, kernel {kernel}, stride {stride}, padding {pad}"
             ),
         ));
     }
@@ -90,7 +99,7 @@ pub fn max_pool2d(
     pad: usize,
 ) -> Result<()> {
     let (s, o) = (x.shape(), out.shape());
-    check(s, o, kernel, stride, pad)?;
+    check_pool("max_pool2d", "output", s, o, kernel, stride, pad)?;
     let len = o.len();
     let groups = grid_1d(len, WORKGROUP);
     let params = Params {

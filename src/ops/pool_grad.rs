@@ -10,7 +10,7 @@ use crate::cpu::Rng;
 use crate::error::{Error, Result};
 use crate::gpu::{grid_1d, Access, GpuContext, Recorder, ShaderSpec, Shape, Tensor};
 use crate::ops::activation_grad::{to_f32, to_f64};
-use crate::ops::pool::max_pool2d_output;
+use crate::ops::pool::{check_pool, max_pool2d_output};
 use crate::train::gradcheck::{dot, finite_differences, GradCheckRow};
 
 const SHADER: &str = "pool_grad.wgsl";
@@ -37,33 +37,7 @@ struct Params {
 }
 
 fn check(x: Shape, dy: Shape, dx: Shape, kernel: usize, stride: usize, pad: usize) -> Result<()> {
-    if kernel == 0 || stride == 0 {
-        return Err(Error::shape(
-            OP,
-            format!("kernel {kernel} and stride {stride} must be positive"),
-        ));
-    }
-    if 2 * pad > kernel {
-        return Err(Error::shape(
-            OP,
-            format!("padding {pad} exceeds half the kernel {kernel} (PyTorch's limit)"),
-        ));
-    }
-    let expected = max_pool2d_output(x, kernel, stride, pad);
-    if expected.is_empty() {
-        return Err(Error::shape(
-            OP,
-            format!("input {x} is smaller than the {kernel}×{kernel} kernel with padding {pad}"),
-        ));
-    }
-    if dy != expected {
-        return Err(Error::shape(
-            OP,
-            format!(
-                "grad_y {dy} should be {expected} for input {x}, kernel {kernel}, stride {stride}, padding {pad}"
-            ),
-        ));
-    }
+    check_pool(OP, "grad_y", x, dy, kernel, stride, pad)?;
     if dx != x {
         return Err(Error::shape(
             OP,
