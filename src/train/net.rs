@@ -155,7 +155,8 @@ pub struct Tape {
 }
 
 impl Tape {
-    fn new(bn_mode: BnMode) -> Self {
+    /// An empty tape whose batch norms run in `bn_mode`.
+    pub fn new(bn_mode: BnMode) -> Self {
         Self {
             tensors: Vec::new(),
             needs_grad: Vec::new(),
@@ -937,9 +938,4 @@ fn conv_activation(name: &str) -> Activation {
     } else {
         Activation::None
     }
-}
-
-/// A new tape whose batch norms run in `mode`.
-pub fn tape(mode: BnMode) -> Tape {
-    Tape::new(mode)
 }

@@ -28,7 +28,7 @@ use crate::ops::conv2d::{Activation, Conv2d, Conv2dDesc, Conv2dParams};
 use crate::synth::reader::{Dataset, Loader, LoaderOptions};
 use crate::train::augment::{AugmentConfig, Augmenter};
 use crate::train::loss::{LossWeights, UvLoss};
-use crate::train::net::{tape, Grads, Stage, Tape, TrainNet};
+use crate::train::net::{Grads, Stage, Tape, TrainNet};
 use crate::train::optim::{cosine_lr, Adam, AdamConfig};
 
 /// Everything a run is configured by (`i2uv train`'s arguments).
@@ -255,7 +255,7 @@ pub fn record_affine_step(
     let ctx = rec.ctx();
     let batch = image.shape().n;
     let size = image.shape().h;
-    let mut t = tape(bn_mode);
+    let mut t = Tape::new(bn_mode);
     let input = t.input(image);
     let uv = net.record_affine(rec, &mut t, input)?;
     let terms = Tensor::empty(ctx, Shape::new(1, 4 * 3, 1, 1), "loss terms")?;
@@ -309,7 +309,7 @@ pub fn record_sr_step(
 ) -> Result<StepGraph> {
     let ctx = rec.ctx();
     let batch = input.shape().n;
-    let mut t = tape(BnMode::Train);
+    let mut t = Tape::new(BnMode::Train);
     let x = t.input(input);
     let out = net.record_sr(rec, &mut t, x)?;
     let terms = Tensor::empty(ctx, Shape::new(1, 3, 1, 1), "loss terms")?;
