@@ -31,25 +31,30 @@ struct PackParams {
 @group(0) @binding(1) var<storage, read> pk_w: array<f32>;
 @group(0) @binding(2) var<storage, read_write> pk_out: array<f32>;
 
+// One invocation per (channel block, input channel, tap): it writes the block's `cob`
+// consecutive values, so the index arithmetic is paid once per block rather than per value.
 @compute @workgroup_size(WG)
 fn pack(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let i = gid.x + gid.y * pk.row;
-    if i >= pk.len {
+    let g = gid.x + gid.y * pk.row;
+    if g >= pk.len {
         return;
     }
-    let j = i % pk.cob;
-    let t = (i / pk.cob) % pk.kk;
-    let ci = (i / (pk.cob * pk.kk)) % pk.cin;
-    let co = (i / (pk.cob * pk.kk * pk.cin)) * pk.cob + j;
-    var v = 0.0;
-    if co < pk.cout {
+    let t = g % pk.kk;
+    let ci = (g / pk.kk) % pk.cin;
+    let co0 = (g / (pk.kk * pk.cin)) * pk.cob;
+    let n = min(pk.cob, pk.cout - min(co0, pk.cout));
+    let out = g * pk.cob;
+    for (var j = 0u; j < n; j++) {
+        let co = co0 + j;
         if pk.transpose == 1u {
-            v = pk_w[(ci * pk.cout + co) * pk.kk + (pk.kk - 1u - t)];
+            pk_out[out + j] = pk_w[(ci * pk.cout + co) * pk.kk + (pk.kk - 1u - t)];
         } else {
-            v = pk_w[(co * pk.cin + ci) * pk.kk + t];
+            pk_out[out + j] = pk_w[(co * pk.cin + ci) * pk.kk + t];
         }
     }
-    pk_out[i] = v;
+    for (var j = n; j < pk.cob; j++) {
+        pk_out[out + j] = 0.0;
+    }
 }
 
 // The bias into the shifts of the forward epilogue (which start at float `at`).

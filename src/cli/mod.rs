@@ -29,7 +29,7 @@ struct Cli {
 enum Command {
     /// Print the chosen GPU adapter, backend, driver and the limits that matter.
     Info,
-    /// Benchmarks: `kernels` (every conv shape of the paper network) or `model`.
+    /// Benchmarks: `kernels` (every conv shape of the paper network), `model` or `train`.
     #[command(subcommand)]
     Bench(BenchCommand),
     /// Write weights initialised as PyTorch initialises these layers.
@@ -99,6 +99,36 @@ enum BenchCommand {
     Kernels(KernelBenchArgs),
     /// Whole-network forward: ms per frame, frames/s, GFLOP/s, per-part breakdown.
     Model(ModelBenchArgs),
+    /// Training step: samples/s, GFLOP/s, and the time of each kernel in one step.
+    Train(TrainBenchArgs),
+}
+
+/// Options of `i2uv bench train`.
+#[derive(Args, Clone, Debug)]
+pub struct TrainBenchArgs {
+    /// `small` or `paper` (ignored with --weights).
+    #[arg(long, default_value = "small")]
+    pub config: String,
+    /// Start from these weights instead of a random initialisation.
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    /// A training dataset (an `i2uv synth` directory).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// `affine` or `sr`.
+    #[arg(long, default_value = "affine")]
+    pub stage: String,
+    #[arg(long, default_value_t = 8)]
+    pub batch: usize,
+    #[arg(long, default_value_t = 1)]
+    pub warmup: usize,
+    #[arg(long, default_value_t = 3)]
+    pub iters: usize,
+    /// Also list this many of the slowest single dispatches, with their layer.
+    #[arg(long, default_value_t = 0)]
+    pub top: usize,
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// Options of `i2uv bench model`.
@@ -149,6 +179,7 @@ pub fn main() -> ExitCode {
         Command::Info => info(),
         Command::Bench(BenchCommand::Kernels(args)) => crate::bench::kernels::run(&args),
         Command::Bench(BenchCommand::Model(args)) => crate::bench::model::run(&args),
+        Command::Bench(BenchCommand::Train(args)) => crate::bench::train::run(&args),
         Command::Init(args) => init(&args),
         Command::Run(args) => run(&args),
         Command::Hand(args) => hand::hand(&args),

@@ -15,6 +15,7 @@ use crate::gpu::tensor::Tensor;
 
 struct PendingDispatch {
     pipeline: Arc<Pipeline>,
+    label: Arc<str>,
     uniform: Range<u64>,
     buffers: Vec<Arc<wgpu::Buffer>>,
     workgroups: [u32; 3],
@@ -27,6 +28,8 @@ pub struct Recorder<'a> {
     /// (stage name, index of its first dispatch)
     stages: Vec<(String, usize)>,
     timestamps: bool,
+    /// Attached to later dispatches, for profiles (`Recorder::label`).
+    label: Arc<str>,
 }
 
 impl<'a> Recorder<'a> {
@@ -37,6 +40,7 @@ impl<'a> Recorder<'a> {
             dispatches: Vec::new(),
             stages: Vec::new(),
             timestamps: false,
+            label: Arc::from(""),
         }
     }
 
@@ -57,6 +61,13 @@ impl<'a> Recorder<'a> {
 
     pub fn dispatch_count(&self) -> usize {
         self.dispatches.len()
+    }
+
+    /// Names the layer later dispatches belong to; only profiles read it.
+    pub fn label(&mut self, name: &str) {
+        if *self.label != *name {
+            self.label = Arc::from(name);
+        }
     }
 
     /// Appends one dispatch of `spec` with `params` at binding 0 and `buffers` at bindings 1...
@@ -110,6 +121,7 @@ impl<'a> Recorder<'a> {
         self.uniforms.resize(end, 0);
         self.dispatches.push(PendingDispatch {
             pipeline,
+            label: self.label.clone(),
             uniform: start as u64..end as u64,
             buffers: buffers.iter().map(|t| t.buffer_arc().clone()).collect(),
             workgroups,
@@ -155,6 +167,7 @@ impl<'a> Recorder<'a> {
                     });
                     ReadyDispatch {
                         pipeline: d.pipeline.clone(),
+                        label: d.label.clone(),
                         bind_group,
                         workgroups: d.workgroups,
                     }
@@ -196,6 +209,7 @@ impl<'a> Recorder<'a> {
 
 struct ReadyDispatch {
     pipeline: Arc<Pipeline>,
+    label: Arc<str>,
     bind_group: wgpu::BindGroup,
     workgroups: [u32; 3],
 }
@@ -232,6 +246,19 @@ impl Timestamps {
             count,
         }
     }
+}
+
+/// The wall time of one dispatch run on its own ([`Recording::profile`]).
+#[derive(Clone, Debug)]
+pub struct DispatchTime {
+    /// The recording stage it belongs to (empty before the first named stage).
+    pub stage: String,
+    /// The layer, where the recording named one ([`Recorder::label`]).
+    pub label: String,
+    pub workgroups: [u32; 3],
+    pub file: &'static str,
+    pub entry: &'static str,
+    pub ms: f64,
 }
 
 /// A finished list of dispatches, ready to be submitted (again and again).
@@ -283,6 +310,47 @@ impl Recording {
     pub fn run(&self, ctx: &GpuContext) -> Result<()> {
         self.submit(ctx)?;
         ctx.wait()
+    }
+
+    /// Runs every dispatch on its own (one submission each, waited for) and returns its wall
+    /// time, in order. For finding where the time goes: each dispatch pays a submission, so the
+    /// sum exceeds a normal [`Recording::run`] by the per-submission overhead.
+    pub fn profile(&self, ctx: &GpuContext) -> Result<Vec<DispatchTime>> {
+        let mut times = Vec::with_capacity(self.dispatches.len());
+        for (stage, range) in &self.stages {
+            for d in &self.dispatches[range.clone()] {
+                let start = std::time::Instant::now();
+                ctx.scoped("profiling a dispatch", || {
+                    let mut encoder =
+                        ctx.device
+                            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                                label: Some("profiled dispatch"),
+                            });
+                    {
+                        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                            label: Some(d.pipeline.spec.entry),
+                            timestamp_writes: None,
+                        });
+                        pass.set_pipeline(&d.pipeline.pipeline);
+                        pass.set_bind_group(0, &d.bind_group, &[]);
+                        let [x, y, z] = d.workgroups;
+                        pass.dispatch_workgroups(x, y, z);
+                    }
+                    ctx.queue.submit([encoder.finish()]);
+                    Ok(())
+                })?;
+                ctx.wait()?;
+                times.push(DispatchTime {
+                    stage: stage.clone(),
+                    label: d.label.to_string(),
+                    workgroups: d.workgroups,
+                    file: d.pipeline.spec.file,
+                    entry: d.pipeline.spec.entry,
+                    ms: start.elapsed().as_secs_f64() * 1e3,
+                });
+            }
+        }
+        Ok(times)
     }
 
     /// GPU time of each named stage in milliseconds, from the last submission's timestamps

@@ -272,7 +272,8 @@ impl TrainConv {
         let kk = (d.kernel * d.kernel) as u32;
         for (layer, transpose) in [(&self.forward, false), (&self.transposed, true)] {
             let packed = layer.packed_weight();
-            let len = packed.shape().len();
+            // One invocation per block of `cob` consecutive values.
+            let len = packed.shape().len() / layer.packed_block();
             let grid = grid_1d(len, UTIL_WG);
             let (cout, cin) = if transpose {
                 (d.cin, d.cout)

@@ -558,6 +558,7 @@ impl TrainNet {
     pub fn record_pack(&self, rec: &mut Recorder, stage: Stage) -> Result<()> {
         for c in &self.convs {
             if (stage == Stage::Sr) == c.name.starts_with("srnet.") {
+                rec.label(&c.name);
                 c.conv.record_pack(rec)?;
             }
         }
@@ -576,6 +577,7 @@ impl TrainNet {
         let shapes: Vec<Shape> = inputs.iter().map(|&a| tape.get(a).shape()).collect();
         let out = tape.alloc(rec.ctx(), conv.output_shape(&shapes)?, label)?;
         let ins: Vec<&Tensor> = inputs.iter().map(|&a| tape.get(a)).collect();
+        rec.label(&self.convs[layer].name);
         conv.record_forward(rec, &ins, tape.get(out))?;
         tape.nodes.push(Node::Conv {
             layer,
@@ -598,6 +600,7 @@ impl TrainNet {
         label: &str,
     ) -> Result<Act> {
         let y = tape.alloc(rec.ctx(), tape.get(x).shape(), label)?;
+        rec.label(&self.bns[layer].name);
         self.bns[layer].bn.record_forward(
             rec,
             tape.bn_mode,
@@ -781,6 +784,7 @@ impl TrainNet {
                         continue;
                     };
                     let l = &self.convs[*layer];
+                    rec.label(&l.name);
                     // The pre-activation gradient.
                     let g_pre = if *act == Activation::None {
                         g
@@ -847,6 +851,7 @@ impl TrainNet {
                     act,
                     y,
                 } => {
+                    rec.label(&self.bns[*layer].name);
                     let Some(g) = grads.written_grad(*y) else {
                         continue;
                     };

@@ -18,6 +18,7 @@ use std::time::Instant;
 
 use crate::cpu::{HostTensor, Rng};
 use crate::error::{Error, Result};
+use crate::gpu::recorder::DispatchTime;
 use crate::gpu::{submit_all, GpuContext, Recorder, Recording, Shape, Tensor};
 use crate::hand::{FineHand, HandModel, UvSampler};
 use crate::model::config::ModelConfig;
@@ -257,7 +258,9 @@ pub fn record_affine_step(
     let size = image.shape().h;
     let mut t = Tape::new(bn_mode);
     let input = t.input(image);
+    rec.stage("forward");
     let uv = net.record_affine(rec, &mut t, input)?;
+    rec.stage("loss");
     let terms = Tensor::empty(ctx, Shape::new(1, 4 * 3, 1, 1), "loss terms")?;
     let mut grads = Grads::new(ctx, &t);
     let (mut names, mut term_w, mut losses) = (Vec::new(), Vec::new(), Vec::new());
@@ -280,6 +283,7 @@ pub fn record_affine_step(
         losses.push(loss);
         term_names(weights, &l.to_string(), &mut names, &mut term_w);
     }
+    rec.stage("backward");
     net.record_backward(rec, &t, &mut grads)?;
     Ok(StepGraph {
         tape: t,
@@ -311,7 +315,9 @@ pub fn record_sr_step(
     let batch = input.shape().n;
     let mut t = Tape::new(BnMode::Train);
     let x = t.input(input);
+    rec.stage("forward");
     let out = net.record_sr(rec, &mut t, x)?;
+    rec.stage("loss");
     let terms = Tensor::empty(ctx, Shape::new(1, 3, 1, 1), "loss terms")?;
     let mut grads = Grads::new(ctx, &t);
     let sampler = UvSampler::new(fine, input.shape().h)?;
@@ -325,6 +331,7 @@ pub fn record_sr_step(
     loss.record(rec, t.get(out), gt_fine, gt_vertices, &g, acc, &terms, 0)?;
     let (mut names, mut term_w) = (Vec::new(), Vec::new());
     term_names(w, "_sr", &mut names, &mut term_w);
+    rec.stage("backward");
     net.record_backward(rec, &t, &mut grads)?;
     Ok(StepGraph {
         tape: t,
@@ -526,6 +533,7 @@ impl<'a> Trainer<'a> {
         };
         let graph = plan.graph;
         let mut rec = plan.step;
+        rec.stage("optimiser");
         adam.record_step(&mut rec)?;
         net.record_pack(&mut rec, opts.stage)?;
         let macs_per_sample = net.step_macs(&graph.tape) / b as u64;
@@ -587,6 +595,37 @@ impl<'a> Trainer<'a> {
     /// Runs one training step; returns its log line.
     pub fn train_step(&mut self) -> Result<StepLog> {
         let start = Instant::now();
+        let lr = self.prepare_step()?;
+        let mut chain: Vec<&Recording> = vec![&self.augment];
+        if !self.sources.is_empty() {
+            chain.push(&self.sources[(self.step % self.sources.len() as u64) as usize]);
+        }
+        chain.push(&self.step_recording);
+        submit_all(self.ctx, &chain)?;
+        self.finish_step(start, lr)
+    }
+
+    /// Like [`Trainer::train_step`], but every dispatch of the step runs on its own and is
+    /// timed (`i2uv bench train`): returns the time taken by the loader and staging copies, in
+    /// ms, and each dispatch's time, in order (augmentation and SR source first).
+    pub fn profile_step(&mut self) -> Result<(f64, Vec<DispatchTime>)> {
+        let start = Instant::now();
+        let lr = self.prepare_step()?;
+        self.ctx.wait()?;
+        let load_ms = start.elapsed().as_secs_f64() * 1e3;
+        let mut times = self.augment.profile(self.ctx)?;
+        if !self.sources.is_empty() {
+            let source = &self.sources[(self.step % self.sources.len() as u64) as usize];
+            times.extend(source.profile(self.ctx)?);
+        }
+        times.extend(self.step_recording.profile(self.ctx)?);
+        self.finish_step(start, lr)?;
+        Ok((load_ms, times))
+    }
+
+    /// Loads the next batch into the staging buffers, draws the augmentation and sets the
+    /// optimiser's step; returns the step's learning rate.
+    fn prepare_step(&mut self) -> Result<f32> {
         let batch = self.loader.next_batch(self.ctx)?;
         let st = &self.staging;
         let mut pairs: Vec<(&Tensor, &Tensor)> = vec![(&batch.image, &st.image)];
@@ -608,12 +647,11 @@ impl<'a> Trainer<'a> {
         }
         let lr = self.lr_at(self.step + 1);
         self.adam.set_step(self.ctx, self.step + 1, lr)?;
-        let mut chain: Vec<&Recording> = vec![&self.augment];
-        if !self.sources.is_empty() {
-            chain.push(&self.sources[(self.step % self.sources.len() as u64) as usize]);
-        }
-        chain.push(&self.step_recording);
-        submit_all(self.ctx, &chain)?;
+        Ok(lr)
+    }
+
+    /// Reads the loss terms of the step just submitted and advances the step counter.
+    fn finish_step(&mut self, start: Instant, lr: f32) -> Result<StepLog> {
         let values = self.terms.download(self.ctx)?;
         let epoch = self.epoch();
         self.step += 1;

@@ -1,0 +1,175 @@
+//! `i2uv bench train`: the training step's throughput, and where its time goes.
+//!
+//! A few warm-up steps, then `iters` timed steps (loader, augmentation, forward, losses,
+//! backward, Adam: exactly what `i2uv train` runs) whose median gives samples/s and the
+//! effective GFLOP/s. Then one more step runs dispatch by dispatch, each timed on its own, and the
+//! times are summed by (stage, kernel): in the `backward` stage, `conv2d.wgsl` is the input
+//! gradient (the forward kernel on flipped weights) and `conv2d_grad.wgsl::dw` the weight
+//! gradient. The weights move as in training (these are real steps) but nothing is written.
+
+use std::collections::BTreeMap;
+use std::time::Instant;
+
+use crate::bench::model::median;
+use crate::cli::TrainBenchArgs;
+use crate::gpu::GpuContext;
+use crate::hand::HandModel;
+use crate::model::{ModelConfig, Weights};
+use crate::train::augment::AugmentConfig;
+use crate::train::loss::LossWeights;
+use crate::train::net::Stage;
+use crate::train::trainer::{TrainOptions, Trainer};
+
+pub fn run(args: &TrainBenchArgs) -> anyhow::Result<()> {
+    anyhow::ensure!(args.iters >= 1, "--iters must be at least 1");
+    anyhow::ensure!(args.batch >= 1, "--batch must be at least 1");
+    let stage = Stage::parse(&args.stage)?;
+    let weights = match &args.weights {
+        Some(path) => Weights::load(path)?,
+        None => Weights::init(&ModelConfig::named(&args.config)?, 0)?,
+    };
+    let ctx = GpuContext::new()?;
+    let opts = TrainOptions {
+        stage,
+        data: args.data.clone(),
+        val: None,
+        val_limit: 0,
+        epochs: 1,
+        batch: args.batch,
+        lr: 1e-4,
+        min_lr_ratio: 0.05,
+        warmup: 0,
+        weight_decay: 0.0,
+        ema: None,
+        loss: LossWeights {
+            uv: 1.0,
+            grad: 1.0,
+            verts: 1.0,
+        },
+        augment: Some(AugmentConfig::default()),
+        seed: 0,
+        // Never written: the bench saves no checkpoint.
+        out: std::env::temp_dir().join("i2uv-bench-train"),
+        checkpoint_every: u64::MAX,
+        max_steps: None,
+    };
+    let mut trainer = Trainer::new(&ctx, &weights, HandModel::generic()?, opts)?;
+    let steps = args.warmup + args.iters + 1;
+    anyhow::ensure!(
+        trainer.steps_per_epoch >= steps as u64,
+        "{}: {} batches of {} per epoch, the bench needs {steps}",
+        args.data.display(),
+        trainer.steps_per_epoch,
+        args.batch
+    );
+    for _ in 0..args.warmup {
+        trainer.train_step()?;
+    }
+    let mut wall = Vec::new();
+    for _ in 0..args.iters {
+        let t = Instant::now();
+        trainer.train_step()?;
+        wall.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    let ms = median(&mut wall);
+    let flop_per_sample = 2.0 * trainer.macs_per_sample as f64;
+    let samples_per_s = args.batch as f64 / (ms * 1e-3);
+    let gflops = samples_per_s * flop_per_sample / 1e9;
+
+    let (load_ms, dispatches) = trainer.profile_step()?;
+    let mut groups: BTreeMap<(String, String), (usize, f64)> = BTreeMap::new();
+    for d in &dispatches {
+        let key = (d.stage.clone(), format!("{}::{}", d.file, d.entry));
+        let g = groups.entry(key).or_default();
+        g.0 += 1;
+        g.1 += d.ms;
+    }
+    let mut rows: Vec<_> = groups.into_iter().collect();
+    rows.sort_by(|a, b| b.1 .1.total_cmp(&a.1 .1));
+    let profiled: f64 = load_ms + rows.iter().map(|r| r.1 .1).sum::<f64>();
+    let config = args
+        .weights
+        .as_ref()
+        .map_or(args.config.clone(), |p| p.display().to_string());
+    if args.json {
+        let parts: Vec<serde_json::Value> = rows
+            .iter()
+            .map(|((stage, kernel), (count, t))| {
+                serde_json::json!({"stage": stage, "kernel": kernel, "dispatches": count, "ms": t})
+            })
+            .collect();
+        println!(
+            "{}",
+            serde_json::json!({
+                "adapter": ctx.info.name, "driver": ctx.info.driver_info,
+                "backend": format!("{:?}", ctx.info.backend),
+                "config": config, "stage": stage.name(), "batch": args.batch,
+                "input_size": weights.config.input_size,
+                "ms_per_step": ms, "samples_per_s": samples_per_s,
+                "gflop_per_sample": flop_per_sample / 1e9, "gflops": gflops,
+                "profile": {"load_ms": load_ms, "dispatches": dispatches.len(),
+                            "total_ms": profiled, "parts": parts},
+            })
+        );
+        return Ok(());
+    }
+    println!("{}", ctx.describe().lines().next().unwrap_or(""));
+    println!(
+        "{config}, {} stage, S = {}, batch {}: {ms:.0} ms per step (median of {}), {samples_per_s:.2} samples/s, {:.2} GFLOP per sample, {gflops:.1} GFLOP/s",
+        stage.name(),
+        weights.config.input_size,
+        args.batch,
+        args.iters,
+        flop_per_sample / 1e9,
+    );
+    println!(
+        "\none step, dispatch by dispatch ({} dispatches, {profiled:.0} ms with one submission each):",
+        dispatches.len()
+    );
+    println!(
+        "{:<10} {:<44} {:>6} {:>9} {:>6}",
+        "stage", "kernel", "count", "ms", "share"
+    );
+    println!(
+        "{:<10} {:<44} {:>6} {:>9.1} {:>5.1}%",
+        "",
+        "loader + staging copies",
+        1,
+        load_ms,
+        100.0 * load_ms / profiled
+    );
+    for ((stage, kernel), (count, t)) in &rows {
+        println!(
+            "{:<10} {:<44} {:>6} {:>9.1} {:>5.1}%",
+            stage,
+            kernel,
+            count,
+            t,
+            100.0 * t / profiled
+        );
+    }
+    if args.top > 0 {
+        let mut slowest: Vec<_> = dispatches.iter().collect();
+        slowest.sort_by(|a, b| b.ms.total_cmp(&a.ms));
+        println!(
+            "
+the {} slowest dispatches:",
+            args.top
+        );
+        println!(
+            "{:<10} {:<26} {:<40} {:>16} {:>8}",
+            "stage", "layer", "kernel", "workgroups", "ms"
+        );
+        for d in slowest.iter().take(args.top) {
+            println!(
+                "{:<10} {:<26} {:<40} {:>16} {:>8.1}",
+                d.stage,
+                d.label,
+                format!("{}::{}", d.file, d.entry),
+                format!("{:?}", d.workgroups),
+                d.ms
+            );
+        }
+    }
+    Ok(())
+}
