@@ -1,10 +1,11 @@
 // Batch norm with batch statistics, forward and backward (ops/batch_norm_train.rs).
 //
 // Reductions are deterministic: the host splits every channel plane (n, c) into `segs`
-// segments of `seg_len` elements; workgroup (s, n, c) sums its segment with a fixed pattern
-// (invocation t takes elements t, t + WG, ... in order, then a fixed tree in workgroup memory)
-// into partials[(c·N + n)·segs + s] (first sum) and partials[P + ...] (second sum, P = C·N·segs).
-// One invocation per channel then adds its N·segs partials in order. No atomics.
+// segments of `seg_len` elements; invocation i = (c·N + n)·segs + s sums its segment in order
+// into partials[i] (first sum) and partials[P + i] (second sum, P = C·N·segs). One invocation
+// per channel then adds its N·segs partials in order. No atomics, and no workgroup memory: on
+// a CPU driver a barrier costs far more than a short serial loop (a tree over workgroup memory
+// here ran 20× slower).
 //
 // Statistics are taken about a per-channel shift K = x[n = 0, c, 0, 0] (sums of x − K and
 // (x − K)²), which avoids the cancellation of E[x²] − E[x]² when |mean| ≫ std.
@@ -43,21 +44,29 @@ struct Params {
     // N·H·W as f32 and N·H·W / (N·H·W − 1) (Bessel's correction of the running variance).
     count: f32,
     unbias: f32,
+    // Reductions: invocations (C·N·segs) and invocations per grid row.
+    len_r: u32,
+    row_r: u32,
+    _pad0: u32,
+    _pad1: u32,
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
 
-var<workgroup> red_a: array<f32, WG>;
-var<workgroup> red_b: array<f32, WG>;
+// The segment of reduction invocation i: its plane's first element, and its element range.
+struct Segment {
+    c: u32,
+    base: u32,
+    start: u32,
+    end: u32,
+}
 
-fn tree(t: u32) {
-    for (var off = WG / 2u; off > 0u; off = off / 2u) {
-        workgroupBarrier();
-        if t < off {
-            red_a[t] += red_a[t + off];
-            red_b[t] += red_b[t + off];
-        }
-    }
+fn segment(i: u32) -> Segment {
+    let s = i % params.segs;
+    let n = (i / params.segs) % params.batch;
+    let c = i / (params.segs * params.batch);
+    let start = s * params.seg_len;
+    return Segment(c, (n * params.channels + c) * params.plane, start, min(start + params.seg_len, params.plane));
 }
 
 fn act_grad(y: f32, g: f32) -> f32 {
@@ -76,32 +85,22 @@ fn act_grad(y: f32, g: f32) -> f32 {
 @group(0) @binding(2) var<storage, read_write> fs_partials: array<f32>;
 
 @compute @workgroup_size(WG)
-fn bn_stats_partial(
-    @builtin(workgroup_id) wid: vec3<u32>,
-    @builtin(local_invocation_index) t: u32,
-) {
-    let s = wid.x;
-    let n = wid.y;
-    let c = wid.z;
-    let shift = fs_x[c * params.plane];
-    let base = (n * params.channels + c) * params.plane;
-    let start = s * params.seg_len;
-    let end = min(start + params.seg_len, params.plane);
+fn bn_stats_partial(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = gid.x + gid.y * params.row_r;
+    if i >= params.len_r {
+        return;
+    }
+    let g = segment(i);
+    let shift = fs_x[g.c * params.plane];
     var a = 0.0;
     var b = 0.0;
-    for (var e = start + t; e < end; e += WG) {
-        let d = fs_x[base + e] - shift;
+    for (var e = g.base + g.start; e < g.base + g.end; e++) {
+        let d = fs_x[e] - shift;
         a += d;
         b = fma(d, d, b);
     }
-    red_a[t] = a;
-    red_b[t] = b;
-    tree(t);
-    if t == 0u {
-        let k = (c * params.batch + n) * params.segs + s;
-        fs_partials[k] = red_a[0];
-        fs_partials[params.channels * params.batch * params.segs + k] = red_b[0];
-    }
+    fs_partials[i] = a;
+    fs_partials[params.len_r + i] = b;
 }
 
 @group(0) @binding(1) var<storage, read> ff_x: array<f32>;
@@ -196,22 +195,17 @@ fn bn_apply(@builtin(global_invocation_id) gid: vec3<u32>) {
 @group(0) @binding(7) var<storage, read_write> bp_dres: array<f32>;
 
 @compute @workgroup_size(WG)
-fn bn_grad_partial(
-    @builtin(workgroup_id) wid: vec3<u32>,
-    @builtin(local_invocation_index) t: u32,
-) {
-    let s = wid.x;
-    let n = wid.y;
-    let c = wid.z;
-    let mean = bp_stats[c];
-    let invstd = invstd_of(bp_stat2[c]);
-    let base = (n * params.channels + c) * params.plane;
-    let start = s * params.seg_len;
-    let end = min(start + params.seg_len, params.plane);
+fn bn_grad_partial(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = gid.x + gid.y * params.row_r;
+    if i >= params.len_r {
+        return;
+    }
+    let g = segment(i);
+    let mean = bp_stats[g.c];
+    let invstd = invstd_of(bp_stat2[g.c]);
     var a = 0.0;
     var b = 0.0;
-    for (var e = start + t; e < end; e += WG) {
-        let k = base + e;
+    for (var k = g.base + g.start; k < g.base + g.end; k++) {
         let dz = act_grad(bp_y[k], bp_dy[k]);
         let xh = (bp_x[k] - mean) * invstd;
         a += dz;
@@ -224,14 +218,8 @@ fn bn_grad_partial(
             }
         }
     }
-    red_a[t] = a;
-    red_b[t] = b;
-    tree(t);
-    if t == 0u {
-        let k = (c * params.batch + n) * params.segs + s;
-        bp_partials[k] = red_a[0];
-        bp_partials[params.channels * params.batch * params.segs + k] = red_b[0];
-    }
+    bp_partials[i] = a;
+    bp_partials[params.len_r + i] = b;
 }
 
 // Per channel: dbeta = Σ dz, dgamma = Σ dz·x̂, and the coefficients of dx:

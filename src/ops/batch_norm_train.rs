@@ -7,8 +7,8 @@
 //! * [`BnMode::Frozen`] (eval): normalises with the running statistics and updates nothing; its
 //!   backward treats them as constants.
 //!
-//! Reductions (`shaders/batch_norm_train.wgsl`) are deterministic two-pass sums: per-segment
-//! partials with a fixed workgroup tree, then one invocation per channel adding them in order.
+//! Reductions (`shaders/batch_norm_train.wgsl`) are deterministic two-pass sums: one invocation
+//! per segment of a channel plane summing it in order, then one per channel adding those.
 //! A forward is 3 dispatches in train mode (partials, finalize, apply) and 1 frozen; a backward
 //! is 3 (partials, finalize, input gradient).
 
@@ -56,14 +56,16 @@ struct Params {
     momentum: f32,
     count: f32,
     unbias: f32,
+    len_r: u32,
+    row_r: u32,
+    _pad: [u32; 2],
 }
 
-/// Reduction workgroup size and the segment length one workgroup sums, per adapter kind: a CPU
-/// driver runs a workgroup on one thread, so it gets fewer, longer workgroups.
+/// Reduction workgroup size and the segment length one invocation sums, per adapter kind.
 fn reduction_tile(profile: KernelProfile) -> (u32, usize) {
     match profile {
-        KernelProfile::Cpu => (64, 4096),
-        KernelProfile::Gpu => (256, 2048),
+        KernelProfile::Cpu => (32, 256),
+        KernelProfile::Gpu => (64, 64),
     }
 }
 
@@ -165,7 +167,8 @@ impl BatchNormTrain {
         }
     }
 
-    fn params(&self, rec: &Recorder, x: Shape, mode: BnMode) -> (Params, [u32; 3], u32) {
+    /// The parameters, the element-wise grid, the reduction grid and its workgroup size.
+    fn params(&self, rec: &Recorder, x: Shape, mode: BnMode) -> (Params, [u32; 3], [u32; 3], u32) {
         let profile = rec.ctx().profile;
         let (wg, target) = reduction_tile(profile);
         let plane = x.plane();
@@ -175,6 +178,8 @@ impl BatchNormTrain {
         let per_e = plane.div_ceil(segs_e);
         let len_e = x.n * x.c * segs_e;
         let groups = grid_1d(len_e, ELEMENTWISE_GROUP);
+        let len_r = x.c * x.n * segs;
+        let groups_r = grid_1d(len_r, wg);
         let count = (x.n * plane) as f64;
         let params = Params {
             batch: x.n as u32,
@@ -197,8 +202,11 @@ impl BatchNormTrain {
             } else {
                 1.0
             },
+            len_r: len_r as u32,
+            row_r: groups_r[0] * wg,
+            _pad: [0; 2],
         };
-        (params, groups, wg)
+        (params, groups, groups_r, wg)
     }
 
     /// Records `y = act(bn(x) (+ residual))` (act any [`Activation`]; the network uses None and
@@ -219,7 +227,7 @@ impl BatchNormTrain {
         if let Some(r) = residual {
             Self::same("residual", r, s)?;
         }
-        let (params, groups, wg) = self.params(rec, s, mode);
+        let (params, groups, groups_r, wg) = self.params(rec, s, mode);
         if mode == BnMode::Train {
             let parts = s.c * s.n * params.segs as usize;
             let partials = Tensor::empty(rec.ctx(), Shape::flat(2 * parts), "bn stats partials")?;
@@ -229,12 +237,7 @@ impl BatchNormTrain {
                 &[Access::Read, Access::ReadWrite],
             )
             .with_constant("WG", wg);
-            rec.dispatch(
-                &spec,
-                &params,
-                &[x, &partials],
-                [params.segs, s.n as u32, s.c as u32],
-            )?;
+            rec.dispatch(&spec, &params, &[x, &partials], groups_r)?;
             let spec = ShaderSpec::new(
                 SHADER,
                 "bn_stats_finalize",
@@ -331,7 +334,7 @@ impl BatchNormTrain {
                 ));
             }
         }
-        let (mut params, groups, wg) = self.params(rec, s, mode);
+        let (mut params, groups, groups_r, wg) = self.params(rec, s, mode);
         params.accumulate_x = accumulate_x as u32;
         params.accumulate_res = grad_residual.is_some_and(|r| r.1) as u32;
         let (stats, stat2) = self.stats(mode);
@@ -368,7 +371,7 @@ impl BatchNormTrain {
                 &partials,
                 grad_residual.map_or(&self.dummy, |r| r.0),
             ],
-            [params.segs, s.n as u32, s.c as u32],
+            groups_r,
         )?;
         let spec = ShaderSpec::new(
             SHADER,
