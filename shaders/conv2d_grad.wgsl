@@ -12,6 +12,11 @@
 // (reduce in conv2d_grad_util.wgsl), so the result does not depend on scheduling.
 //
 // The input may be split along C over up to three tensors x0, x1, x2 (never concatenated).
+//
+// Entry point dw3 (3×3, stride 1, ALL_ROWS = 1) holds all 9 taps instead of one kernel row and
+// walks its output rows in order within each run of 8 columns: output row oy reads input rows
+// oy − 1, oy, oy + 1, of which the previous row already loaded two, so per run and input channel
+// it loads one new window instead of three and does 3× the FMAs per dy load.
 
 const KS: u32 = 3u;
 const STRIDE: u32 = 1u;
@@ -22,10 +27,12 @@ const CI: u32 = 4u;
 const WG: u32 = 32u;
 // 1: the input is split over x0, x1, x2 (entry point dw reads x0 only when 0).
 const CAT: u32 = 0u;
+// 1: entry point dw3 (accumulators for every kernel row).
+const ALL_ROWS: u32 = 0u;
 
 const PRE: u32 = (4u - PAD % 4u) % 4u;
 const QV: u32 = (PRE + KS + 7u * STRIDE + 3u) / 4u;
-const NACC: u32 = CO * CI * KS;
+const NACC: u32 = CO * CI * KS * (1u + ALL_ROWS * (KS - 1u));
 
 struct Params {
     h: u32,
@@ -324,4 +331,162 @@ fn dw(@builtin(global_invocation_id) gid: vec3<u32>) {
     if CO > 5u { store_channel(5u, co0, ci0, ky, g); }
     if CO > 6u { store_channel(6u, co0, ci0, ky, g); }
     if CO > 7u { store_channel(7u, co0, ci0, ky, g); }
+}
+
+// ---- dw3 ------------------------------------------------------------------------------------
+
+// Window queues: input channel slot ci, rows oy − 1, oy, oy + 1 at [3 ci], [3 ci + 1], [3 ci + 2].
+var<private> wq: array<Win, 12>;
+
+// The window of input row iy (zeros outside the image) of channel ci of the concatenation.
+fn fetch_row(n: u32, ci: u32, iy: i32) -> Win {
+    if iy < 0 || iy >= i32(p.h) {
+        var z: Win;
+        return z;
+    }
+    return fetch(n, ci, u32(iy));
+}
+
+fn pixels3(slot: u32, kx: u32) -> Px {
+    let o = PRE + kx;
+    return Px(
+        vec4<f32>(wq[slot][o / 4u][o % 4u], wq[slot][(o + 1u) / 4u][(o + 1u) % 4u],
+                  wq[slot][(o + 2u) / 4u][(o + 2u) % 4u], wq[slot][(o + 3u) / 4u][(o + 3u) % 4u]),
+        vec4<f32>(wq[slot][(o + 4u) / 4u][(o + 4u) % 4u], wq[slot][(o + 5u) / 4u][(o + 5u) % 4u],
+                  wq[slot][(o + 6u) / 4u][(o + 6u) % 4u], wq[slot][(o + 7u) / 4u][(o + 7u) % 4u]),
+    );
+}
+
+// Accumulator (co, ci, ky, kx) at ((co * CI + ci) * 3 + ky) * 3 + kx; k, b literals.
+fn mac3(k: u32, b: u32, x: Px) {
+    let i = k * CI * 9u + b;
+    acc[i] = fma(dyv[2u * k], x.a, fma(dyv[2u * k + 1u], x.b, acc[i]));
+}
+
+fn tap3(ci: u32, ky: u32, kx: u32) {
+    let x = pixels3(3u * ci + ky, kx);
+    let b = (ci * 3u + ky) * 3u + kx;
+    mac3(0u, b, x);
+    if CO > 1u { mac3(1u, b, x); }
+    if CO > 2u { mac3(2u, b, x); }
+    if CO > 3u { mac3(3u, b, x); }
+    if CO > 4u { mac3(4u, b, x); }
+    if CO > 5u { mac3(5u, b, x); }
+    if CO > 6u { mac3(6u, b, x); }
+    if CO > 7u { mac3(7u, b, x); }
+}
+
+// Every tap of input channel slot ci (a literal) with the queued rows.
+fn taps3(ci: u32) {
+    tap3(ci, 0u, 0u);
+    tap3(ci, 0u, 1u);
+    tap3(ci, 0u, 2u);
+    tap3(ci, 1u, 0u);
+    tap3(ci, 1u, 1u);
+    tap3(ci, 1u, 2u);
+    tap3(ci, 2u, 0u);
+    tap3(ci, 2u, 1u);
+    tap3(ci, 2u, 2u);
+}
+
+// Refills slot ci's queue for output row oy of image n: rows oy − 1 and oy.
+fn refill(ci: u32, n: u32, c: u32, oy: i32) {
+    wq[3u * ci] = fetch_row(n, c, oy - 1);
+    wq[3u * ci + 1u] = fetch_row(n, c, oy);
+}
+
+fn advance(ci: u32) {
+    wq[3u * ci] = wq[3u * ci + 1u];
+    wq[3u * ci + 1u] = wq[3u * ci + 2u];
+}
+
+fn store3(k: u32, ci: u32, t: u32, co0: u32, ci0: u32, g: u32) {
+    let co = co0 + k;
+    let c = ci0 + ci;
+    if co < p.cout && c < p.cin {
+        let v = acc[(k * CI + ci) * 9u + t];
+        out[g * p.total + (co * p.cin + c) * 9u + t] = (v.x + v.y) + (v.z + v.w);
+    }
+}
+
+// Literal indices only: one dynamic index would move the accumulators out of registers.
+fn store3_row(k: u32, ci: u32, co0: u32, ci0: u32, g: u32) {
+    store3(k, ci, 0u, co0, ci0, g);
+    store3(k, ci, 1u, co0, ci0, g);
+    store3(k, ci, 2u, co0, ci0, g);
+    store3(k, ci, 3u, co0, ci0, g);
+    store3(k, ci, 4u, co0, ci0, g);
+    store3(k, ci, 5u, co0, ci0, g);
+    store3(k, ci, 6u, co0, ci0, g);
+    store3(k, ci, 7u, co0, ci0, g);
+    store3(k, ci, 8u, co0, ci0, g);
+}
+
+fn store3_channel(k: u32, co0: u32, ci0: u32, g: u32) {
+    store3_row(k, 0u, co0, ci0, g);
+    if CI > 1u { store3_row(k, 1u, co0, ci0, g); }
+    if CI > 2u { store3_row(k, 2u, co0, ci0, g); }
+    if CI > 3u { store3_row(k, 3u, co0, ci0, g); }
+}
+
+@compute @workgroup_size(WG)
+fn dw3(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let id = gid.x + gid.y * p.row;
+    if id >= p.invocations {
+        return;
+    }
+    let co0 = (id % p.cob_blocks) * CO;
+    let t = id / p.cob_blocks;
+    let ci0 = (t % p.cib_blocks) * CI;
+    let g = t / p.cib_blocks;
+    let r0 = g * p.rpc;
+    let r1 = min(r0 + p.rpc, p.rows);
+    for (var col = 0u; col < p.cols; col++) {
+        let ox0 = col * 8u;
+        at_col = i32(ox0 / 4u) - i32((PAD + PRE) / 4u);
+        for (var r = r0; r < r1; r++) {
+            let n = r / p.oh;
+            let oy = r % p.oh;
+            if r == r0 || oy == 0u {
+                refill(0u, n, ci0, i32(oy));
+                if CI > 1u { refill(1u, n, ci0 + 1u, i32(oy)); }
+                if CI > 2u { refill(2u, n, ci0 + 2u, i32(oy)); }
+                if CI > 3u { refill(3u, n, ci0 + 3u, i32(oy)); }
+            }
+            wq[2u] = fetch_row(n, ci0, i32(oy) + 1);
+            if CI > 1u { wq[5u] = fetch_row(n, ci0 + 1u, i32(oy) + 1); }
+            if CI > 2u { wq[8u] = fetch_row(n, ci0 + 2u, i32(oy) + 1); }
+            if CI > 3u { wq[11u] = fetch_row(n, ci0 + 3u, i32(oy) + 1); }
+            load_dy(0u, co0, n, oy, ox0);
+            if CO > 1u { load_dy(1u, co0, n, oy, ox0); }
+            if CO > 2u { load_dy(2u, co0, n, oy, ox0); }
+            if CO > 3u { load_dy(3u, co0, n, oy, ox0); }
+            if CO > 4u { load_dy(4u, co0, n, oy, ox0); }
+            if CO > 5u { load_dy(5u, co0, n, oy, ox0); }
+            if CO > 6u { load_dy(6u, co0, n, oy, ox0); }
+            if CO > 7u { load_dy(7u, co0, n, oy, ox0); }
+            taps3(0u);
+            advance(0u);
+            if CI > 1u {
+                taps3(1u);
+                advance(1u);
+            }
+            if CI > 2u {
+                taps3(2u);
+                advance(2u);
+            }
+            if CI > 3u {
+                taps3(3u);
+                advance(3u);
+            }
+        }
+    }
+    store3_channel(0u, co0, ci0, g);
+    if CO > 1u { store3_channel(1u, co0, ci0, g); }
+    if CO > 2u { store3_channel(2u, co0, ci0, g); }
+    if CO > 3u { store3_channel(3u, co0, ci0, g); }
+    if CO > 4u { store3_channel(4u, co0, ci0, g); }
+    if CO > 5u { store3_channel(5u, co0, ci0, g); }
+    if CO > 6u { store3_channel(6u, co0, ci0, g); }
+    if CO > 7u { store3_channel(7u, co0, ci0, g); }
 }

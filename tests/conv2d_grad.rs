@@ -242,6 +242,54 @@ fn backward_overwrite_and_accumulate() {
     }
 }
 
+/// The weight gradient however the rows are chunked: one chunk spanning every image (the 3×3
+/// kernel's row queue refills at each image's first row), chunks that split images at odd
+/// rows, one row per chunk; single and concatenated inputs, 3×3 and 1×1.
+#[test]
+fn weight_gradient_every_chunking() {
+    let mut r = rng(606);
+    type Row<'a> = (&'a str, Conv2dDesc, &'a [usize], (usize, usize));
+    let cases: &[Row] = &[
+        ("k3 s1", desc(6, 10, 3, 1, 1), &[6], (12, 8)),
+        ("k3 s1 concat", desc(11, 9, 3, 1, 1), &[5, 4, 2], (8, 16)),
+        ("k3 s2", desc(6, 10, 3, 2, 1), &[6], (16, 8)),
+        ("k1 s1", desc(6, 10, 1, 1, 0), &[6], (8, 8)),
+    ];
+    for &(what, d, split, hw) in cases {
+        let c = case(d, split, 3, hw, false, Activation::None, &mut r);
+        let out_shape = c.layer.output_shape(&c.shapes).unwrap();
+        let g = values(out_shape.len(), &mut r);
+        let grad_out = Tensor::from_data(ctx(), out_shape, &g, "grad_out").unwrap();
+        let (xs, w) = c.refs();
+        let refs: Vec<(&[f64], Shape)> = xs
+            .iter()
+            .zip(&c.shapes)
+            .map(|(x, s)| (x.as_slice(), *s))
+            .collect();
+        let (_, want_dw, _) = conv2d_backward_ref64(d, &refs, &w, &f64s(&g));
+        let default = WeightTile::choose(ctx().profile, &d);
+        for target in [1, 7, 1 << 20] {
+            let tile = WeightTile { target, ..default };
+            let layer = TrainConv::new(ctx(), d, &c.w, None, Activation::None)
+                .unwrap()
+                .with_weight_tile(tile)
+                .unwrap();
+            let dw = poisoned(layer.weight.shape());
+            let mut rec = Recorder::new(ctx());
+            let xr: Vec<&Tensor> = c.inputs.iter().collect();
+            layer
+                .record_backward_weight(&mut rec, &xr, &grad_out, &dw, None)
+                .unwrap();
+            rec.run().unwrap();
+            check(
+                &format!("{what} d_weight, target {target}"),
+                &dw.download(ctx()).unwrap(),
+                &want_dw,
+            );
+        }
+    }
+}
+
 #[test]
 fn forward_activations_and_repack() {
     let mut r = rng(603);

@@ -135,9 +135,22 @@ pub struct WeightTile {
 }
 
 impl WeightTile {
+    /// Whether `desc` takes the kernel that keeps all 9 taps (3×3, stride 1, padding 1).
+    pub fn all_rows(desc: &Conv2dDesc) -> bool {
+        desc.kernel == 3 && desc.stride == 1 && desc.pad == 1
+    }
+
     pub fn choose(profile: KernelProfile, desc: &Conv2dDesc) -> Self {
         let k = desc.kernel;
         match profile {
+            // All 9 taps: 8 × 4 channels × 9 taps = 288 vec4 accumulators (measured against
+            // 8 × 2: 10% faster on the `small` training step).
+            KernelProfile::Cpu if Self::all_rows(desc) => Self {
+                co: desc.cout.min(8),
+                ci: desc.cin.min(4),
+                wg: 32,
+                target: 512,
+            },
             // lavapipe: 8 × 4 channels (8 × 3 from 7×7 on: the stem and SRNet's 9×9 read 3
             // channels), 96..216 vec4 accumulators, measured best among 8×{1,2,3,4} and 4×4;
             // a few hundred invocations (16+ workgroups) for two or more cores.
@@ -487,9 +500,10 @@ impl TrainConv {
             let t = self
                 .weight_tile
                 .unwrap_or_else(|| WeightTile::choose(ctx.profile, d));
+            let all_rows = WeightTile::all_rows(d);
             let cob_blocks = d.cout.div_ceil(t.co);
             let cib_blocks = d.cin.div_ceil(t.ci);
-            let base = cob_blocks * cib_blocks * k;
+            let base = cob_blocks * cib_blocks * if all_rows { 1 } else { k };
             let (chunks, rpc) = chunking(base, rows, t.target);
             let invocations = base * chunks;
             if invocations > u32::MAX as usize / 2 {
@@ -519,7 +533,7 @@ impl TrainConv {
             };
             let spec = ShaderSpec::new(
                 SHADER,
-                "dw",
+                if all_rows { "dw3" } else { "dw" },
                 &[
                     Access::Read,
                     Access::Read,
@@ -534,7 +548,8 @@ impl TrainConv {
             .with_constant("CO", t.co as u32)
             .with_constant("CI", t.ci as u32)
             .with_constant("WG", t.wg)
-            .with_constant("CAT", (inputs.len() > 1) as u32);
+            .with_constant("CAT", (inputs.len() > 1) as u32)
+            .with_constant("ALL_ROWS", all_rows as u32);
             let dst = partial_for(chunks, total, grad_weight)?;
             rec.dispatch(&spec, &params, &[x0, x1, x2, grad_out, &dst], grid)?;
             (chunks, dst)
