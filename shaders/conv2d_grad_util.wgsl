@@ -81,7 +81,8 @@ fn bias_shift(@builtin(global_invocation_id) gid: vec3<u32>) {
 // ---------------------------------------------------------------------------------------------
 // Zero insertion: z[n, c, t, u] = dy[n, c, t / S, u / S] where t and u are multiples of S (and
 // inside dy), else 0. A stride-1 conv of z with the flipped, transposed weights and padding
-// k - 1 - pad is the input gradient of a stride-S conv.
+// k - 1 - pad is the input gradient of a stride-S conv. A strided 1×1 conv's input gradient is
+// this spreading applied to the transposed conv's output instead (optionally added into z).
 
 struct DilateParams {
     len: u32,
@@ -91,7 +92,8 @@ struct DilateParams {
     zh: u32,
     zw: u32,
     stride: u32,
-    _pad: u32,
+    // 1: add into z instead of overwriting it.
+    accumulate: u32,
 }
 
 @group(0) @binding(0) var<uniform> dp: DilateParams;
@@ -113,7 +115,11 @@ fn dilate(@builtin(global_invocation_id) gid: vec3<u32>) {
     if t % dp.stride == 0u && u % dp.stride == 0u && y < dp.oh && x < dp.ow {
         v = dp_dy[(plane * dp.oh + y) * dp.ow + x];
     }
-    dp_z[i] = v;
+    if dp.accumulate != 0u {
+        dp_z[i] += v;
+    } else {
+        dp_z[i] = v;
+    }
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -207,6 +207,7 @@ fn backward_overwrite_and_accumulate() {
             (16, 16),
             false,
         ),
+        ("k1 s2 odd", desc(6, 9, 1, 2, 0), &[6], 2, (13, 11), true),
         (
             "k3 s1 real",
             desc(24, 20, 3, 1, 1),

@@ -62,7 +62,7 @@ struct DilateParams {
     zh: u32,
     zw: u32,
     stride: u32,
-    _pad: u32,
+    accumulate: u32,
 }
 
 #[repr(C)]
@@ -366,6 +366,36 @@ impl TrainConv {
         let d = &self.desc;
         let ctx = rec.ctx();
         let first = shapes[0];
+        let spread = |rec: &mut Recorder, src: &Tensor, dst: &Tensor, accumulate: bool| {
+            let (s, z) = (src.shape(), dst.shape());
+            let len = z.len();
+            let grid = grid_1d(len, UTIL_WG);
+            let params = DilateParams {
+                len: len as u32,
+                row: grid[0] * UTIL_WG,
+                oh: s.h as u32,
+                ow: s.w as u32,
+                zh: z.h as u32,
+                zw: z.w as u32,
+                stride: d.stride as u32,
+                accumulate: accumulate as u32,
+            };
+            let spec = ShaderSpec::new(UTIL, "dilate", &[Access::Read, Access::ReadWrite])
+                .with_constant("WG", UTIL_WG);
+            rec.dispatch(&spec, &params, &[src, dst], grid)
+        };
+        // A strided 1×1 conv reads only the pixels (s·y, s·x): its input gradient is the 1×1
+        // transposed conv of dL/dy at the output's size, spread onto those pixels (zeros, or
+        // nothing added, elsewhere): a quarter of the work of the zero-inserted form below.
+        if d.kernel == 1 && d.pad == 0 && d.stride > 1 && grad_inputs.len() == 1 {
+            let small = Tensor::empty(
+                ctx,
+                Shape::new(out.n, d.cin, out.h, out.w),
+                "conv grad input (strided 1x1)",
+            )?;
+            self.transposed.record(rec, &[grad_out], None, &small)?;
+            return spread(rec, &small, grad_inputs[0], accumulate);
+        }
         // The (zero-inserted) gradient the transposed conv reads.
         let src = if d.stride == 1 {
             grad_out.clone()
@@ -373,21 +403,7 @@ impl TrainConv {
             let zh = first.h + 2 * d.pad + 1 - d.kernel;
             let zw = first.w + 2 * d.pad + 1 - d.kernel;
             let z = Tensor::empty(ctx, Shape::new(out.n, out.c, zh, zw), "conv grad dilated")?;
-            let len = z.shape().len();
-            let grid = grid_1d(len, UTIL_WG);
-            let params = DilateParams {
-                len: len as u32,
-                row: grid[0] * UTIL_WG,
-                oh: out.h as u32,
-                ow: out.w as u32,
-                zh: zh as u32,
-                zw: zw as u32,
-                stride: d.stride as u32,
-                _pad: 0,
-            };
-            let spec = ShaderSpec::new(UTIL, "dilate", &[Access::Read, Access::ReadWrite])
-                .with_constant("WG", UTIL_WG);
-            rec.dispatch(&spec, &params, &[grad_out, &z], grid)?;
+            spread(rec, grad_out, &z, false)?;
             z
         };
         if grad_inputs.len() == 1 && !accumulate {
