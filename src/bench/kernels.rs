@@ -378,6 +378,23 @@ fn process_cpu_ns() -> Option<u64> {
     Some(total)
 }
 
+/// `CV,UNITS,WG` → a tile (validated when the conv is built).
+fn parse_tile(text: &str) -> anyhow::Result<Tile> {
+    let v: Vec<usize> = text
+        .split(',')
+        .map(|p| p.trim().parse::<usize>())
+        .collect::<Result<_, _>>()
+        .map_err(|e| anyhow::anyhow!("--tile {text}: {e} (expected CV,UNITS,WG)"))?;
+    let [cv, units, wg] = v[..] else {
+        anyhow::bail!("--tile {text}: expected three numbers CV,UNITS,WG");
+    };
+    Ok(Tile {
+        cv,
+        units,
+        wg: wg as u32,
+    })
+}
+
 pub fn run(args: &KernelBenchArgs) -> anyhow::Result<()> {
     if args.size == 0 || args.size % 32 != 0 {
         anyhow::bail!(
@@ -388,6 +405,7 @@ pub fn run(args: &KernelBenchArgs) -> anyhow::Result<()> {
     if args.batch == 0 {
         anyhow::bail!("--batch must be at least 1");
     }
+    let tile = args.tile.as_deref().map(parse_tile).transpose()?;
     let ctx = GpuContext::new()?;
     let is_cpu = ctx.info.device_type == wgpu::DeviceType::Cpu;
     // On a CPU adapter the process's CPU time over the cores is reported too: on a machine
@@ -457,7 +475,7 @@ pub fn run(args: &KernelBenchArgs) -> anyhow::Result<()> {
     let mut frame_cpu_ms = 0.0;
     let mut frame_macs = 0u64;
     for shape in &shapes {
-        let prepared = PreparedConv::new(&ctx, shape, args.batch)?;
+        let prepared = PreparedConv::with_tile(&ctx, shape, args.batch, tile)?;
         let timing = prepared.time(&ctx, args.warmup, args.iters)?;
         let ms = timing.wall_ms;
         let gflops = prepared.gflops(ms);

@@ -168,6 +168,10 @@ pub struct KernelBenchArgs {
     /// Only shapes whose name contains this.
     #[arg(long)]
     pub filter: Option<String>,
+    /// Override the register block for every shape: `CV,UNITS,WG` (output-channel vec4s 1–4,
+    /// rows of 8 pixels 1–4, workgroup size), for tuning `Tile::choose`.
+    #[arg(long)]
+    pub tile: Option<String>,
     /// Machine-readable output.
     #[arg(long)]
     pub json: bool,
