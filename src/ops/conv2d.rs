@@ -211,12 +211,12 @@ impl Tile {
     fn validate(&self) -> Result<()> {
         if !(1..=4).contains(&self.cv) || !(1..=4).contains(&self.units) {
             return Err(Error::InvalidArgument(format!(
-                "conv2d: invalid tile {self:?}"
+                "conv2d: invalid tile {self:?}: cv (output-channel vec4s) and units (rows of 8 pixels) must be 1 to 4"
             )));
         }
         if self.wg == 0 || self.wg > 256 || self.wg % 8 != 0 {
             return Err(Error::InvalidArgument(format!(
-                "conv2d: invalid workgroup size in {self:?}"
+                "conv2d: invalid workgroup size in {self:?}: a multiple of 8 up to 256"
             )));
         }
         Ok(())
