@@ -266,6 +266,55 @@ fn the_train_command_writes_a_run_and_resumes_it() {
         .count();
     assert_eq!(steps, 3);
 
+    // `bench train` on the run's weights: a timed step and a profile that accounts for every
+    // dispatch, by stage and kernel.
+    let weights = out.join(WEIGHTS_FILE);
+    let bench = i2uv(&[
+        "bench",
+        "train",
+        "--weights",
+        weights.to_str().unwrap(),
+        "--data",
+        &data,
+        "--batch",
+        "2",
+        "--warmup",
+        "0",
+        "--iters",
+        "1",
+        "--json",
+    ]);
+    assert!(
+        bench.status.success(),
+        "{}",
+        String::from_utf8_lossy(&bench.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&bench.stdout).unwrap();
+    assert!(report["samples_per_s"].as_f64().unwrap() > 0.0);
+    let profile = &report["profile"];
+    let parts = profile["parts"].as_array().unwrap();
+    let counted: u64 = parts
+        .iter()
+        .map(|p| p["dispatches"].as_u64().unwrap())
+        .sum();
+    assert_eq!(counted, profile["dispatches"].as_u64().unwrap());
+    assert!(counted > 100, "{counted} dispatches");
+    for (stage, kernel) in [
+        ("forward", "conv2d.wgsl::conv"),
+        ("backward", "conv2d_grad.wgsl::dw3"),
+        ("optimiser", "optim.wgsl::adam_step_vec4"),
+    ] {
+        assert!(
+            parts
+                .iter()
+                .any(|p| p["stage"] == stage && p["kernel"] == kernel),
+            "no {stage} {kernel} in {parts:?}"
+        );
+    }
+    let bad = i2uv(&["bench", "train", "--data", "/nonexistent/dir"]);
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("/nonexistent/dir"));
+
     let bad = i2uv(&[
         "train",
         "--data",
