@@ -25,7 +25,7 @@ use image::{GrayImage, RgbImage};
 
 use crate::cpu::Rng;
 use crate::error::{Error, Result};
-use crate::gpu::{grid_1d, Access, GpuContext, Recorder, ShaderSpec, Shape, Tensor};
+use crate::gpu::{grid_1d, Access, GpuContext, Recorder, Recording, ShaderSpec, Shape, Tensor};
 use crate::hand::uv::{map_shape, vertex_shape, DEFAULT_PADDING};
 use crate::hand::{CropBox, Intrinsics, MeshToUv, Side, TemplateMesh, UvFrame, UvLayout};
 use crate::synth::writer::{Meta, FORMAT_FREIHAND, FORMAT_I2UV, META_FILE};
@@ -447,6 +447,25 @@ pub struct HostLabels {
 }
 
 /// One batch on the GPU (see the module documentation).
+/// Where [`Loader::plan_upload`] puts each batch (shapes for the loader's batch and size).
+pub struct UploadTargets<'t> {
+    pub image: &'t Tensor,
+    /// I^0 … I^3.
+    pub uv: &'t [Tensor],
+    pub vertices: &'t Tensor,
+    /// The fine vertices and the fine UV map (SR stage).
+    pub fine: Option<(&'t Tensor, &'t Tensor)>,
+}
+
+/// A planned upload: the host data's buffers and the recorded preparation.
+pub struct UploadPlan {
+    recording: Recording,
+    pixels: Tensor,
+    vertices: Tensor,
+    fine_vertices: Option<Tensor>,
+    _scratch: [Tensor; 2],
+}
+
 pub struct Batch {
     pub indices: Vec<usize>,
     pub epoch: u64,
@@ -811,10 +830,161 @@ impl Loader {
         self.upload(ctx, host)
     }
 
+    /// Records the batch's preparation on the GPU: the RGBA pixels into the normalised image,
+    /// mask and silhouette, and the GT vertices into the UV maps I^0..I^3 (and the fine map).
+    #[allow(clippy::too_many_arguments)]
+    fn record_upload(
+        &self,
+        rec: &mut Recorder,
+        pixels: &Tensor,
+        image: &Tensor,
+        mask: &Tensor,
+        silhouette: &Tensor,
+        vertices: &Tensor,
+        uv: &[Tensor],
+        fine: Option<(&Tensor, &Tensor)>,
+    ) -> Result<()> {
+        let s = image.shape();
+        let (n, plane) = (s.n, s.plane());
+        let len = n * plane;
+        let groups = grid_1d(len, 256);
+        let params = NormalizeParams {
+            len: len as u32,
+            row: groups[0] * 256,
+            plane: plane as u32,
+            pad: 0,
+            mean: [IMAGENET_MEAN[0], IMAGENET_MEAN[1], IMAGENET_MEAN[2], 0.0],
+            inv_std: [
+                1.0 / IMAGENET_STD[0],
+                1.0 / IMAGENET_STD[1],
+                1.0 / IMAGENET_STD[2],
+                0.0,
+            ],
+        };
+        let spec = ShaderSpec::new(
+            "synth_normalize.wgsl",
+            "normalize",
+            &[
+                Access::Read,
+                Access::ReadWrite,
+                Access::ReadWrite,
+                Access::ReadWrite,
+            ],
+        );
+        rec.dispatch(&spec, &params, &[pixels, image, mask, silhouette], groups)?;
+        for (op, out) in self.to_uv.iter().zip(uv) {
+            op.record(rec, vertices, out)?;
+        }
+        if let (Some(op), Some((v, out))) = (&self.to_uv_fine, fine) {
+            op.record(rec, v, out)?;
+        }
+        Ok(())
+    }
+
+    /// Plans uploads of full batches into fixed buffers (a training step's staging): the image,
+    /// I^0..I^3 and the vertices (plus the fine map and vertices for the SR stage) are written
+    /// by [`Loader::next_batch_into`] in place, with no allocation per batch.
+    pub fn plan_upload(&self, ctx: &GpuContext, targets: UploadTargets) -> Result<UploadPlan> {
+        let (b, s) = (self.options.batch, self.options.size);
+        let expect = |what: &str, t: &Tensor, shape: Shape| -> Result<()> {
+            if t.shape() == shape {
+                Ok(())
+            } else {
+                Err(Error::shape(
+                    "loader upload",
+                    format!("{what} is {}, expected {shape}", t.shape()),
+                ))
+            }
+        };
+        expect("image", targets.image, Shape::new(b, 3, s, s))?;
+        if targets.uv.len() != 4 {
+            return Err(Error::shape(
+                "loader upload",
+                format!("{} UV maps given, expected I^0..I^3", targets.uv.len()),
+            ));
+        }
+        for (l, t) in targets.uv.iter().enumerate() {
+            expect(&format!("I^{l}"), t, map_shape(b, s >> l))?;
+        }
+        expect(
+            "vertices",
+            targets.vertices,
+            vertex_shape(b, self.vertex_count),
+        )?;
+        let fine = match (targets.fine, self.fine_count) {
+            (Some((v, uv)), Some(count)) => {
+                expect("fine vertices", v, vertex_shape(b, count))?;
+                expect("fine UV map", uv, map_shape(b, s))?;
+                Some((v.clone(), uv.clone()))
+            }
+            (None, _) => None,
+            (Some(_), None) => {
+                return Err(Error::InvalidArgument(
+                    "loader upload: fine targets given, but the loader has no fine topology".into(),
+                ))
+            }
+        };
+        let pixels = Tensor::empty(ctx, Shape::new(b, 1, s, s), "pixels")?;
+        let mask = Tensor::empty(ctx, Shape::new(b, 1, s, s), "mask")?;
+        let silhouette = Tensor::empty(ctx, Shape::new(b, 1, s, s), "silhouette")?;
+        let mut rec = Recorder::new(ctx);
+        self.record_upload(
+            &mut rec,
+            &pixels,
+            targets.image,
+            &mask,
+            &silhouette,
+            targets.vertices,
+            targets.uv,
+            fine.as_ref().map(|(v, uv)| (v, uv)),
+        )?;
+        Ok(UploadPlan {
+            recording: rec.finish()?,
+            pixels,
+            vertices: targets.vertices.clone(),
+            fine_vertices: fine.map(|(v, _)| v),
+            _scratch: [mask, silhouette],
+        })
+    }
+
+    /// The next batch, written into `plan`'s buffers (see [`Loader::plan_upload`]); returns the
+    /// dataset indices it holds. The preparation is submitted, not waited for: later
+    /// submissions see its results.
+    pub fn next_batch_into(&mut self, ctx: &GpuContext, plan: &UploadPlan) -> Result<Vec<usize>> {
+        while self.in_flight < 2 {
+            self.request()?;
+        }
+        let h = self
+            .results
+            .recv()
+            .map_err(|_| Error::InvalidArgument("the loader's worker has stopped".into()))??;
+        self.in_flight -= 1;
+        self.request()?;
+        if h.indices.len() != self.options.batch {
+            return Err(Error::InvalidArgument(format!(
+                "the loader gave a batch of {}, the plan is for {} (planned uploads need drop_last)",
+                h.indices.len(),
+                self.options.batch
+            )));
+        }
+        plan.pixels.upload(ctx, bytemuck::cast_slice(&h.pixels))?;
+        plan.vertices.upload(ctx, &h.uv_vertices)?;
+        match (&plan.fine_vertices, &h.uv_fine) {
+            (Some(t), Some(v)) => t.upload(ctx, v)?,
+            (Some(_), None) => {
+                return Err(Error::InvalidArgument(
+                    "the planned upload wants fine vertices, the batch has none".into(),
+                ))
+            }
+            _ => {}
+        }
+        plan.recording.submit(ctx)?;
+        Ok(h.indices)
+    }
+
     fn upload(&self, ctx: &GpuContext, h: HostBatch) -> Result<Batch> {
         let n = h.indices.len();
         let s = self.options.size;
-        let plane = s * s;
         let pixel_bits: &[f32] = bytemuck::cast_slice(&h.pixels);
         let pixels = Tensor::from_data(ctx, Shape::new(n, 1, s, s), pixel_bits, "pixels")?;
         let image = Tensor::empty(ctx, Shape::new(n, 3, s, s), "image")?;
@@ -844,43 +1014,16 @@ impl Loader {
             None => None,
         };
         let mut rec = Recorder::new(ctx);
-        let len = n * plane;
-        let groups = grid_1d(len, 256);
-        let params = NormalizeParams {
-            len: len as u32,
-            row: groups[0] * 256,
-            plane: plane as u32,
-            pad: 0,
-            mean: [IMAGENET_MEAN[0], IMAGENET_MEAN[1], IMAGENET_MEAN[2], 0.0],
-            inv_std: [
-                1.0 / IMAGENET_STD[0],
-                1.0 / IMAGENET_STD[1],
-                1.0 / IMAGENET_STD[2],
-                0.0,
-            ],
-        };
-        let spec = ShaderSpec::new(
-            "synth_normalize.wgsl",
-            "normalize",
-            &[
-                Access::Read,
-                Access::ReadWrite,
-                Access::ReadWrite,
-                Access::ReadWrite,
-            ],
-        );
-        rec.dispatch(
-            &spec,
-            &params,
-            &[&pixels, &image, &mask, &silhouette],
-            groups,
+        self.record_upload(
+            &mut rec,
+            &pixels,
+            &image,
+            &mask,
+            &silhouette,
+            &vertices,
+            &uv,
+            fine_vertices.as_ref().zip(uv_fine.as_ref()),
         )?;
-        for (op, out) in self.to_uv.iter().zip(&uv) {
-            op.record(&mut rec, &vertices, out)?;
-        }
-        if let (Some(op), Some(v), Some(out)) = (&self.to_uv_fine, &fine_vertices, &uv_fine) {
-            op.record(&mut rec, v, out)?;
-        }
         rec.run()?;
         let depth = match &h.depth {
             Some(d) => Some(Tensor::from_data(ctx, Shape::new(n, 1, s, s), d, "depth")?),

@@ -26,7 +26,7 @@ use crate::model::weights::{read_tensor_file, write_tensor_file, Param, Weights}
 use crate::ops::activation_grad::copy;
 use crate::ops::batch_norm_train::BnMode;
 use crate::ops::conv2d::{Activation, Conv2d, Conv2dDesc, Conv2dParams};
-use crate::synth::reader::{Dataset, Loader, LoaderOptions};
+use crate::synth::reader::{Dataset, Loader, LoaderOptions, UploadPlan, UploadTargets};
 use crate::train::augment::{AugmentConfig, Augmenter};
 use crate::train::loss::{LossWeights, UvLoss};
 use crate::train::net::{Grads, Stage, Tape, TrainNet};
@@ -114,7 +114,9 @@ pub struct Trainer<'a> {
     adam: Adam,
     loader: Loader,
     augmenter: Augmenter,
-    staging: Staging,
+    /// The staged batch, planned once: the loader writes each batch here, augmentation reads it.
+    _staging: Staging,
+    upload: UploadPlan,
     terms: Tensor,
     term_names: Vec<String>,
     term_weights: Vec<f32>,
@@ -159,27 +161,6 @@ fn gaussian_blur(ctx: &GpuContext, kernel: usize, sigma: f64) -> Result<Conv2d> 
         ctx,
         &Conv2dParams::with_bias(desc, w, None, Activation::None),
     )
-}
-
-fn copy_into(ctx: &GpuContext, pairs: &[(&Tensor, &Tensor)]) -> Result<()> {
-    ctx.scoped("copying a batch", || {
-        let mut encoder = ctx
-            .device
-            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                label: Some("batch copy"),
-            });
-        for (src, dst) in pairs {
-            if src.shape() != dst.shape() {
-                return Err(Error::shape(
-                    "batch copy",
-                    format!("{} into {}", src.shape(), dst.shape()),
-                ));
-            }
-            encoder.copy_buffer_to_buffer(src.buffer(), 0, dst.buffer(), 0, src.shape().bytes());
-        }
-        ctx.queue.submit([encoder.finish()]);
-        Ok(())
-    })
 }
 
 /// What planning a stage's step needs.
@@ -516,6 +497,15 @@ impl<'a> Trainer<'a> {
                 None
             },
         };
+        let upload = loader.plan_upload(
+            ctx,
+            UploadTargets {
+                image: &staging.image,
+                uv: &staging.uv,
+                vertices: &staging.vertices,
+                fine: staging.vertices_fine.as_ref().zip(staging.uv_fine.as_ref()),
+            },
+        )?;
         let gt_vertices = Tensor::empty(ctx, staging.vertices.shape(), "gt vertices")?;
         let setup = Setup {
             ctx,
@@ -555,7 +545,8 @@ impl<'a> Trainer<'a> {
             adam,
             loader,
             augmenter,
-            staging,
+            _staging: staging,
+            upload,
             terms: graph.terms,
             term_names: graph.term_names,
             term_weights: graph.term_weights,
@@ -626,20 +617,8 @@ impl<'a> Trainer<'a> {
     /// Loads the next batch into the staging buffers, draws the augmentation and sets the
     /// optimiser's step; returns the step's learning rate.
     fn prepare_step(&mut self) -> Result<f32> {
-        let batch = self.loader.next_batch(self.ctx)?;
-        let st = &self.staging;
-        let mut pairs: Vec<(&Tensor, &Tensor)> = vec![(&batch.image, &st.image)];
-        for (src, dst) in batch.uv.iter().zip(&st.uv) {
-            pairs.push((src, dst));
-        }
-        pairs.push((&batch.vertices, &st.vertices));
-        if let (Some(dst), Some(src)) = (&st.uv_fine, &batch.uv_fine) {
-            pairs.push((src, dst));
-        }
-        if let (Some(dst), Some(src)) = (&st.vertices_fine, &batch.vertices_fine) {
-            pairs.push((src, dst));
-        }
-        copy_into(self.ctx, &pairs)?;
+        // Straight into the staging buffers the step's recording reads.
+        self.loader.next_batch_into(self.ctx, &self.upload)?;
         if self.opts.augment.is_some() {
             self.augmenter.draw(self.ctx, &mut self.rng)?;
         } else {
