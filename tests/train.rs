@@ -95,6 +95,24 @@ fn network_gradients_match_finite_differences_of_the_gpu_loss() {
         "{}",
         i2uv::train::gradcheck::format_table(&rows)
     );
+    // Rows whose bound had to be widened to the f32 loss's resolution: a few tensors with a
+    // tiny total gradient, never a large part of the network.
+    let unresolved: Vec<_> = rows
+        .iter()
+        .filter(|r| r.tolerance > i2uv::train::netcheck::NETWORK_TOLERANCE)
+        .collect();
+    for r in &unresolved {
+        eprintln!(
+            "below f32 resolution: {} (rel {:.2e}, bound {:.2e})",
+            r.op, r.rel, r.tolerance
+        );
+    }
+    assert!(
+        unresolved.len() * 10 <= rows.len(),
+        "{} of {} rows are below the f32 loss's resolution",
+        unresolved.len(),
+        rows.len()
+    );
 }
 
 #[test]

@@ -35,6 +35,11 @@ pub const LOSS_STEP: f64 = 1e-5;
 pub const NETWORK_TOLERANCE: f64 = 0.25;
 /// Bound on the median row error of the check.
 pub const NETWORK_MEDIAN_TOLERANCE: f64 = 2e-2;
+/// What the f32 loss resolves, in units of its last place: a row whose step moves the loss by
+/// less than this many ulps over the step cannot be checked to NETWORK_TOLERANCE, and its bound
+/// is widened to the slope error this resolution allows (a tensor with a tiny total gradient,
+/// whose step is capped by FD_STEP).
+pub const RESOLUTION_ULPS: f64 = 2.0;
 /// How far the ground truth sits from the predictions (UV units): beyond what a step moves them.
 pub const TARGET_MARGIN: f32 = 0.02;
 
@@ -304,13 +309,15 @@ fn check_stage(
         param.upload(ctx, &values)?;
         let numeric = vec![num / den];
         pack(ctx, net, stage)?;
+        // The slope error the loss's f32 resolution allows at this step.
+        let resolution = RESOLUTION_ULPS * f32::EPSILON as f64 * base.abs() / h as f64;
         rows.push(GradCheckRow::compare(
             format!("network {} / {name}", stage.name()),
             format!("{} of {}", picks.len(), grad.len()),
             "gpu-vs-fd",
             &analytic,
             &numeric,
-            NETWORK_TOLERANCE,
+            NETWORK_TOLERANCE.max(resolution / slope),
         ));
     }
     Ok(())
