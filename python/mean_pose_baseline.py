@@ -1,0 +1,79 @@
+"""PA-MPJPE of the constant mean-pose predictor: the yardstick a trained network must beat.
+
+Predicts, for every held-out sample, the mean root-relative 3D joints of the training set (left
+hands mirrored to right ones, as the loader mirrors them) and reports the Procrustes-aligned
+mean per-joint error in mm, as `i2uv train` validates (PA-MPJPE).
+
+    python3 python/mean_pose_baseline.py --train data/train --val data/val --val-limit 200
+
+Reads i2uv synth datasets (labels/*.safetensors); needs only numpy.
+"""
+
+import argparse
+import glob
+import json
+import os
+import struct
+
+import numpy as np
+
+DTYPES = {"F32": np.float32, "F64": np.float64, "I32": np.int32, "U8": np.uint8, "U32": np.uint32}
+
+
+def read_safetensors(path):
+    with open(path, "rb") as f:
+        data = f.read()
+    (n,) = struct.unpack("<Q", data[:8])
+    header = json.loads(data[8 : 8 + n])
+    out = {}
+    for name, info in header.items():
+        if name == "__metadata__" or info["dtype"] not in DTYPES:
+            continue
+        start, end = info["data_offsets"]
+        raw = data[8 + n + start : 8 + n + end]
+        out[name] = np.frombuffer(raw, dtype=DTYPES[info["dtype"]]).reshape(info["shape"])
+    return out
+
+
+def joints(root, limit=None):
+    shards = sorted(glob.glob(os.path.join(root, "labels", "*.safetensors")))
+    if not shards:
+        raise SystemExit(f"{root}: no labels/*.safetensors (not an i2uv synth dataset?)")
+    j, side = [], []
+    for path in shards:
+        t = read_safetensors(path)
+        j.append(t["joints3d"].astype(np.float64))
+        side.append(t["side"])
+    j, side = np.concatenate(j), np.concatenate(side)
+    if limit is not None:
+        j, side = j[:limit], side[:limit]
+    j = j - j[:, :1]
+    # side: 0 = right, 1 = left (the writer's label convention); mirror left hands in x.
+    j[side == 1, :, 0] *= -1.0
+    return j
+
+
+def procrustes(pred, gt):
+    mp, mg = pred.mean(0), gt.mean(0)
+    p, g = pred - mp, gt - mg
+    u, s, vt = np.linalg.svd(p.T @ g)
+    d = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
+    r = u @ d @ vt
+    scale = (s * np.diag(d)).sum() / (p**2).sum()
+    return scale * p @ r + mg
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--train", required=True)
+    ap.add_argument("--val", required=True)
+    ap.add_argument("--val-limit", type=int, default=200)
+    args = ap.parse_args()
+    mean = joints(args.train).mean(0)
+    val = joints(args.val, args.val_limit)
+    err = [np.linalg.norm(procrustes(mean, g) - g, axis=1).mean() for g in val]
+    print(f"mean-pose PA-MPJPE over {len(val)} samples: {1000 * np.mean(err):.2f} mm")
+
+
+if __name__ == "__main__":
+    main()
