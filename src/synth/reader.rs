@@ -818,6 +818,12 @@ impl Loader {
 
     /// The next batch (endless: epochs follow each other; see [`Batch::epoch`]).
     pub fn next_batch(&mut self, ctx: &GpuContext) -> Result<Batch> {
+        let host = self.receive()?;
+        self.upload(ctx, host)
+    }
+
+    /// The next host batch from the worker, keeping two requests in flight.
+    fn receive(&mut self) -> Result<HostBatch> {
         while self.in_flight < 2 {
             self.request()?;
         }
@@ -827,7 +833,7 @@ impl Loader {
             .map_err(|_| Error::InvalidArgument("the loader's worker has stopped".into()))??;
         self.in_flight -= 1;
         self.request()?;
-        self.upload(ctx, host)
+        Ok(host)
     }
 
     /// Records the batch's preparation on the GPU: the RGBA pixels into the normalised image,
@@ -951,15 +957,7 @@ impl Loader {
     /// dataset indices it holds. The preparation is submitted, not waited for: later
     /// submissions see its results.
     pub fn next_batch_into(&mut self, ctx: &GpuContext, plan: &UploadPlan) -> Result<Vec<usize>> {
-        while self.in_flight < 2 {
-            self.request()?;
-        }
-        let h = self
-            .results
-            .recv()
-            .map_err(|_| Error::InvalidArgument("the loader's worker has stopped".into()))??;
-        self.in_flight -= 1;
-        self.request()?;
+        let h = self.receive()?;
         if h.indices.len() != self.options.batch {
             return Err(Error::InvalidArgument(format!(
                 "the loader gave a batch of {}, the plan is for {} (planned uploads need drop_last)",
