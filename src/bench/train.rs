@@ -133,7 +133,7 @@ pub fn run(args: &TrainBenchArgs) -> anyhow::Result<()> {
     println!(
         "{:<10} {:<44} {:>6} {:>9.1} {:>5.1}%",
         "",
-        "loader + staging copies",
+        "loader + batch upload",
         1,
         load_ms,
         100.0 * load_ms / profiled

@@ -214,6 +214,15 @@ struct ReadyDispatch {
     workgroups: [u32; 3],
 }
 
+impl ReadyDispatch {
+    fn encode(&self, pass: &mut wgpu::ComputePass) {
+        pass.set_pipeline(&self.pipeline.pipeline);
+        pass.set_bind_group(0, &self.bind_group, &[]);
+        let [x, y, z] = self.workgroups;
+        pass.dispatch_workgroups(x, y, z);
+    }
+}
+
 struct Timestamps {
     queries: wgpu::QuerySet,
     resolve: wgpu::Buffer,
@@ -294,10 +303,7 @@ impl Recording {
                 timestamp_writes,
             });
             for d in &self.dispatches[range.clone()] {
-                pass.set_pipeline(&d.pipeline.pipeline);
-                pass.set_bind_group(0, &d.bind_group, &[]);
-                let [x, y, z] = d.workgroups;
-                pass.dispatch_workgroups(x, y, z);
+                d.encode(&mut pass);
             }
         }
         if let Some(t) = &self.timestamps {
@@ -331,10 +337,7 @@ impl Recording {
                             label: Some(d.pipeline.spec.entry),
                             timestamp_writes: None,
                         });
-                        pass.set_pipeline(&d.pipeline.pipeline);
-                        pass.set_bind_group(0, &d.bind_group, &[]);
-                        let [x, y, z] = d.workgroups;
-                        pass.dispatch_workgroups(x, y, z);
+                        d.encode(&mut pass);
                     }
                     ctx.queue.submit([encoder.finish()]);
                     Ok(())

@@ -597,7 +597,7 @@ impl<'a> Trainer<'a> {
     }
 
     /// Like [`Trainer::train_step`], but every dispatch of the step runs on its own and is
-    /// timed (`i2uv bench train`): returns the time taken by the loader and staging copies, in
+    /// timed (`i2uv bench train`): returns the time taken by the loader and the batch upload, in
     /// ms, and each dispatch's time, in order (augmentation and SR source first).
     pub fn profile_step(&mut self) -> Result<(f64, Vec<DispatchTime>)> {
         let start = Instant::now();
