@@ -1,8 +1,9 @@
-"""PA-MPJPE of the constant mean-pose predictor: the yardstick a trained network must beat.
+"""PA-MPJPE and PA-MPVPE of the constant mean-pose predictor: the yardstick a trained network must beat.
 
-Predicts, for every held-out sample, the mean root-relative 3D joints of the training set (left
-hands mirrored to right ones, as the loader mirrors them) and reports the Procrustes-aligned
-mean per-joint error in mm, as `i2uv train` validates (PA-MPJPE).
+Predicts, for every held-out sample, the mean root-relative 3D joints and mesh vertices of the
+training set (left hands mirrored to right ones, as the loader mirrors them) and reports the
+Procrustes-aligned mean per-joint and per-vertex errors in mm, as `i2uv train` validates
+(PA-MPJPE, PA-MPVPE; each aligned on its own points).
 
     python3 python/mean_pose_baseline.py --train data/train --val data/val --val-limit 200
 
@@ -35,19 +36,21 @@ def read_safetensors(path):
     return out
 
 
-def joints(root, limit=None):
+def points(root, key, limit=None):
     shards = sorted(glob.glob(os.path.join(root, "labels", "*.safetensors")))
     if not shards:
         raise SystemExit(f"{root}: no labels/*.safetensors (not an i2uv synth dataset?)")
-    j, side = [], []
+    j, root, side = [], [], []
     for path in shards:
         t = read_safetensors(path)
-        j.append(t["joints3d"].astype(np.float64))
+        j.append(t[key].astype(np.float64))
+        root.append(t["joints3d"][:, :1].astype(np.float64))
         side.append(t["side"])
-    j, side = np.concatenate(j), np.concatenate(side)
+    j, root, side = np.concatenate(j), np.concatenate(root), np.concatenate(side)
     if limit is not None:
-        j, side = j[:limit], side[:limit]
-    j = j - j[:, :1]
+        j, root, side = j[:limit], root[:limit], side[:limit]
+    # Relative to the wrist (joint 0), so that the mean is a mean shape, not a mean position.
+    j = j - root
     # side: 0 = right, 1 = left (the writer's label convention); mirror left hands in x.
     j[side == 1, :, 0] *= -1.0
     return j
@@ -69,10 +72,11 @@ def main():
     ap.add_argument("--val", required=True)
     ap.add_argument("--val-limit", type=int, default=200)
     args = ap.parse_args()
-    mean = joints(args.train).mean(0)
-    val = joints(args.val, args.val_limit)
-    err = [np.linalg.norm(procrustes(mean, g) - g, axis=1).mean() for g in val]
-    print(f"mean-pose PA-MPJPE over {len(val)} samples: {1000 * np.mean(err):.2f} mm")
+    for key, name in [("joints3d", "PA-MPJPE"), ("vertices", "PA-MPVPE")]:
+        mean = points(args.train, key).mean(0)
+        val = points(args.val, key, args.val_limit)
+        err = [np.linalg.norm(procrustes(mean, g) - g, axis=1).mean() for g in val]
+        print(f"mean-pose {name} over {len(val)} samples: {1000 * np.mean(err):.2f} mm")
 
 
 if __name__ == "__main__":
