@@ -5,7 +5,13 @@ training set (left hands mirrored to right ones, as the loader mirrors them) and
 Procrustes-aligned mean per-joint and per-vertex errors in mm, as `i2uv train` validates
 (PA-MPJPE, PA-MPVPE; each aligned on its own points).
 
-    python3 python/mean_pose_baseline.py --train data/train --val data/val --val-limit 200
+    python3 python/mean_pose_baseline.py --train data/train --val data/val --val-limit 200 \
+        [--pred PRED.json]
+
+Also reports the wrist-relative MPJPE without rotation alignment (RR-MPJPE): the PA metrics
+forgive a wrong global rotation, this one does not. With --pred (the `--dump-pred` file of
+`i2uv eval` on the same --val and --val-limit: FreiHAND's [xyz, verts] in metres) it scores
+those predictions the same ways, beside the mean pose.
 
 Reads i2uv synth datasets (labels/*.safetensors); needs only numpy.
 """
@@ -36,6 +42,12 @@ def read_safetensors(path):
     return out
 
 
+def raw_points(root, key, limit=None):
+    shards = sorted(glob.glob(os.path.join(root, "labels", "*.safetensors")))
+    out = np.concatenate([read_safetensors(p)[key].astype(np.float64) for p in shards])
+    return out if limit is None else out[:limit]
+
+
 def points(root, key, limit=None):
     shards = sorted(glob.glob(os.path.join(root, "labels", "*.safetensors")))
     if not shards:
@@ -57,12 +69,13 @@ def points(root, key, limit=None):
 
 
 def procrustes(pred, gt):
+    """pred aligned to gt by rotation, scale and translation, as FreiHAND's `align_w_scale` (and
+    `i2uv eval`) align: scipy's orthogonal_procrustes, which may also reflect."""
     mp, mg = pred.mean(0), gt.mean(0)
     p, g = pred - mp, gt - mg
     u, s, vt = np.linalg.svd(p.T @ g)
-    d = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
-    r = u @ d @ vt
-    scale = (s * np.diag(d)).sum() / (p**2).sum()
+    r = u @ vt
+    scale = s.sum() / (p**2).sum()
     return scale * p @ r + mg
 
 
@@ -71,12 +84,32 @@ def main():
     ap.add_argument("--train", required=True)
     ap.add_argument("--val", required=True)
     ap.add_argument("--val-limit", type=int, default=200)
+    ap.add_argument("--pred", help="`i2uv eval --dump-pred` output for the same samples")
     args = ap.parse_args()
     for key, name in [("joints3d", "PA-MPJPE"), ("vertices", "PA-MPVPE")]:
         mean = points(args.train, key).mean(0)
         val = points(args.val, key, args.val_limit)
         err = [np.linalg.norm(procrustes(mean, g) - g, axis=1).mean() for g in val]
         print(f"mean-pose {name} over {len(val)} samples: {1000 * np.mean(err):.2f} mm")
+    mean = points(args.train, "joints3d").mean(0)
+    val = points(args.val, "joints3d", args.val_limit)
+    rr = np.linalg.norm(val - mean, axis=2).mean()
+    print(f"mean-pose RR-MPJPE over {len(val)} samples: {1000 * rr:.2f} mm")
+    if args.pred:
+        with open(args.pred) as f:
+            xyz, verts = json.load(f)
+        for key, name, pred in [("joints3d", "joints", xyz), ("vertices", "vertices", verts)]:
+            pred = np.asarray(pred, dtype=np.float64)
+            gt = raw_points(args.val, key, args.val_limit)
+            if pred.shape != gt.shape:
+                raise SystemExit(f"{args.pred}: {name} are {pred.shape}, the labels {gt.shape}")
+            err = [np.linalg.norm(procrustes(p, g) - g, axis=1).mean() for p, g in zip(pred, gt)]
+            label = "PA-MPJPE" if key == "joints3d" else "PA-MPVPE"
+            print(f"predictions {label}: {1000 * np.mean(err):.2f} mm")
+        p = np.asarray(xyz, dtype=np.float64)
+        g = raw_points(args.val, "joints3d", args.val_limit)
+        rr = np.linalg.norm((p - p[:, :1]) - (g - g[:, :1]), axis=2).mean()
+        print(f"predictions RR-MPJPE: {1000 * rr:.2f} mm")
 
 
 if __name__ == "__main__":

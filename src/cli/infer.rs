@@ -12,6 +12,7 @@ use crate::hand::{HandModel, Intrinsics, Side};
 use crate::infer::export::{self, GlbMesh, HandJson};
 use crate::infer::preprocess::{self, HandBox};
 use crate::infer::{Camera, Frame, HandReconstructor};
+use crate::io::write_atomic;
 use crate::model::Weights;
 
 #[derive(Args, Debug)]
@@ -283,8 +284,7 @@ pub fn infer(args: &InferArgs) -> anyhow::Result<()> {
                 weights_trained: trained,
             };
             let jp = base("json");
-            std::fs::write(&jp, serde_json::to_string_pretty(&json)?)
-                .with_context(|| jp.display().to_string())?;
+            write_atomic(&jp, serde_json::to_string_pretty(&json)?.as_bytes())?;
             let ov = export::overlay(img, hand, &coarse.faces);
             crate::hand::render::write_png(&base("overlay.png"), &ov)?;
         }
@@ -342,8 +342,7 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<()> {
         Ok(driver::evaluate(rec, &samples, run.batch, |n| bar.step(n))?)
     })?;
     if let Some(p) = &args.dump_pred {
-        std::fs::write(p, serde_json::to_string(&pred)?)
-            .with_context(|| p.display().to_string())?;
+        write_atomic(p, serde_json::to_string(&pred)?.as_bytes())?;
     }
     if run.json {
         println!("{}", serde_json::to_string_pretty(&report)?);

@@ -101,7 +101,7 @@ pub fn glb_bytes(meshes: &[GlbMesh]) -> Result<Vec<u8>> {
 }
 
 pub fn write_glb(path: &Path, meshes: &[GlbMesh]) -> Result<()> {
-    std::fs::write(path, glb_bytes(meshes)?).map_err(|e| Error::io(path, e))
+    crate::io::write_atomic(path, &glb_bytes(meshes)?)
 }
 
 /// The JSON written beside the meshes.
