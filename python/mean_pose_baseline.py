@@ -42,30 +42,27 @@ def read_safetensors(path):
     return out
 
 
-def raw_points(root, key, limit=None):
-    shards = sorted(glob.glob(os.path.join(root, "labels", "*.safetensors")))
-    out = np.concatenate([read_safetensors(p)[key].astype(np.float64) for p in shards])
-    return out if limit is None else out[:limit]
-
-
-def points(root, key, limit=None):
-    shards = sorted(glob.glob(os.path.join(root, "labels", "*.safetensors")))
+def labels(data, keys, limit=None):
+    """Arrays `keys` of every label shard of dataset `data`, in sample order, as float64."""
+    shards = sorted(glob.glob(os.path.join(data, "labels", "*.safetensors")))
     if not shards:
-        raise SystemExit(f"{root}: no labels/*.safetensors (not an i2uv synth dataset?)")
-    j, root, side = [], [], []
+        raise SystemExit(f"{data}: no labels/*.safetensors (not an i2uv synth dataset?)")
+    parts = {k: [] for k in keys}
     for path in shards:
         t = read_safetensors(path)
-        j.append(t[key].astype(np.float64))
-        root.append(t["joints3d"][:, :1].astype(np.float64))
-        side.append(t["side"])
-    j, root, side = np.concatenate(j), np.concatenate(root), np.concatenate(side)
-    if limit is not None:
-        j, root, side = j[:limit], root[:limit], side[:limit]
-    # Relative to the wrist (joint 0), so that the mean is a mean shape, not a mean position.
-    j = j - root
-    # side: 0 = right, 1 = left (the writer's label convention); mirror left hands in x.
-    j[side == 1, :, 0] *= -1.0
-    return j
+        for k in keys:
+            parts[k].append(t[k].astype(np.float64))
+    return {k: np.concatenate(v)[:limit] for k, v in parts.items()}
+
+
+def points(data, key, limit=None):
+    """Points `key` relative to the wrist (joint 0), so that their mean is a mean shape and not a
+    mean position, with left hands mirrored in x (side: 0 = right, 1 = left, the writer's
+    convention) as the loader mirrors them."""
+    t = labels(data, {key, "joints3d", "side"}, limit)
+    p = t[key] - t["joints3d"][:, :1]
+    p[t["side"] == 1, :, 0] *= -1.0
+    return p
 
 
 def procrustes(pred, gt):
@@ -100,14 +97,14 @@ def main():
             xyz, verts = json.load(f)
         for key, name, pred in [("joints3d", "joints", xyz), ("vertices", "vertices", verts)]:
             pred = np.asarray(pred, dtype=np.float64)
-            gt = raw_points(args.val, key, args.val_limit)
+            gt = labels(args.val, [key], args.val_limit)[key]
             if pred.shape != gt.shape:
                 raise SystemExit(f"{args.pred}: {name} are {pred.shape}, the labels {gt.shape}")
             err = [np.linalg.norm(procrustes(p, g) - g, axis=1).mean() for p, g in zip(pred, gt)]
             label = "PA-MPJPE" if key == "joints3d" else "PA-MPVPE"
             print(f"predictions {label}: {1000 * np.mean(err):.2f} mm")
         p = np.asarray(xyz, dtype=np.float64)
-        g = raw_points(args.val, "joints3d", args.val_limit)
+        g = labels(args.val, ["joints3d"], args.val_limit)["joints3d"]
         rr = np.linalg.norm((p - p[:, :1]) - (g - g[:, :1]), axis=2).mean()
         print(f"predictions RR-MPJPE: {1000 * rr:.2f} mm")
 
