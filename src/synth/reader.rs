@@ -446,7 +446,6 @@ pub struct HostLabels {
     pub vertices_fine: Option<Vec<Vec<[f32; 3]>>>,
 }
 
-/// One batch on the GPU (see the module documentation).
 /// Where [`Loader::plan_upload`] puts each batch (shapes for the loader's batch and size).
 pub struct UploadTargets<'t> {
     pub image: &'t Tensor,
@@ -466,6 +465,7 @@ pub struct UploadPlan {
     _scratch: [Tensor; 2],
 }
 
+/// One batch on the GPU (see the module documentation).
 pub struct Batch {
     pub indices: Vec<usize>,
     pub epoch: u64,
