@@ -6,7 +6,9 @@ mod common;
 
 use common::*;
 use i2uv::cpu::{HostTensor, Rng};
-use i2uv::ops::conv2d::{conv2d_ref, Activation, Conv2d, Conv2dDesc, Conv2dParams, Tile};
+use i2uv::ops::conv2d::{
+    conv2d_ref, Activation, Conv2d, Conv2dDesc, Conv2dParams, Method, Tile, WINOGRAD_TILE,
+};
 use i2uv::{Recorder, Shape};
 
 const TOLERANCE: f64 = 1e-4;
@@ -59,12 +61,24 @@ fn check(
     tile: Option<Tile>,
     rng: &mut Rng,
 ) {
-    let Input { n, split, hw } = x;
     let layer = match tile {
         Some(t) => Conv2d::with_tile(ctx(), params, t),
         None => Conv2d::new(ctx(), params),
     }
     .unwrap();
+    compare(what, &layer, params, x, residual, rng);
+}
+
+/// The GPU layer (built from `params`) against conv2d_ref.
+fn compare(
+    what: &str,
+    layer: &Conv2d,
+    params: &Conv2dParams,
+    x: Input,
+    residual: bool,
+    rng: &mut Rng,
+) {
+    let Input { n, split, hw } = x;
     let hosts: Vec<HostTensor> = split
         .iter()
         .map(|&c| random(Shape::new(n, c, hw.0, hw.1), rng))
@@ -89,7 +103,11 @@ fn check(
         "generic"
     };
     assert_close(
-        &format!("{what} ({path} path, tile {:?})", layer.tile()),
+        &format!(
+            "{what} ({path} path, {:?}, tile {:?})",
+            layer.method(),
+            layer.tile()
+        ),
         &got,
         &want.data,
         TOLERANCE,
@@ -277,6 +295,75 @@ fn every_register_block() {
         }
     )
     .is_err());
+}
+
+/// The Winograd kernel against the reference, whatever the adapter would choose: output heights
+/// that end inside a tile, widths that end in half a run of 8 columns, pixel groups that do not
+/// fill the last subgroup (padding lanes), channel counts that do not fill the 16-channel
+/// block, batch 2, a three-way concatenation, the residual and every activation. (Two
+/// pipelines: one input, and the concatenation.)
+#[test]
+fn winograd_matches_the_reference() {
+    let mut r = rng(21);
+    let cases: [(usize, &[usize], (usize, usize), Activation, bool); 6] = [
+        (16, &[7], (9, 12), Activation::Relu, false),
+        (16, &[7], (11, 20), Activation::Sigmoid, true),
+        (12, &[5], (6, 20), Activation::None, true),
+        (8, &[3, 6, 4], (7, 8), Activation::Sigmoid, false),
+        (3, &[9], (13, 4), Activation::Relu, false),
+        (20, &[16, 4], (16, 16), Activation::Relu, true),
+    ];
+    for (cout, split, hw, act, residual) in cases {
+        let d = desc(split.iter().sum(), cout, 3, 1);
+        let p = folded(d, act, &mut r);
+        let layer = Conv2d::with_method(ctx(), &p, WINOGRAD_TILE, Method::Winograd).unwrap();
+        assert_eq!(layer.method(), Method::Winograd);
+        assert_eq!(layer.tile(), WINOGRAD_TILE);
+        let what = format!("winograd {d:?} {act:?} residual {residual} {split:?} {hw:?}");
+        compare(&what, &layer, &p, input(2, split, hw), residual, &mut r);
+    }
+    // Only 3×3, stride 1, padding 1.
+    for d in [desc(4, 8, 5, 1), desc(4, 8, 3, 2)] {
+        let p = folded(d, Activation::None, &mut r);
+        let tile = Tile::for_method(i2uv::gpu::KernelProfile::Cpu, &d, Method::Winograd);
+        let err = Conv2d::with_method(ctx(), &p, tile, Method::Winograd)
+            .err()
+            .expect("winograd accepted a shape it cannot do");
+        assert!(err.to_string().contains("Winograd"), "{err}");
+    }
+}
+
+#[test]
+fn method_choice() {
+    use i2uv::gpu::KernelProfile::{Cpu, Gpu};
+    let lateral = desc(512, 256, 3, 1);
+    // lavapipe (subgroups of 8): Winograd for wide 3×3 stride-1 layers only.
+    assert_eq!(Method::preferred(Cpu, Some(8), &lateral), Method::Winograd);
+    for d in [
+        desc(64, 3, 3, 1),
+        desc(64, 64, 3, 2),
+        desc(64, 32, 5, 1),
+        desc(64, 64, 1, 1),
+    ] {
+        assert_eq!(Method::preferred(Cpu, Some(8), &d), Method::Direct, "{d:?}");
+    }
+    // No subgroups of 8, or a real GPU: direct.
+    for (profile, subgroups) in [
+        (Cpu, None),
+        (Cpu, Some(16)),
+        (Gpu, Some(8)),
+        (Gpu, Some(32)),
+    ] {
+        assert_eq!(
+            Method::preferred(profile, subgroups, &lateral),
+            Method::Direct,
+            "{profile:?} {subgroups:?}"
+        );
+    }
+    assert_eq!(
+        Tile::for_method(Cpu, &lateral, Method::Winograd),
+        WINOGRAD_TILE
+    );
 }
 
 #[test]

@@ -8,7 +8,7 @@ use std::time::Instant;
 use crate::cli::KernelBenchArgs;
 use crate::cpu::{HostTensor, Rng};
 use crate::gpu::{GpuContext, Recorder, Recording, Shape, Tensor};
-use crate::ops::conv2d::{Activation, Conv2d, Conv2dDesc, Conv2dParams, Tile};
+use crate::ops::conv2d::{Activation, Conv2d, Conv2dDesc, Conv2dParams, Method, Tile};
 
 /// Arithmetic ceiling of lavapipe for WGSL FMA loops (PERF_NOTES.md), in GFLOP/s.
 pub const LAVAPIPE_CEILING_GFLOPS: f64 = 45.0;
@@ -229,15 +229,17 @@ pub struct PreparedConv {
 impl PreparedConv {
     /// Random weights (He-scaled) and inputs in [-1, 1), the adapter's default tile.
     pub fn new(ctx: &GpuContext, shape: &ConvShape, batch: usize) -> anyhow::Result<Self> {
-        Self::with_tile(ctx, shape, batch, None)
+        Self::with_tile(ctx, shape, batch, None, None)
     }
 
-    /// Like [`PreparedConv::new`] with an explicit register block (`None`: the default).
+    /// Like [`PreparedConv::new`] with an explicit register block and method (`None`: the
+    /// adapter's choice). A method that cannot compute the shape gives way to the direct one.
     pub fn with_tile(
         ctx: &GpuContext,
         shape: &ConvShape,
         batch: usize,
         tile: Option<Tile>,
+        method: Option<Method>,
     ) -> anyhow::Result<Self> {
         let d = shape.desc;
         let mut rng = Rng::new(0x5eed ^ d.macs(1, shape.h, shape.w));
@@ -257,9 +259,14 @@ impl PreparedConv {
             shift,
             activation: shape.activation,
         };
-        let layer = match tile {
-            Some(t) => Conv2d::with_tile(ctx, &params, t)?,
-            None => Conv2d::new(ctx, &params)?,
+        let method = method.filter(|m| m.applies(&d));
+        let layer = match (tile, method) {
+            (None, None) => Conv2d::new(ctx, &params)?,
+            (tile, method) => {
+                let method = method.unwrap_or_else(|| Method::choose(ctx, &d));
+                let tile = tile.unwrap_or_else(|| Tile::for_method(ctx.profile, &d, method));
+                Conv2d::with_method(ctx, &params, tile, method)?
+            }
         };
         let mut tensors = Vec::new();
         for &c in &shape.split {
@@ -475,7 +482,8 @@ pub fn run(args: &KernelBenchArgs) -> anyhow::Result<()> {
     let mut frame_cpu_ms = 0.0;
     let mut frame_macs = 0u64;
     for shape in &shapes {
-        let prepared = PreparedConv::with_tile(&ctx, shape, args.batch, tile)?;
+        let method = args.method.map(Method::from);
+        let prepared = PreparedConv::with_tile(&ctx, shape, args.batch, tile, method)?;
         let timing = prepared.time(&ctx, args.warmup, args.iters)?;
         let ms = timing.wall_ms;
         let gflops = prepared.gflops(ms);
@@ -491,7 +499,12 @@ pub fn run(args: &KernelBenchArgs) -> anyhow::Result<()> {
         let input = format!("{}×{}×{}×{}", args.batch, split.join("+"), shape.h, shape.w);
         let tile = prepared.tile();
         let block = if prepared.layer.is_fast_path(prepared.input_shape()) {
-            format!("{}×{}/{}", tile.cv * 4, tile.units * 8, tile.wg)
+            let w = if prepared.layer.method() == Method::Winograd {
+                "W "
+            } else {
+                ""
+            };
+            format!("{w}{}×{}/{}", tile.cv * 4, tile.units * 8, tile.wg)
         } else {
             "generic".to_string()
         };

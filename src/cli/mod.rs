@@ -172,9 +172,29 @@ pub struct KernelBenchArgs {
     /// rows of 8 pixels 1–4, workgroup size), for tuning `Tile::choose`.
     #[arg(long)]
     pub tile: Option<String>,
+    /// Override the method where it applies (`winograd`: 3×3 stride-1 convs only); by default
+    /// each conv uses the adapter's choice (`Method::choose`).
+    #[arg(long, value_enum)]
+    pub method: Option<ConvMethod>,
     /// Machine-readable output.
     #[arg(long)]
     pub json: bool,
+}
+
+/// `--method` of `bench kernels`.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum ConvMethod {
+    Direct,
+    Winograd,
+}
+
+impl From<ConvMethod> for crate::ops::conv2d::Method {
+    fn from(m: ConvMethod) -> Self {
+        match m {
+            ConvMethod::Direct => Self::Direct,
+            ConvMethod::Winograd => Self::Winograd,
+        }
+    }
 }
 
 pub fn main() -> ExitCode {

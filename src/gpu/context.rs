@@ -90,7 +90,8 @@ impl GpuContext {
         // Only features that change what we can measure or store; none are required.
         let optional = wgpu::Features::TIMESTAMP_QUERY
             | wgpu::Features::TIMESTAMP_QUERY_INSIDE_ENCODERS
-            | wgpu::Features::SHADER_F16;
+            | wgpu::Features::SHADER_F16
+            | wgpu::Features::SUBGROUP;
         let features = adapter.features() & optional;
         let (device, queue) = adapter
             .request_device(&wgpu::DeviceDescriptor {
@@ -193,6 +194,13 @@ impl GpuContext {
             .min(self.limits.max_buffer_size)
     }
 
+    /// The subgroup size when subgroup operations are enabled and every subgroup has the same
+    /// size (lavapipe: 8); kernels that exchange values across a subgroup are written for it.
+    pub fn subgroup_size(&self) -> Option<u32> {
+        let (min, max) = (self.info.subgroup_min_size, self.info.subgroup_max_size);
+        (self.features.contains(wgpu::Features::SUBGROUP) && min == max).then_some(min)
+    }
+
     /// A readable description: adapter, backend, driver and the limits kernels care about.
     pub fn describe(&self) -> String {
         let i = &self.info;
@@ -202,7 +210,7 @@ impl GpuContext {
              backend:   {:?}\n\
              driver:    {} {}\n\
              profile:   {:?} kernels\n\
-             features:  timestamps {}, shader-f16 {}\n\
+             features:  timestamps {}, shader-f16 {}, subgroups of {}\n\
              limits:    max_buffer_size {} MiB, max_storage_buffer_binding_size {} MiB,\n\
              \x20          max_storage_buffers_per_shader_stage {}, max_uniform_buffer_binding_size {} KiB,\n\
              \x20          max_compute_workgroup_storage_size {} KiB, max_compute_invocations_per_workgroup {},\n\
@@ -218,6 +226,8 @@ impl GpuContext {
             self.profile,
             self.has_timestamps(),
             self.features.contains(wgpu::Features::SHADER_F16),
+            self.subgroup_size()
+                .map_or_else(|| "no fixed size".to_string(), |n| n.to_string()),
             l.max_buffer_size >> 20,
             l.max_storage_buffer_binding_size >> 20,
             l.max_storage_buffers_per_shader_stage,

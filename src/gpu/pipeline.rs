@@ -115,6 +115,8 @@ impl GpuContext {
             file: spec.file.to_string(),
             message: "not in the embedded shader list (src/gpu/shaders.rs)".into(),
         })?;
+        let edited = shaders::override_source(spec.file)?;
+        let base = edited.as_deref().unwrap_or(base);
         let source = apply_constants(spec.file, base, &spec.constants)?;
         // Validate with naga first: its messages point at the WGSL line.
         validate_wgsl(spec.file, &source)?;

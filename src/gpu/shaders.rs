@@ -15,6 +15,7 @@ shader_files![
     "elementwise_binary.wgsl",
     "conv2d.wgsl",
     "conv2d_generic.wgsl",
+    "conv2d_winograd.wgsl",
     "batch_norm.wgsl",
     "pool.wgsl",
     "upsample.wgsl",
@@ -44,4 +45,20 @@ pub fn source(file: &str) -> Option<&'static str> {
         .iter()
         .find(|(name, _)| *name == file)
         .map(|(_, text)| *text)
+}
+
+/// Kernel development without rebuilding: with `I2UV_SHADER_DIR` set, shaders are read from
+/// that directory instead of the embedded copies (a file missing there is an error, so a typo
+/// in the path cannot silently fall back).
+pub fn override_source(file: &str) -> crate::error::Result<Option<String>> {
+    let Some(dir) = std::env::var_os("I2UV_SHADER_DIR") else {
+        return Ok(None);
+    };
+    let path = std::path::Path::new(&dir).join(file);
+    std::fs::read_to_string(&path)
+        .map(Some)
+        .map_err(|e| crate::error::Error::Shader {
+            file: file.to_string(),
+            message: format!("I2UV_SHADER_DIR: cannot read {}: {e}", path.display()),
+        })
 }

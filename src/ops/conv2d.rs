@@ -10,6 +10,11 @@
 //! a per-adapter choice ([`Tile::choose`]) passed as shader constants. Weights are packed once, at
 //! creation, so that the output channels of a block are contiguous vec4s. Inputs or outputs whose
 //! width is not a multiple of 4 go to a simpler kernel (`shaders/conv2d_generic.wgsl`).
+//!
+//! On lavapipe, 3×3 stride-1 layers of 16 or more output channels take Winograd's F(2×2, 3×3)
+//! instead (`shaders/conv2d_winograd.wgsl`, [`Method`]): 16 multiply-adds per 2×2 outputs and
+//! input channel instead of 36, with the weights transformed once at creation. Benchmarks still
+//! count the direct conv's multiply-adds (effective GFLOP/s).
 
 use crate::cpu::HostTensor;
 use crate::error::{Error, Result};
@@ -17,6 +22,7 @@ use crate::gpu::{grid_1d, Access, GpuContext, KernelProfile, Recorder, ShaderSpe
 
 const SHADER: &str = "conv2d.wgsl";
 const GENERIC: &str = "conv2d_generic.wgsl";
+const WINOGRAD: &str = "conv2d_winograd.wgsl";
 /// Most inputs one conv reads as a channel concatenation.
 pub const MAX_INPUTS: usize = 3;
 /// Largest supported kernel size.
@@ -150,6 +156,61 @@ impl Conv2dParams {
     }
 }
 
+/// How a layer computes its convolution.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Method {
+    /// `shaders/conv2d.wgsl`: every multiply-add of the definition.
+    Direct,
+    /// `shaders/conv2d_winograd.wgsl`, for 3×3 stride-1 padding-1 layers: Winograd's F(2×2, 3×3),
+    /// 16 multiply-adds per 2×2 outputs and input channel instead of 36. The layer also keeps the
+    /// direct packing for inputs the vectorised kernels do not take.
+    Winograd,
+}
+
+/// The subgroup size the Winograd kernel is written for.
+pub const WINOGRAD_SUBGROUP: u32 = 8;
+
+/// The Winograd kernel's fixed block: 16 channels × 8 columns × 2 rows (a row of four 2×2
+/// tiles), 1024 accumulators. lavapipe takes ~30 s to compile it, so it has no variants but
+/// the workgroup size.
+pub const WINOGRAD_TILE: Tile = Tile {
+    cv: 4,
+    units: 2,
+    wg: 32,
+};
+
+impl Method {
+    /// The method for `desc` on the context's adapter ([`Method::preferred`]).
+    pub fn choose(ctx: &GpuContext, desc: &Conv2dDesc) -> Method {
+        Self::preferred(ctx.profile, ctx.subgroup_size(), desc)
+    }
+
+    /// Winograd where it applies on CPU adapters with subgroups of 8 (lavapipe), where the
+    /// direct kernel's multiply-adds are much of its time; a real GPU keeps the direct kernel.
+    pub fn preferred(
+        profile: KernelProfile,
+        subgroup_size: Option<u32>,
+        desc: &Conv2dDesc,
+    ) -> Method {
+        let subgroups = subgroup_size == Some(WINOGRAD_SUBGROUP);
+        // Narrower layers (the heads) would waste most of its 16-channel block.
+        let wide = desc.cout >= 16;
+        if profile == KernelProfile::Cpu && subgroups && wide && Method::Winograd.applies(desc) {
+            Method::Winograd
+        } else {
+            Method::Direct
+        }
+    }
+
+    /// Whether the method can compute `desc` (the direct one computes every shape).
+    pub fn applies(self, desc: &Conv2dDesc) -> bool {
+        match self {
+            Method::Direct => true,
+            Method::Winograd => desc.kernel == 3 && desc.stride == 1 && desc.pad == 1,
+        }
+    }
+}
+
 /// The register block of one invocation: `cv` vec4s of output channels (1..=4, fixed when the
 /// weights are packed) by `units` runs of 8 output pixels (1..=4), in workgroups of `wg`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -160,10 +221,22 @@ pub struct Tile {
 }
 
 impl Tile {
-    /// The block for `desc` on an adapter of kind `profile`.
+    /// The block for `desc` computed by `method` on an adapter of kind `profile`.
+    pub fn for_method(profile: KernelProfile, desc: &Conv2dDesc, method: Method) -> Tile {
+        match method {
+            Method::Winograd => WINOGRAD_TILE,
+            Method::Direct => Self::choose(profile, desc),
+        }
+    }
+
+    /// Never more channel vec4s than the layer has channels: the heads (3 channels) get one.
+    fn channel_vecs(desc: &Conv2dDesc) -> usize {
+        desc.cout.div_ceil(4).min(4)
+    }
+
+    /// The block of the direct kernel for `desc` on an adapter of kind `profile`.
     pub fn choose(profile: KernelProfile, desc: &Conv2dDesc) -> Tile {
-        // Never more channel vec4s than the layer has channels: the heads (3 channels) get one.
-        let cv = desc.cout.div_ceil(4).min(4);
+        let cv = Self::channel_vecs(desc);
         match profile {
             // lavapipe: loads cost far more than FMAs, but every accumulator lives in the spill
             // area, so the block is as large as it pays: 256 accumulators (16 channels × 2 rows
@@ -244,6 +317,31 @@ struct Params {
     shift_at: u32,
 }
 
+/// The direct kernel's `Params` plus the epilogue, which the Winograd kernel takes at run time.
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct WinogradParams {
+    h: u32,
+    w: u32,
+    oh: u32,
+    ow: u32,
+    cin: u32,
+    cout: u32,
+    n: u32,
+    c0: u32,
+    c1: u32,
+    c2: u32,
+    cols: u32,
+    blocks: u32,
+    groups: u32,
+    invocations: u32,
+    row: u32,
+    shift_at: u32,
+    act: u32,
+    res: u32,
+    _pad: [u32; 2],
+}
+
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 struct GenericParams {
@@ -269,35 +367,88 @@ pub struct Conv2d {
     desc: Conv2dDesc,
     activation: Activation,
     tile: Tile,
+    method: Method,
     /// Whether `record` may shrink the workgroups for small outputs (not with an explicit tile).
     adapt: bool,
     /// [cout / cob][cin][k][k][cob] with cob = 4·tile.cv, zero-padded in cout.
     weight: Tensor,
     /// cblocks·cob scales, then as many shifts.
     epilogue: Tensor,
+    /// With [`Method::Winograd`]: the transformed weights G g Gᵀ, [cout / cob][cin][16][cob].
+    winograd: Option<Tensor>,
 }
 
 impl Conv2d {
+    /// The layer with the adapter's method ([`Method::choose`]) and register block.
     pub fn new(ctx: &GpuContext, params: &Conv2dParams) -> Result<Self> {
-        let mut layer = Self::with_tile(ctx, params, Tile::choose(ctx.profile, &params.desc))?;
+        let method = Method::choose(ctx, &params.desc);
+        let tile = Tile::for_method(ctx.profile, &params.desc, method);
+        let mut layer = Self::with_method(ctx, params, tile, method)?;
         layer.adapt = true;
         Ok(layer)
     }
 
-    /// Like [`Conv2d::new`] with an explicit register block (benchmarks and tests).
+    /// Like [`Conv2d::new`] with the direct method and an explicit register block (benchmarks
+    /// and tests).
     pub fn with_tile(ctx: &GpuContext, params: &Conv2dParams, tile: Tile) -> Result<Self> {
+        Self::with_method(ctx, params, tile, Method::Direct)
+    }
+
+    /// An explicit method and register block. [`Method::Winograd`] takes only the workgroup
+    /// size from `tile`; its block is [`WINOGRAD_TILE`].
+    pub fn with_method(
+        ctx: &GpuContext,
+        params: &Conv2dParams,
+        tile: Tile,
+        method: Method,
+    ) -> Result<Self> {
         params.validate()?;
         tile.validate()?;
-        let (packed, epi) = pack(params, 4 * tile.cv);
+        let mut tile = tile;
+        let cob = 4 * tile.cv;
+        let winograd = match method {
+            Method::Direct => None,
+            Method::Winograd => {
+                if !Method::Winograd.applies(&params.desc) {
+                    return Err(Error::InvalidArgument(format!(
+                        "conv2d {:?}: the Winograd method needs a 3×3 kernel, stride 1 and padding 1",
+                        params.desc
+                    )));
+                }
+                if ctx.subgroup_size() != Some(WINOGRAD_SUBGROUP) {
+                    return Err(Error::InvalidArgument(format!(
+                        "conv2d {:?}: the Winograd kernel needs subgroups of {WINOGRAD_SUBGROUP}; \
+                         the adapter has {}",
+                        params.desc,
+                        ctx.subgroup_size()
+                            .map_or_else(|| "none of a fixed size".to_string(), |n| n.to_string())
+                    )));
+                }
+                tile = Tile {
+                    wg: tile.wg,
+                    ..WINOGRAD_TILE
+                };
+                let u = pack_winograd(params, cob);
+                Some(Tensor::from_data(
+                    ctx,
+                    Shape::flat(u.len()),
+                    &u,
+                    "conv2d winograd weight",
+                )?)
+            }
+        };
+        let (packed, epi) = pack(params, cob);
         let weight = Tensor::from_data(ctx, Shape::flat(packed.len()), &packed, "conv2d weight")?;
         let epilogue = Tensor::from_data(ctx, Shape::flat(epi.len()), &epi, "conv2d epilogue")?;
         Ok(Self {
             desc: params.desc,
             activation: params.activation,
             tile,
+            method,
             adapt: false,
             weight,
             epilogue,
+            winograd,
         })
     }
 
@@ -315,15 +466,21 @@ impl Conv2d {
         self.activation
     }
 
+    pub fn method(&self) -> Method {
+        self.method
+    }
+
     /// A layer with zero weights (scale 1, shift 0) whose packed buffers are then written on
     /// the GPU: training re-packs its weights every step (`ops::conv2d_grad::TrainConv`).
+    /// The method is direct: the re-packing writes the direct layout.
     pub fn zeroed(ctx: &GpuContext, desc: Conv2dDesc, activation: Activation) -> Result<Self> {
         desc.validate()?;
         let weight = vec![0.0; desc.cout * desc.cin * desc.kernel * desc.kernel];
-        Self::new(
-            ctx,
-            &Conv2dParams::with_bias(desc, weight, None, activation),
-        )
+        let params = Conv2dParams::with_bias(desc, weight, None, activation);
+        let tile = Tile::choose(ctx.profile, &desc);
+        let mut layer = Self::with_method(ctx, &params, tile, Method::Direct)?;
+        layer.adapt = true;
+        Ok(layer)
     }
 
     /// The packed weights, `[cout / cob][cin][k][k][cob]` with cob = [`Conv2d::packed_block`],
@@ -394,7 +551,9 @@ impl Conv2d {
 
     /// The block [`Conv2d::record`] dispatches for an output of shape `out`.
     pub fn launch_tile(&self, out: Shape) -> Tile {
-        if self.adapt {
+        // The Winograd block is not fitted: each workgroup size would be another 30-second
+        // pipeline compile on lavapipe.
+        if self.adapt && self.method == Method::Direct {
             self.tile.fitted(out, self.desc.cout)
         } else {
             self.tile
@@ -441,35 +600,71 @@ impl Conv2d {
         let cblocks = d.cout.div_ceil(cob);
         let channels = |i: usize| shapes.get(i).map_or(0, |s| s.c as u32);
         let fast = self.is_fast_path(input);
-        let (file, wg) = if fast { (SHADER, t.wg) } else { (GENERIC, 64) };
-        let spec = ShaderSpec::new(
-            file,
-            "conv",
-            &[
-                Access::Read,
-                Access::Read,
-                Access::Read,
-                Access::Read,
-                Access::Read,
-                Access::Read,
-                Access::ReadWrite,
-            ],
-        )
-        .with_constant("KS", d.kernel as u32)
-        .with_constant("STRIDE", d.stride as u32)
-        .with_constant("PAD", d.pad as u32)
-        .with_constant("CV", t.cv as u32)
-        .with_constant("ACT", self.activation.code())
-        .with_constant("RES", residual.is_some() as u32)
-        .with_constant("WG", wg);
         // Unused input slots are bound to the first input (never read).
         let x0 = inputs[0];
         let x1 = inputs.get(1).copied().unwrap_or(x0);
         let x2 = inputs.get(2).copied().unwrap_or(x0);
         let res = residual.unwrap_or(x0);
-        let buffers = [&self.weight, &self.epilogue, x0, x1, x2, res, out];
         let shift_at = (cblocks * cob / 4) as u32;
         let too_large = || Error::shape(op, format!("output {expected} is too large"));
+        let access = [
+            Access::Read,
+            Access::Read,
+            Access::Read,
+            Access::Read,
+            Access::Read,
+            Access::Read,
+            Access::ReadWrite,
+        ];
+        if let (true, Some(weight)) = (fast, &self.winograd) {
+            // Whole subgroups of 8 per output-channel block: the kernel shares the weights
+            // across a subgroup.
+            let cols = expected.w.div_ceil(8);
+            let blocks = expected.h.div_ceil(t.units);
+            let groups = (expected.n * blocks * cols).next_multiple_of(8);
+            let invocations = groups * cblocks;
+            if invocations > u32::MAX as usize / 2 {
+                return Err(too_large());
+            }
+            let grid = grid_1d(invocations, t.wg);
+            let params = WinogradParams {
+                h: input.h as u32,
+                w: input.w as u32,
+                oh: expected.h as u32,
+                ow: expected.w as u32,
+                cin: d.cin as u32,
+                cout: d.cout as u32,
+                n: input.n as u32,
+                c0: channels(0),
+                c1: channels(1),
+                c2: channels(2),
+                cols: cols as u32,
+                blocks: blocks as u32,
+                groups: groups as u32,
+                invocations: invocations as u32,
+                row: grid[0] * t.wg,
+                shift_at,
+                act: self.activation.code(),
+                res: residual.is_some() as u32,
+                _pad: [0; 2],
+            };
+            // One pipeline per block shape: the epilogue and the inputs are run-time parameters.
+            let spec = ShaderSpec::new(WINOGRAD, "conv", &access)
+                .with_constant("WG", t.wg)
+                .with_constant("CAT", (inputs.len() > 1) as u32);
+            let buffers = [weight, &self.epilogue, x0, x1, x2, res, out];
+            return rec.dispatch(&spec, &params, &buffers, grid);
+        }
+        let (file, wg) = if fast { (SHADER, t.wg) } else { (GENERIC, 64) };
+        let spec = ShaderSpec::new(file, "conv", &access)
+            .with_constant("KS", d.kernel as u32)
+            .with_constant("STRIDE", d.stride as u32)
+            .with_constant("PAD", d.pad as u32)
+            .with_constant("CV", t.cv as u32)
+            .with_constant("ACT", self.activation.code())
+            .with_constant("RES", residual.is_some() as u32)
+            .with_constant("WG", wg);
+        let buffers = [&self.weight, &self.epilogue, x0, x1, x2, res, out];
         if fast {
             let cols = expected.w.div_ceil(8);
             let blocks = expected.h.div_ceil(t.units);
@@ -552,6 +747,38 @@ fn pack(params: &Conv2dParams, cob: usize) -> (Vec<f32>, Vec<f32>) {
     epi[..d.cout].copy_from_slice(&params.scale);
     epi[padded..padded + d.cout].copy_from_slice(&params.shift);
     (packed, epi)
+}
+
+/// Transforms OIHW 3×3 weights into Winograd's F(2×2, 3×3) domain, U = G g Gᵀ (in f64, rounded
+/// once), packed as [cout/cob][cin][16][cob] (position k = 4·row + column), zero-padded in cout.
+fn pack_winograd(params: &Conv2dParams, cob: usize) -> Vec<f32> {
+    const G: [[f64; 3]; 4] = [
+        [1.0, 0.0, 0.0],
+        [0.5, 0.5, 0.5],
+        [0.5, -0.5, 0.5],
+        [0.0, 0.0, 1.0],
+    ];
+    let d = &params.desc;
+    let cblocks = d.cout.div_ceil(cob);
+    let mut packed = vec![0.0f32; cblocks * d.cin * 16 * cob];
+    for co in 0..d.cout {
+        let (cb, j) = (co / cob, co % cob);
+        for ci in 0..d.cin {
+            let g = &params.weight[(co * d.cin + ci) * 9..][..9];
+            for a in 0..4 {
+                for b in 0..4 {
+                    let mut u = 0.0f64;
+                    for (ky, gy) in G[a].iter().enumerate() {
+                        for (kx, gx) in G[b].iter().enumerate() {
+                            u += gy * gx * g[ky * 3 + kx] as f64;
+                        }
+                    }
+                    packed[((cb * d.cin + ci) * 16 + a * 4 + b) * cob + j] = u as f32;
+                }
+            }
+        }
+    }
+    packed
 }
 
 /// CPU reference, f64 accumulation, same semantics (zero padding).
