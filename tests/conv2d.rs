@@ -316,7 +316,17 @@ fn winograd_matches_the_reference() {
     for (cout, split, hw, act, residual) in cases {
         let d = desc(split.iter().sum(), cout, 3, 1);
         let p = folded(d, act, &mut r);
-        let layer = Conv2d::with_method(ctx(), &p, WINOGRAD_TILE, Method::Winograd).unwrap();
+        // Of an explicit tile only the workgroup size counts (its block is fixed).
+        let tile = if cout == 3 {
+            Tile {
+                cv: 1,
+                units: 3,
+                wg: 32,
+            }
+        } else {
+            WINOGRAD_TILE
+        };
+        let layer = Conv2d::with_method(ctx(), &p, tile, Method::Winograd).unwrap();
         assert_eq!(layer.method(), Method::Winograd);
         assert_eq!(layer.tile(), WINOGRAD_TILE);
         let what = format!("winograd {d:?} {act:?} residual {residual} {split:?} {hw:?}");
@@ -364,6 +374,20 @@ fn method_choice() {
         Tile::for_method(Cpu, &lateral, Method::Winograd),
         WINOGRAD_TILE
     );
+    // A Winograd layer takes the direct kernels where its subgroups would be mostly padding
+    // (8×8 at batch 1: 4 pixel groups) or the input is not vectorisable.
+    let d = desc(32, 32, 3, 1);
+    let p = folded(d, Activation::Relu, &mut rng(5));
+    let layer = Conv2d::with_method(ctx(), &p, WINOGRAD_TILE, Method::Winograd).unwrap();
+    for (input, method) in [
+        (Shape::new(1, 32, 8, 8), Method::Direct),
+        (Shape::new(2, 32, 8, 8), Method::Winograd),
+        (Shape::new(1, 32, 16, 16), Method::Winograd),
+        (Shape::new(1, 32, 13, 13), Method::Direct),
+        (Shape::new(1, 32, 64, 36), Method::Winograd),
+    ] {
+        assert_eq!(layer.launch_method(input), method, "{input}");
+    }
 }
 
 #[test]

@@ -311,10 +311,7 @@ impl PreparedConv {
 
     /// The register block the recording dispatches.
     pub fn tile(&self) -> Tile {
-        let d = self.shape.desc;
-        let (oh, ow) = d.output_hw(self.shape.h, self.shape.w);
-        self.layer
-            .launch_tile(Shape::new(self.batch, d.cout, oh, ow))
+        self.layer.launch_tile(self.input_shape())
     }
 
     /// One submission of the recording, waited for.
@@ -499,7 +496,7 @@ pub fn run(args: &KernelBenchArgs) -> anyhow::Result<()> {
         let input = format!("{}×{}×{}×{}", args.batch, split.join("+"), shape.h, shape.w);
         let tile = prepared.tile();
         let block = if prepared.layer.is_fast_path(prepared.input_shape()) {
-            let w = if prepared.layer.method() == Method::Winograd {
+            let w = if prepared.layer.launch_method(prepared.input_shape()) == Method::Winograd {
                 "W "
             } else {
                 ""

@@ -404,7 +404,13 @@ impl Conv2d {
     ) -> Result<Self> {
         params.validate()?;
         tile.validate()?;
-        let mut tile = tile;
+        let tile = match method {
+            Method::Direct => tile,
+            Method::Winograd => Tile {
+                wg: tile.wg,
+                ..WINOGRAD_TILE
+            },
+        };
         let cob = 4 * tile.cv;
         let winograd = match method {
             Method::Direct => None,
@@ -424,10 +430,6 @@ impl Conv2d {
                             .map_or_else(|| "none of a fixed size".to_string(), |n| n.to_string())
                     )));
                 }
-                tile = Tile {
-                    wg: tile.wg,
-                    ..WINOGRAD_TILE
-                };
                 let u = pack_winograd(params, cob);
                 Some(Tensor::from_data(
                     ctx,
@@ -549,11 +551,13 @@ impl Conv2d {
         Ok(Shape::new(first.n, d.cout, oh, ow))
     }
 
-    /// The block [`Conv2d::record`] dispatches for an output of shape `out`.
-    pub fn launch_tile(&self, out: Shape) -> Tile {
-        // The Winograd block is not fitted: each workgroup size would be another 30-second
-        // pipeline compile on lavapipe.
-        if self.adapt && self.method == Method::Direct {
+    /// The block [`Conv2d::record`] dispatches for an input of shape `input`. The Winograd
+    /// block is never fitted: each workgroup size would be another 30-second pipeline compile
+    /// on lavapipe.
+    pub fn launch_tile(&self, input: Shape) -> Tile {
+        let (oh, ow) = self.desc.output_hw(input.h, input.w);
+        let out = Shape::new(input.n, self.desc.cout, oh, ow);
+        if self.adapt && self.launch_method(input) == Method::Direct {
             self.tile.fitted(out, self.desc.cout)
         } else {
             self.tile
@@ -564,6 +568,21 @@ impl Conv2d {
     pub fn is_fast_path(&self, input: Shape) -> bool {
         let (_, ow) = self.desc.output_hw(input.h, input.w);
         input.w % 4 == 0 && ow % 4 == 0
+    }
+
+    /// The method [`Conv2d::record`] uses for `input`: a Winograd layer takes the direct kernels
+    /// for inputs the vectorised kernels do not take, and for outputs with too few 2-row × 8-column
+    /// pixel groups to fill whole subgroups of 8 (padding lanes would be over a fifth of the
+    /// work; the 8×8 maps of the last ResNet stage at batch 1 have 4).
+    pub fn launch_method(&self, input: Shape) -> Method {
+        let (oh, ow) = self.desc.output_hw(input.h, input.w);
+        let groups = input.n * oh.div_ceil(2) * ow.div_ceil(8);
+        let fills = groups % WINOGRAD_SUBGROUP as usize == 0 || groups >= 32;
+        if self.method == Method::Winograd && self.is_fast_path(input) && fills {
+            Method::Winograd
+        } else {
+            Method::Direct
+        }
     }
 
     /// Records the conv of `inputs` (read as one concatenation along C) into `out`, adding
@@ -595,7 +614,7 @@ impl Conv2d {
         }
         let d = &self.desc;
         let input = shapes[0];
-        let t = &self.launch_tile(expected);
+        let t = &self.launch_tile(input);
         let cob = 4 * t.cv;
         let cblocks = d.cout.div_ceil(cob);
         let channels = |i: usize| shapes.get(i).map_or(0, |s| s.c as u32);
@@ -616,7 +635,11 @@ impl Conv2d {
             Access::Read,
             Access::ReadWrite,
         ];
-        if let (true, Some(weight)) = (fast, &self.winograd) {
+        let winograd = self
+            .winograd
+            .as_ref()
+            .filter(|_| self.launch_method(input) == Method::Winograd);
+        if let Some(weight) = winograd {
             // Whole subgroups of 8 per output-channel block: the kernel shares the weights
             // across a subgroup.
             let cols = expected.w.div_ceil(8);
