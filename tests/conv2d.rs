@@ -305,7 +305,9 @@ fn every_register_block() {
 #[test]
 fn winograd_matches_the_reference() {
     let mut r = rng(21);
-    let cases: [(usize, &[usize], (usize, usize), Activation, bool); 6] = [
+    // (cout, input channels per tensor, H×W, activation, residual)
+    type Case<'a> = (usize, &'a [usize], (usize, usize), Activation, bool);
+    let cases: [Case; 6] = [
         (16, &[7], (9, 12), Activation::Relu, false),
         (16, &[7], (11, 20), Activation::Sigmoid, true),
         (12, &[5], (6, 20), Activation::None, true),
