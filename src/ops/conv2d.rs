@@ -321,22 +321,7 @@ struct Params {
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 struct WinogradParams {
-    h: u32,
-    w: u32,
-    oh: u32,
-    ow: u32,
-    cin: u32,
-    cout: u32,
-    n: u32,
-    c0: u32,
-    c1: u32,
-    c2: u32,
-    cols: u32,
-    blocks: u32,
-    groups: u32,
-    invocations: u32,
-    row: u32,
-    shift_at: u32,
+    base: Params,
     act: u32,
     res: u32,
     _pad: [u32; 2],
@@ -635,6 +620,25 @@ impl Conv2d {
             Access::Read,
             Access::ReadWrite,
         ];
+        // The vectorised kernels' parameters for a grid of pixel groups (8 columns × t.units rows).
+        let fast_params = |groups: usize, invocations: usize, row: u32| Params {
+            h: input.h as u32,
+            w: input.w as u32,
+            oh: expected.h as u32,
+            ow: expected.w as u32,
+            cin: d.cin as u32,
+            cout: d.cout as u32,
+            n: input.n as u32,
+            c0: channels(0),
+            c1: channels(1),
+            c2: channels(2),
+            cols: expected.w.div_ceil(8) as u32,
+            blocks: expected.h.div_ceil(t.units) as u32,
+            groups: groups as u32,
+            invocations: invocations as u32,
+            row,
+            shift_at,
+        };
         let winograd = self
             .winograd
             .as_ref()
@@ -651,27 +655,13 @@ impl Conv2d {
             }
             let grid = grid_1d(invocations, t.wg);
             let params = WinogradParams {
-                h: input.h as u32,
-                w: input.w as u32,
-                oh: expected.h as u32,
-                ow: expected.w as u32,
-                cin: d.cin as u32,
-                cout: d.cout as u32,
-                n: input.n as u32,
-                c0: channels(0),
-                c1: channels(1),
-                c2: channels(2),
-                cols: cols as u32,
-                blocks: blocks as u32,
-                groups: groups as u32,
-                invocations: invocations as u32,
-                row: grid[0] * t.wg,
-                shift_at,
+                base: fast_params(groups, invocations, grid[0] * t.wg),
                 act: self.activation.code(),
                 res: residual.is_some() as u32,
                 _pad: [0; 2],
             };
-            // One pipeline per block shape: the epilogue and the inputs are run-time parameters.
+            // Two pipelines in all (one input, or a concatenation): the epilogue is a run-time
+            // parameter.
             let spec = ShaderSpec::new(WINOGRAD, "conv", &access)
                 .with_constant("WG", t.wg)
                 .with_constant("CAT", (inputs.len() > 1) as u32);
@@ -697,24 +687,7 @@ impl Conv2d {
                 return Err(too_large());
             }
             let grid = grid_1d(invocations, wg);
-            let params = Params {
-                h: input.h as u32,
-                w: input.w as u32,
-                oh: expected.h as u32,
-                ow: expected.w as u32,
-                cin: d.cin as u32,
-                cout: d.cout as u32,
-                n: input.n as u32,
-                c0: channels(0),
-                c1: channels(1),
-                c2: channels(2),
-                cols: cols as u32,
-                blocks: blocks as u32,
-                groups: groups as u32,
-                invocations: invocations as u32,
-                row: grid[0] * wg,
-                shift_at,
-            };
+            let params = fast_params(groups, invocations, grid[0] * wg);
             let mut spec = spec.with_constant("U", t.units as u32);
             if inputs.len() > 1 {
                 spec.entry = "conv_cat";
