@@ -28,6 +28,14 @@
 // never materialised): entry point conv_cat runs the channel loop over each in turn. Neighbouring invocations
 // (lavapipe's SIMD lanes) take neighbouring column runs with the same output-channel block, so
 // they follow the same control flow; zero padding is done with clamped indices and selects.
+//
+// Shared weights (SHARE = 1, chosen by the host for adapters with subgroups of exactly 8, i.e.
+// lavapipe). The weight loads are then most of a kernel row's loads (CV vec4s per tap, against
+// one input window per row), yet all 8 lanes of a subgroup load the same ones. So each lane loads
+// at most 5 of the row's KS * CV vec4s (vec4 j is loaded by lane j % 8) and subgroupBroadcast
+// hands them to the other lanes. The host pads the pixel groups to a multiple of 8 so that a
+// subgroup never straddles two output-channel blocks; padding lanes compute but do not store.
+// Without subgroups the shared code is not compiled at all (the `// #if SHARE` blocks).
 
 const KS: u32 = 3u;
 const STRIDE: u32 = 1u;
@@ -41,6 +49,8 @@ const ACT: u32 = 0u;
 // 1: add the residual tensor before the activation.
 const RES: u32 = 0u;
 const WG: u32 = 32u;
+// 1: the lanes of each subgroup of 8 share the weight loads (see above).
+const SHARE: u32 = 0u;
 
 const COB: u32 = CV * 4u;
 // A window starts at the aligned column PRE positions left of the first tap's column.
@@ -59,7 +69,8 @@ struct Params {
     c0: u32,
     c1: u32,
     c2: u32,
-    // Runs of 8 columns per output row, blocks of U rows per image, pixel groups in all.
+    // Runs of 8 columns per output row, blocks of U rows per image, pixel groups in all
+    // (with SHARE, padded to a multiple of 8).
     cols: u32,
     blocks: u32,
     groups: u32,
@@ -106,6 +117,65 @@ fn load_wt(i: u32) -> Wt {
     return w;
 }
 
+// A kernel row's weights: KS * CV vec4s from index wi. `begin_row` runs before the row's taps,
+// `tap_weights(wi, kx)` gives the COB weights of tap kx (a literal).
+// #if SHARE
+const ROW: u32 = KS * CV;
+// This lane's share of the row: vec4s lane, lane + 8, ... (at most 5 for KS * CV <= 36).
+var<private> own0: vec4<f32>;
+var<private> own1: vec4<f32>;
+var<private> own2: vec4<f32>;
+var<private> own3: vec4<f32>;
+var<private> own4: vec4<f32>;
+
+fn begin_row(wi: u32) {
+    own0 = wt[wi + min(lane, ROW - 1u)];
+    if ROW > 8u { own1 = wt[wi + min(lane + 8u, ROW - 1u)]; }
+    if ROW > 16u { own2 = wt[wi + min(lane + 16u, ROW - 1u)]; }
+    if ROW > 24u { own3 = wt[wi + min(lane + 24u, ROW - 1u)]; }
+    if ROW > 32u { own4 = wt[wi + min(lane + 32u, ROW - 1u)]; }
+}
+
+// subgroupBroadcast needs a constant lane: l is a literal at every call, so the switch folds.
+fn from_lane(v: vec4<f32>, l: u32) -> vec4<f32> {
+    switch l {
+        case 0u: { return subgroupBroadcast(v, 0u); }
+        case 1u: { return subgroupBroadcast(v, 1u); }
+        case 2u: { return subgroupBroadcast(v, 2u); }
+        case 3u: { return subgroupBroadcast(v, 3u); }
+        case 4u: { return subgroupBroadcast(v, 4u); }
+        case 5u: { return subgroupBroadcast(v, 5u); }
+        case 6u: { return subgroupBroadcast(v, 6u); }
+        default: { return subgroupBroadcast(v, 7u); }
+    }
+}
+
+// Vec4 j (a literal) of the row, from the lane that loaded it.
+fn row_vec(j: u32) -> vec4<f32> {
+    var src = own0;
+    if j >= 8u { src = own1; }
+    if j >= 16u { src = own2; }
+    if j >= 24u { src = own3; }
+    if j >= 32u { src = own4; }
+    return from_lane(src, j % 8u);
+}
+
+fn tap_weights(wi: u32, kx: u32) -> Wt {
+    var w: Wt;
+    w.w0 = row_vec(kx * CV);
+    if CV > 1u { w.w1 = row_vec(kx * CV + 1u); }
+    if CV > 2u { w.w2 = row_vec(kx * CV + 2u); }
+    if CV > 3u { w.w3 = row_vec(kx * CV + 3u); }
+    return w;
+}
+// #else
+fn begin_row(wi: u32) {}
+
+fn tap_weights(wi: u32, kx: u32) -> Wt {
+    return load_wt(wi + kx * CV);
+}
+// #endif
+
 // acc[i] += x * w for the COB channels of pixel i (i is a literal at every call).
 fn mac_px(acc: ptr<private, array<vec4<f32>, 32>>, i: u32, x: f32, w: Wt) {
     let xv = vec4<f32>(x);
@@ -143,6 +213,9 @@ var<private> at_n: u32;
 var<private> at_oy: u32;
 var<private> at_ox: u32;
 var<private> at_col: i32;
+// Whether the pixel group exists (padding lanes only help load weights), and the lane.
+var<private> live: bool;
+var<private> lane: u32;
 // Accumulators of the U units.
 var<private> acc0: array<vec4<f32>, 32>;
 var<private> acc1: array<vec4<f32>, 32>;
@@ -251,7 +324,7 @@ fn pixels(q: ptr<private, Win>, kx: u32) -> Px {
 
 // Tap kx (a literal) of the current kernel row for every unit; the row's weights start at wi.
 fn tap(wi: u32, kx: u32) {
-    let w = load_wt(wi + kx * CV);
+    let w = tap_weights(wi, kx);
     mac(&acc0, pixels(&r0, kx), w);
     if U > 1u { mac(&acc1, pixels(&r1, kx), w); }
     if U > 2u { mac(&acc2, pixels(&r2, kx), w); }
@@ -260,6 +333,7 @@ fn tap(wi: u32, kx: u32) {
 
 // The KS taps of one kernel row, whose weights start at vec4 index wi, written out.
 fn row_taps(wi: u32) {
+    begin_row(wi);
     tap(wi, 0u);
     if KS > 1u { tap(wi, 1u); }
     if KS > 2u { tap(wi, 2u); }
@@ -330,7 +404,7 @@ fn channel(seg: u32, c: u32, ci: u32, wi: u32) {
 fn store4(u: u32, co: u32, g: u32, v: vec4<f32>, scale: f32, shift: f32) {
     let oy = at_oy + u;
     let ox = at_ox + 4u * g;
-    if co < p.cout && oy < p.oh && ox < p.ow {
+    if live && co < p.cout && oy < p.oh && ox < p.ow {
         let o = (((at_n * p.cout + co) * p.oh + oy) * p.ow + ox) / 4u;
         var y = fma(v, vec4<f32>(scale), vec4<f32>(shift));
         if RES == 1u {
@@ -392,10 +466,13 @@ fn finish(cb: u32) {
     }
 }
 
-// Position of the invocation: output-channel block and pixel group.
+// Position of the invocation: output-channel block and pixel group. Pixel groups beyond the
+// real ones (padding, with SHARE) take the last real one's position.
 fn start(id: u32) -> u32 {
-    let g = id % p.groups;
     let per_image = p.blocks * p.cols;
+    let real = p.n * per_image;
+    live = id % p.groups < real;
+    let g = min(id % p.groups, real - 1u);
     let rem = g % per_image;
     at_n = g / per_image;
     at_oy = (rem / p.cols) * U;
@@ -405,8 +482,7 @@ fn start(id: u32) -> u32 {
 }
 
 // One input tensor (x1 and x2 are not read).
-@compute @workgroup_size(WG)
-fn conv(@builtin(global_invocation_id) gid: vec3<u32>) {
+fn conv_one(gid: vec3<u32>) {
     let id = gid.x + gid.y * p.row;
     if id >= p.invocations {
         return;
@@ -421,8 +497,7 @@ fn conv(@builtin(global_invocation_id) gid: vec3<u32>) {
 }
 
 // Up to three input tensors read as one concatenation along C (c1 or c2 may be 0).
-@compute @workgroup_size(WG)
-fn conv_cat(@builtin(global_invocation_id) gid: vec3<u32>) {
+fn conv_three(gid: vec3<u32>) {
     let id = gid.x + gid.y * p.row;
     if id >= p.invocations {
         return;
@@ -443,3 +518,29 @@ fn conv_cat(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     finish(cb);
 }
+
+// The entry points. With SHARE, p.invocations is a multiple of 8, so whole subgroups return at
+// the bounds check, or none of their lanes.
+// #if SHARE
+@compute @workgroup_size(WG)
+fn conv(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(subgroup_invocation_id) l: u32) {
+    lane = l;
+    conv_one(gid);
+}
+
+@compute @workgroup_size(WG)
+fn conv_cat(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(subgroup_invocation_id) l: u32) {
+    lane = l;
+    conv_three(gid);
+}
+// #else
+@compute @workgroup_size(WG)
+fn conv(@builtin(global_invocation_id) gid: vec3<u32>) {
+    conv_one(gid);
+}
+
+@compute @workgroup_size(WG)
+fn conv_cat(@builtin(global_invocation_id) gid: vec3<u32>) {
+    conv_three(gid);
+}
+// #endif

@@ -544,3 +544,57 @@ fn tile_choice() {
     assert_eq!(t.fitted(Shape::new(1, 3, 4, 8), 3).wg, 8);
     assert_eq!(t.invocations(Shape::new(2, 20, 9, 17), 20), 2 * 5 * 3 * 2);
 }
+
+/// The direct kernel with each subgroup's weight loads shared (lavapipe's default where the
+/// pixel groups fill subgroups) against the reference, and the same layers with sharing off:
+/// pixel groups that leave the last subgroup part-empty (padding lanes), kernel rows of up to
+/// 36 weight vec4s (9×9 with 16 channels: every lane's five loads), stride 2, batch 2, partial
+/// channel blocks and a three-way concatenation.
+#[test]
+fn shared_weight_loads_match_the_reference() {
+    if ctx().subgroup_size() != Some(8) {
+        // Only adapters with subgroups of 8 share; the other tests cover the direct kernel there.
+        assert!(!i2uv::ops::conv2d::shares_weights_on(
+            ctx().profile,
+            ctx().subgroup_size()
+        ));
+        return;
+    }
+    let mut r = rng(22);
+    // (kernel, stride, cout, input channels per tensor, batch, H×W, block (cv, units), residual)
+    type Case<'a> = (
+        usize,
+        usize,
+        usize,
+        &'a [usize],
+        usize,
+        (usize, usize),
+        (usize, usize),
+        bool,
+    );
+    let cases: [Case; 4] = [
+        // 33 groups of one row: 7 padding lanes; 9 taps × 4 vec4s = 36 per kernel row.
+        (9, 1, 16, &[3], 1, (33, 8), (4, 1), false),
+        // 2 × 7 × 3 = 42 groups; 13 channels of an 8-channel block.
+        (5, 1, 13, &[6], 2, (20, 24), (2, 3), true),
+        // Stride 2: a 36×16 output, 36 groups.
+        (3, 2, 16, &[16], 1, (72, 32), (4, 2), false),
+        // 1×1 over three inputs, 48 groups.
+        (1, 1, 16, &[5, 8, 3], 2, (16, 24), (4, 2), true),
+    ];
+    for (k, stride, cout, split, n, hw, (cv, units), residual) in cases {
+        let d = desc(split.iter().sum(), cout, k, stride);
+        let p = folded(d, Activation::Relu, &mut r);
+        let tile = Tile { cv, units, wg: 32 };
+        for share in [true, false] {
+            let layer = Conv2d::with_tile(ctx(), &p, tile)
+                .unwrap()
+                .with_shared_weights(ctx(), share)
+                .unwrap();
+            let x = Shape::new(n, split[0], hw.0, hw.1);
+            assert_eq!(layer.shares_weights(x), share, "{d:?}");
+            let what = format!("{d:?} n {n} {hw:?}, shared {share}");
+            compare(&what, &layer, &p, input(n, split, hw), residual, &mut r);
+        }
+    }
+}

@@ -1,6 +1,6 @@
 //! Every file in shaders/ parses and validates with naga, and is embedded in the binary.
 
-use i2uv::gpu::pipeline::validate_wgsl;
+use i2uv::gpu::pipeline::{prepare_source, validate_wgsl};
 use i2uv::gpu::shaders::SHADER_FILES;
 
 #[test]
@@ -16,8 +16,19 @@ fn every_shader_validates_with_naga() {
     let mut failures = Vec::new();
     for name in &on_disk {
         let text = std::fs::read_to_string(format!("{dir}/{name}")).unwrap();
-        if let Err(e) = validate_wgsl(name, &text) {
-            failures.push(e.to_string());
+        // The defaults, and each `// #if NAME` block switched on.
+        let mut variants = vec![vec![]];
+        for line in text.lines() {
+            if let Some(flag) = line.trim().strip_prefix("// #if ") {
+                variants.push(vec![(flag.trim(), 1)]);
+            }
+        }
+        for constants in &variants {
+            let checked =
+                prepare_source(name, &text, constants).and_then(|s| validate_wgsl(name, &s));
+            if let Err(e) = checked {
+                failures.push(format!("{constants:?}: {e}"));
+            }
         }
     }
     assert!(failures.is_empty(), "{}", failures.join("\n\n"));

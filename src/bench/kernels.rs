@@ -229,17 +229,19 @@ pub struct PreparedConv {
 impl PreparedConv {
     /// Random weights (He-scaled) and inputs in [-1, 1), the adapter's default tile.
     pub fn new(ctx: &GpuContext, shape: &ConvShape, batch: usize) -> anyhow::Result<Self> {
-        Self::with_tile(ctx, shape, batch, None, None)
+        Self::with_tile(ctx, shape, batch, None, None, None)
     }
 
-    /// Like [`PreparedConv::new`] with an explicit register block and method (`None`: the
-    /// adapter's choice). A method that cannot compute the shape gives way to the direct one.
+    /// Like [`PreparedConv::new`] with an explicit register block, method and weight sharing
+    /// (`None`: the adapter's choice). A method that cannot compute the shape gives way to the
+    /// direct one.
     pub fn with_tile(
         ctx: &GpuContext,
         shape: &ConvShape,
         batch: usize,
         tile: Option<Tile>,
         method: Option<Method>,
+        shared_weights: Option<bool>,
     ) -> anyhow::Result<Self> {
         let d = shape.desc;
         let mut rng = Rng::new(0x5eed ^ d.macs(1, shape.h, shape.w));
@@ -267,6 +269,10 @@ impl PreparedConv {
                 let tile = tile.unwrap_or_else(|| Tile::for_method(ctx.profile, &d, method));
                 Conv2d::with_method(ctx, &params, tile, method)?
             }
+        };
+        let layer = match shared_weights {
+            Some(on) => layer.with_shared_weights(ctx, on)?,
+            None => layer,
         };
         let mut tensors = Vec::new();
         for &c in &shape.split {
@@ -480,7 +486,8 @@ pub fn run(args: &KernelBenchArgs) -> anyhow::Result<()> {
     let mut frame_macs = 0u64;
     for shape in &shapes {
         let method = args.method.map(Method::from);
-        let prepared = PreparedConv::with_tile(&ctx, shape, args.batch, tile, method)?;
+        let share = args.no_shared_weights.then_some(false);
+        let prepared = PreparedConv::with_tile(&ctx, shape, args.batch, tile, method, share)?;
         let timing = prepared.time(&ctx, args.warmup, args.iters)?;
         let ms = timing.wall_ms;
         let gflops = prepared.gflops(ms);
@@ -496,8 +503,11 @@ pub fn run(args: &KernelBenchArgs) -> anyhow::Result<()> {
         let input = format!("{}×{}×{}×{}", args.batch, split.join("+"), shape.h, shape.w);
         let tile = prepared.tile();
         let block = if prepared.layer.is_fast_path(prepared.input_shape()) {
-            let w = if prepared.layer.launch_method(prepared.input_shape()) == Method::Winograd {
+            let input = prepared.input_shape();
+            let w = if prepared.layer.launch_method(input) == Method::Winograd {
                 "W "
+            } else if prepared.layer.shares_weights(input) {
+                "S "
             } else {
                 ""
             };

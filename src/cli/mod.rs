@@ -176,6 +176,10 @@ pub struct KernelBenchArgs {
     /// each conv uses the adapter's choice (`Method::choose`).
     #[arg(long, value_enum)]
     pub method: Option<ConvMethod>,
+    /// Turn off the direct kernel's shared weight loads (block column `S`; on by default on
+    /// lavapipe), for A/B runs.
+    #[arg(long)]
+    pub no_shared_weights: bool,
     /// Machine-readable output.
     #[arg(long)]
     pub json: bool,

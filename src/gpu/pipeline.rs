@@ -5,6 +5,11 @@
 //! size arrays. A shader declares them with defaults as `const NAME: u32 = 8u;` and a
 //! [`ShaderSpec`] overrides them; an override that names no such declaration is an error, so a
 //! typo cannot silently fall back to the default.
+//!
+//! A constant may also switch whole lines in or out, for code that some adapters cannot compile
+//! at all (subgroup operations on an adapter without them): lines between `// #if NAME` and
+//! `// #endif` (with an optional `// #else`) are kept only when the constant NAME is non-zero.
+//! Blocks do not nest. [`prepare_source`] does both steps.
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
@@ -77,6 +82,74 @@ pub fn apply_constants(file: &str, source: &str, constants: &[(&str, u32)]) -> R
     Ok(text)
 }
 
+/// The value of `const NAME: u32 = Vu;` in `source`.
+fn constant_value(file: &str, source: &str, name: &str) -> Result<u32> {
+    let pattern = format!("const {name}: u32 = ");
+    let bad = |message: String| Error::Shader {
+        file: file.to_string(),
+        message,
+    };
+    let start = source.find(&pattern).ok_or_else(|| {
+        bad(format!(
+            "`// #if {name}` names no `const {name}: u32` declaration"
+        ))
+    })? + pattern.len();
+    let text = source[start..].split(';').next().unwrap_or("").trim();
+    text.trim_end_matches('u')
+        .parse()
+        .map_err(|_| bad(format!("`const {name}` is `{text}`, not a u32 literal")))
+}
+
+/// Keeps or drops the lines of `// #if NAME` ... `// #else` ... `// #endif` blocks by the value
+/// of the constant NAME. The directive lines become empty lines, so naga's line numbers still
+/// point into the file.
+pub fn select_blocks(file: &str, source: &str) -> Result<String> {
+    let bad = |line: usize, message: &str| Error::Shader {
+        file: file.to_string(),
+        message: format!("line {}: {message}", line + 1),
+    };
+    // (line of the `#if`, whether the current branch is kept)
+    let mut open: Option<(usize, bool)> = None;
+    let mut out = String::with_capacity(source.len());
+    for (i, line) in source.lines().enumerate() {
+        let directive = line.trim().strip_prefix("// #").map(str::trim);
+        match directive.map(|d| d.split_once(' ').unwrap_or((d, ""))) {
+            Some(("if", name)) => {
+                if open.is_some() {
+                    return Err(bad(i, "`// #if` blocks do not nest"));
+                }
+                open = Some((i, constant_value(file, source, name.trim())? != 0));
+                out.push('\n');
+            }
+            Some(("else", _)) => {
+                let (at, keep) = open.ok_or_else(|| bad(i, "`// #else` without `// #if`"))?;
+                open = Some((at, !keep));
+                out.push('\n');
+            }
+            Some(("endif", _)) => {
+                open.take()
+                    .ok_or_else(|| bad(i, "`// #endif` without `// #if`"))?;
+                out.push('\n');
+            }
+            _ => {
+                if open.is_none_or(|(_, keep)| keep) {
+                    out.push_str(line);
+                }
+                out.push('\n');
+            }
+        }
+    }
+    if let Some((at, _)) = open {
+        return Err(bad(at, "`// #if` without `// #endif`"));
+    }
+    Ok(out)
+}
+
+/// The WGSL of a pipeline: `constants` applied, then the `// #if` blocks selected.
+pub fn prepare_source(file: &str, source: &str, constants: &[(&str, u32)]) -> Result<String> {
+    select_blocks(file, &apply_constants(file, source, constants)?)
+}
+
 /// Parses and validates WGSL with naga, returning naga's own readable message on failure.
 pub fn validate_wgsl(file: &str, source: &str) -> Result<naga::Module> {
     let module = naga::front::wgsl::parse_str(source).map_err(|e| Error::Shader {
@@ -117,7 +190,7 @@ impl GpuContext {
         })?;
         let edited = shaders::override_source(spec.file)?;
         let base = edited.as_deref().unwrap_or(base);
-        let source = apply_constants(spec.file, base, &spec.constants)?;
+        let source = prepare_source(spec.file, base, &spec.constants)?;
         // Validate with naga first: its messages point at the WGSL line.
         validate_wgsl(spec.file, &source)?;
         let context = format!("building {}::{}", spec.file, spec.entry);
@@ -185,5 +258,36 @@ impl GpuContext {
                 layout,
             })
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const TEXT: &str =
+        "const SHARE: u32 = 0u;\n// #if SHARE\nshared\n// #else\nplain\n// #endif\nboth\n";
+
+    #[test]
+    fn blocks_follow_the_constant() {
+        let off = prepare_source("t.wgsl", TEXT, &[]).unwrap();
+        assert!(off.contains("plain") && !off.contains("shared") && off.contains("both"));
+        let on = prepare_source("t.wgsl", TEXT, &[("SHARE", 1)]).unwrap();
+        assert!(on.contains("shared") && !on.contains("plain") && on.contains("both"));
+        // Line numbers are kept for naga's messages.
+        assert_eq!(on.lines().count(), TEXT.lines().count());
+    }
+
+    #[test]
+    fn malformed_blocks_are_errors() {
+        for (text, needle) in [
+            ("// #if X\n", "names no"),
+            ("const X: u32 = 1u;\n// #if X\n", "without `// #endif`"),
+            ("// #endif\n", "without `// #if`"),
+            ("const X: u32 = 1u;\n// #if X\n// #if X\n", "do not nest"),
+        ] {
+            let err = select_blocks("t.wgsl", text).unwrap_err().to_string();
+            assert!(err.contains(needle), "{text:?}: {err}");
+        }
     }
 }

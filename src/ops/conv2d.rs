@@ -167,8 +167,23 @@ pub enum Method {
     Winograd,
 }
 
-/// The subgroup size the Winograd kernel is written for.
+/// The subgroup size the Winograd kernel, and the direct kernel's shared weight loads, are
+/// written for.
 pub const WINOGRAD_SUBGROUP: u32 = 8;
+
+/// Whether `groups` pixel groups fill whole subgroups of 8 well enough to pad them: padding
+/// lanes compute and throw away their work, so at most a fifth of them (the 8×8 maps of the
+/// last ResNet stage at batch 1 have 4 groups, which would be half padding).
+fn fills_subgroups(groups: usize) -> bool {
+    groups % WINOGRAD_SUBGROUP as usize == 0 || groups >= 32
+}
+
+/// Whether the direct kernel on this adapter shares each subgroup's weight loads
+/// (`SHARE` in conv2d.wgsl): CPU adapters with subgroups of 8 (lavapipe), where every storage
+/// load is a loop over the lanes.
+pub fn shares_weights_on(profile: KernelProfile, subgroup_size: Option<u32>) -> bool {
+    profile == KernelProfile::Cpu && subgroup_size == Some(WINOGRAD_SUBGROUP)
+}
 
 /// The Winograd kernel's fixed block: 16 channels × 8 columns × 2 rows (a row of four 2×2
 /// tiles), 1024 accumulators. lavapipe takes ~30 s to compile it, so it has no variants but
@@ -361,6 +376,9 @@ pub struct Conv2d {
     epilogue: Tensor,
     /// With [`Method::Winograd`]: the transformed weights G g Gᵀ, [cout / cob][cin][16][cob].
     winograd: Option<Tensor>,
+    /// Whether the direct kernel may share weight loads across subgroups
+    /// ([`shares_weights_on`]); [`Conv2d::shares_weights`] decides per input.
+    share: bool,
 }
 
 impl Conv2d {
@@ -436,7 +454,33 @@ impl Conv2d {
             weight,
             epilogue,
             winograd,
+            share: shares_weights_on(ctx.profile, ctx.subgroup_size()),
         })
+    }
+
+    /// Switches the direct kernel's shared weight loads on or off (tests and benchmarks; by
+    /// default they follow [`shares_weights_on`]). On needs subgroups of 8.
+    pub fn with_shared_weights(mut self, ctx: &GpuContext, on: bool) -> Result<Self> {
+        if on && ctx.subgroup_size() != Some(WINOGRAD_SUBGROUP) {
+            return Err(Error::InvalidArgument(format!(
+                "conv2d {:?}: shared weight loads need subgroups of {WINOGRAD_SUBGROUP}",
+                self.desc
+            )));
+        }
+        self.share = on;
+        Ok(self)
+    }
+
+    /// Whether [`Conv2d::record`] runs the direct kernel with shared weight loads for `input`:
+    /// the layer shares, the input takes the vectorised direct kernel, and its pixel groups fill
+    /// whole subgroups ([`fills_subgroups`]).
+    pub fn shares_weights(&self, input: Shape) -> bool {
+        if !self.share || self.launch_method(input) != Method::Direct || !self.is_fast_path(input) {
+            return false;
+        }
+        let (oh, ow) = self.desc.output_hw(input.h, input.w);
+        let units = self.launch_tile(input).units;
+        fills_subgroups(input.n * oh.div_ceil(units) * ow.div_ceil(8))
     }
 
     pub fn desc(&self) -> Conv2dDesc {
@@ -562,8 +606,7 @@ impl Conv2d {
     pub fn launch_method(&self, input: Shape) -> Method {
         let (oh, ow) = self.desc.output_hw(input.h, input.w);
         let groups = input.n * oh.div_ceil(2) * ow.div_ceil(8);
-        let fills = groups % WINOGRAD_SUBGROUP as usize == 0 || groups >= 32;
-        if self.method == Method::Winograd && self.is_fast_path(input) && fills {
+        if self.method == Method::Winograd && self.is_fast_path(input) && fills_subgroups(groups) {
             Method::Winograd
         } else {
             Method::Direct
@@ -681,14 +724,23 @@ impl Conv2d {
         if fast {
             let cols = expected.w.div_ceil(8);
             let blocks = expected.h.div_ceil(t.units);
+            // Whole subgroups per output-channel block when they share the weight loads.
+            let share = self.shares_weights(input);
             let groups = expected.n * blocks * cols;
+            let groups = if share {
+                groups.next_multiple_of(8)
+            } else {
+                groups
+            };
             let invocations = groups * cblocks;
             if invocations > u32::MAX as usize / 2 {
                 return Err(too_large());
             }
             let grid = grid_1d(invocations, wg);
             let params = fast_params(groups, invocations, grid[0] * wg);
-            let mut spec = spec.with_constant("U", t.units as u32);
+            let mut spec = spec
+                .with_constant("U", t.units as u32)
+                .with_constant("SHARE", share as u32);
             if inputs.len() > 1 {
                 spec.entry = "conv_cat";
             }
