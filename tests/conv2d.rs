@@ -579,8 +579,8 @@ fn shared_weight_loads_match_the_reference() {
         (5, 1, 13, &[6], 2, (20, 24), (2, 3), true),
         // Stride 2: a 36×16 output, 36 groups.
         (3, 2, 16, &[16], 1, (72, 32), (4, 2), false),
-        // 1×1 over three inputs, 48 groups.
-        (1, 1, 16, &[5, 8, 3], 2, (16, 24), (4, 2), true),
+        // Three inputs, 48 groups.
+        (3, 1, 16, &[5, 8, 3], 2, (16, 24), (4, 2), true),
     ];
     for (k, stride, cout, split, n, hw, (cv, units), residual) in cases {
         let d = desc(split.iter().sum(), cout, k, stride);
@@ -596,5 +596,27 @@ fn shared_weight_loads_match_the_reference() {
             let what = format!("{d:?} n {n} {hw:?}, shared {share}");
             compare(&what, &layer, &p, input(n, split, hw), residual, &mut r);
         }
+    }
+    // 1×1 layers never share (measured slower).
+    let p = folded(desc(16, 16, 1, 1), Activation::Relu, &mut r);
+    let layer = Conv2d::new(ctx(), &p).unwrap();
+    assert!(!layer.shares_weights(Shape::new(1, 16, 64, 64)));
+    // An 8×8 map at batch 1 has 4 pixel groups of 2 rows: the layer takes rows of one (8 groups)
+    // to share, whether it is a direct layer or a Winograd one falling back to the direct kernel.
+    for k in [3, 5] {
+        let p = folded(desc(24, 32, k, 1), Activation::Relu, &mut r);
+        let layer = Conv2d::new(ctx(), &p).unwrap();
+        let x = Shape::new(1, 24, 8, 8);
+        assert_eq!(layer.launch_method(x), Method::Direct);
+        assert!(layer.shares_weights(x), "{k}×{k}");
+        assert_eq!(layer.launch_tile(x).units, 1, "{k}×{k}");
+        compare(
+            &format!("8×8, {k}×{k}"),
+            &layer,
+            &p,
+            input(1, &[24], (8, 8)),
+            false,
+            &mut r,
+        );
     }
 }

@@ -472,10 +472,16 @@ impl Conv2d {
     }
 
     /// Whether [`Conv2d::record`] runs the direct kernel with shared weight loads for `input`:
-    /// the layer shares, the input takes the vectorised direct kernel, and its pixel groups fill
-    /// whole subgroups ([`fills_subgroups`]).
+    /// the layer shares, the input takes the vectorised direct kernel, its pixel groups fill
+    /// whole subgroups ([`fills_subgroups`]), and the kernel is wider than 1×1 (a 1×1 row has
+    /// only CV weight vec4s; sharing them measured up to 1.4× slower, the broadcasts costing
+    /// more than the loads they save).
     pub fn shares_weights(&self, input: Shape) -> bool {
-        if !self.share || self.launch_method(input) != Method::Direct || !self.is_fast_path(input) {
+        if !self.share
+            || self.desc.kernel == 1
+            || self.launch_method(input) != Method::Direct
+            || !self.is_fast_path(input)
+        {
             return false;
         }
         let (oh, ow) = self.desc.output_hw(input.h, input.w);
@@ -583,14 +589,27 @@ impl Conv2d {
     /// The block [`Conv2d::record`] dispatches for an input of shape `input`. The Winograd
     /// block is never fitted: each workgroup size would be another 30-second pipeline compile
     /// on lavapipe.
+    ///
+    /// A direct layer that shares weight loads across subgroups takes fewer rows per invocation
+    /// where that makes its pixel groups fill whole subgroups: the 8×8 maps of the last ResNet
+    /// stage at batch 1 have 4 groups of 2 rows but 8 of one row, and sharing the weights there
+    /// gains more (1.2–1.45×, measured) than the shorter rows cost.
     pub fn launch_tile(&self, input: Shape) -> Tile {
         let (oh, ow) = self.desc.output_hw(input.h, input.w);
         let out = Shape::new(input.n, self.desc.cout, oh, ow);
-        if self.adapt && self.launch_method(input) == Method::Direct {
-            self.tile.fitted(out, self.desc.cout)
-        } else {
-            self.tile
+        if !self.adapt || self.launch_method(input) != Method::Direct {
+            return self.tile;
         }
+        let mut tile = self.tile;
+        if self.share && self.desc.kernel > 1 && self.is_fast_path(input) {
+            let fills = |units: usize| fills_subgroups(out.n * oh.div_ceil(units) * ow.div_ceil(8));
+            if !fills(tile.units) {
+                if let Some(units) = (1..tile.units).rev().find(|&u| fills(u)) {
+                    tile.units = units;
+                }
+            }
+        }
+        tile.fitted(out, self.desc.cout)
     }
 
     /// Whether `input` (H, W) takes the vectorised kernel: input and output widths multiples of 4.
