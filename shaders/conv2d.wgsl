@@ -136,19 +136,7 @@ fn begin_row(wi: u32) {
     if ROW > 32u { own4 = wt[wi + min(lane + 32u, ROW - 1u)]; }
 }
 
-// subgroupBroadcast needs a constant lane: l is a literal at every call, so the switch folds.
-fn from_lane(v: vec4<f32>, l: u32) -> vec4<f32> {
-    switch l {
-        case 0u: { return subgroupBroadcast(v, 0u); }
-        case 1u: { return subgroupBroadcast(v, 1u); }
-        case 2u: { return subgroupBroadcast(v, 2u); }
-        case 3u: { return subgroupBroadcast(v, 3u); }
-        case 4u: { return subgroupBroadcast(v, 4u); }
-        case 5u: { return subgroupBroadcast(v, 5u); }
-        case 6u: { return subgroupBroadcast(v, 6u); }
-        default: { return subgroupBroadcast(v, 7u); }
-    }
-}
+// #include include/from_lane.wgsl
 
 // Vec4 j (a literal) of the row, from the lane that loaded it.
 fn row_vec(j: u32) -> vec4<f32> {
@@ -228,36 +216,7 @@ var<private> r1: Win;
 var<private> r2: Win;
 var<private> r3: Win;
 
-// Where input row iy of channel ci (of a tensor of c channels) starts, in vec4s, and whether
-// it lies inside the image (if not, it reads as zeros).
-struct Row {
-    base: i32,
-    ok: bool,
-}
-
-fn row_at(c: u32, ci: u32, iy: i32) -> Row {
-    let plane = (at_n * c + ci) * p.h;
-    let y = u32(clamp(iy, 0, i32(p.h) - 1));
-    return Row(i32((plane + y) * (p.w / 4u)), iy >= 0 && iy < i32(p.h));
-}
-
-fn ld0(r: Row, j: i32) -> vec4<f32> {
-    let w4 = i32(p.w / 4u);
-    let v = x0[u32(r.base + clamp(j, 0, w4 - 1))];
-    return select(vec4<f32>(0.0), v, r.ok && j >= 0 && j < w4);
-}
-
-fn ld1(r: Row, j: i32) -> vec4<f32> {
-    let w4 = i32(p.w / 4u);
-    let v = x1[u32(r.base + clamp(j, 0, w4 - 1))];
-    return select(vec4<f32>(0.0), v, r.ok && j >= 0 && j < w4);
-}
-
-fn ld2(r: Row, j: i32) -> vec4<f32> {
-    let w4 = i32(p.w / 4u);
-    let v = x2[u32(r.base + clamp(j, 0, w4 - 1))];
-    return select(vec4<f32>(0.0), v, r.ok && j >= 0 && j < w4);
-}
+// #include include/conv2d_rows.wgsl
 
 // The window of input row iy of channel ci of x0 (x1, x2).
 fn win0(c: u32, ci: u32, iy: i32) -> Win {

@@ -118,34 +118,7 @@ var<private> acc: array<vec4<f32>, 256>;
 // the channels of vec4 cv at pixel 4g + i of output row at_oy + dy.
 var<private> outv: array<vec4<f32>, 64>;
 
-struct Row {
-    base: i32,
-    ok: bool,
-}
-
-fn row_at(c: u32, ci: u32, iy: i32) -> Row {
-    let plane = (at_n * c + ci) * p.h;
-    let y = u32(clamp(iy, 0, i32(p.h) - 1));
-    return Row(i32((plane + y) * (p.w / 4u)), iy >= 0 && iy < i32(p.h));
-}
-
-fn ld0(r: Row, j: i32) -> vec4<f32> {
-    let w4 = i32(p.w / 4u);
-    let v = x0[u32(r.base + clamp(j, 0, w4 - 1))];
-    return select(vec4<f32>(0.0), v, r.ok && j >= 0 && j < w4);
-}
-
-fn ld1(r: Row, j: i32) -> vec4<f32> {
-    let w4 = i32(p.w / 4u);
-    let v = x1[u32(r.base + clamp(j, 0, w4 - 1))];
-    return select(vec4<f32>(0.0), v, r.ok && j >= 0 && j < w4);
-}
-
-fn ld2(r: Row, j: i32) -> vec4<f32> {
-    let w4 = i32(p.w / 4u);
-    let v = x2[u32(r.base + clamp(j, 0, w4 - 1))];
-    return select(vec4<f32>(0.0), v, r.ok && j >= 0 && j < w4);
-}
+// #include include/conv2d_rows.wgsl
 
 fn win0(c: u32, ci: u32, iy: i32) -> Win {
     let r = row_at(c, ci, iy);
@@ -212,19 +185,7 @@ fn down(a: u32, h0: vec4<f32>, h1: vec4<f32>, h2: vec4<f32>, h3: vec4<f32>) -> v
     return h1 - h3;
 }
 
-// subgroupBroadcast needs a constant lane: l is a literal at every call, so the switch folds.
-fn from_lane(v: vec4<f32>, l: u32) -> vec4<f32> {
-    switch l {
-        case 0u: { return subgroupBroadcast(v, 0u); }
-        case 1u: { return subgroupBroadcast(v, 1u); }
-        case 2u: { return subgroupBroadcast(v, 2u); }
-        case 3u: { return subgroupBroadcast(v, 3u); }
-        case 4u: { return subgroupBroadcast(v, 4u); }
-        case 5u: { return subgroupBroadcast(v, 5u); }
-        case 6u: { return subgroupBroadcast(v, 6u); }
-        default: { return subgroupBroadcast(v, 7u); }
-    }
-}
+// #include include/from_lane.wgsl
 
 // The transformed weights of position k (a literal), from the lane that loaded them.
 fn shared_wt(k: u32) -> Wt {

@@ -1,4 +1,6 @@
-//! Every file in shaders/ parses and validates with naga, and is embedded in the binary.
+//! Every file in shaders/ parses and validates with naga (with its `// #include`s expanded and
+//! each `// #if` block on and off), and every file, shaders/include/ too, is embedded in the
+//! binary.
 
 use i2uv::gpu::pipeline::{prepare_source, validate_wgsl};
 use i2uv::gpu::shaders::SHADER_FILES;
@@ -11,10 +13,17 @@ fn every_shader_validates_with_naga() {
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
         .filter(|n| n.ends_with(".wgsl"))
         .collect();
-    on_disk.sort();
     assert!(!on_disk.is_empty());
+    let kernels = on_disk.clone();
+    on_disk.extend(
+        std::fs::read_dir(format!("{dir}/include"))
+            .expect("shaders/include/ exists")
+            .map(|e| format!("include/{}", e.unwrap().file_name().to_string_lossy()))
+            .filter(|n| n.ends_with(".wgsl")),
+    );
+    on_disk.sort();
     let mut failures = Vec::new();
-    for name in &on_disk {
+    for name in &kernels {
         let text = std::fs::read_to_string(format!("{dir}/{name}")).unwrap();
         // The defaults, and each `// #if NAME` block switched on.
         let mut variants = vec![vec![]];

@@ -9,7 +9,9 @@
 //! A constant may also switch whole lines in or out, for code that some adapters cannot compile
 //! at all (subgroup operations on an adapter without them): lines between `// #if NAME` and
 //! `// #endif` (with an optional `// #else`) are kept only when the constant NAME is non-zero.
-//! Blocks do not nest. [`prepare_source`] does both steps.
+//! Blocks do not nest. WGSL has no includes, so helpers that several kernels share live in
+//! `shaders/include/` and a line `// #include include/FILE.wgsl` stands for the file's text.
+//! [`prepare_source`] does all three steps.
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
@@ -145,9 +147,44 @@ pub fn select_blocks(file: &str, source: &str) -> Result<String> {
     Ok(out)
 }
 
-/// The WGSL of a pipeline: `constants` applied, then the `// #if` blocks selected.
+/// Replaces each `// #include NAME` line with the text of shader NAME (embedded, or from
+/// `I2UV_SHADER_DIR`). Included files may not include others.
+pub fn expand_includes(file: &str, source: &str) -> Result<String> {
+    let mut out = String::with_capacity(source.len());
+    for line in source.lines() {
+        let Some(name) = line.trim().strip_prefix("// #include ").map(str::trim) else {
+            out.push_str(line);
+            out.push('\n');
+            continue;
+        };
+        let missing = || Error::Shader {
+            file: file.to_string(),
+            message: format!(
+                "`// #include {name}`: not in the embedded shader list (src/gpu/shaders.rs)"
+            ),
+        };
+        let embedded = shaders::source(name).ok_or_else(missing)?;
+        let edited = shaders::override_source(name)?;
+        let text = edited.as_deref().unwrap_or(embedded);
+        if text.lines().any(|l| l.trim().starts_with("// #include ")) {
+            return Err(Error::Shader {
+                file: file.to_string(),
+                message: format!("`// #include {name}`: included files may not include others"),
+            });
+        }
+        out.push_str(text);
+        if !text.ends_with('\n') {
+            out.push('\n');
+        }
+    }
+    Ok(out)
+}
+
+/// The WGSL of a pipeline: `constants` applied, the `// #include` lines expanded, then the
+/// `// #if` blocks selected.
 pub fn prepare_source(file: &str, source: &str, constants: &[(&str, u32)]) -> Result<String> {
-    select_blocks(file, &apply_constants(file, source, constants)?)
+    let source = expand_includes(file, &apply_constants(file, source, constants)?)?;
+    select_blocks(file, &source)
 }
 
 /// Parses and validates WGSL with naga, returning naga's own readable message on failure.
@@ -276,6 +313,18 @@ mod tests {
         assert!(on.contains("shared") && !on.contains("plain") && on.contains("both"));
         // Line numbers are kept for naga's messages.
         assert_eq!(on.lines().count(), TEXT.lines().count());
+    }
+
+    #[test]
+    fn includes_are_expanded_inside_blocks() {
+        let text = "const S: u32 = 0u;\n// #if S\n// #include include/from_lane.wgsl\n// #endif\n";
+        let off = prepare_source("t.wgsl", text, &[]).unwrap();
+        assert!(!off.contains("subgroupBroadcast"));
+        let on = prepare_source("t.wgsl", text, &[("S", 1)]).unwrap();
+        assert!(on.contains("fn from_lane"));
+        assert!(!on.lines().any(|l| l.trim().starts_with("// #include")));
+        let err = prepare_source("t.wgsl", "// #include include/nope.wgsl\n", &[]).unwrap_err();
+        assert!(err.to_string().contains("include/nope.wgsl"), "{err}");
     }
 
     #[test]

@@ -1,6 +1,9 @@
 //! Every WGSL file under `shaders/`, embedded at compile time so the binary needs no files.
 //!
 //! A test checks that this list and the directory agree, and that each file validates with naga.
+//! Files under `include/` are fragments that kernels pull in with `// #include`
+//! (`gpu::pipeline::expand_includes`); they are validated as part of the kernels that include
+//! them.
 
 macro_rules! shader_files {
     ($($name:literal),* $(,)?) => {
@@ -37,6 +40,8 @@ shader_files![
     "loss.wgsl",
     "optim.wgsl",
     "augment.wgsl",
+    "include/conv2d_rows.wgsl",
+    "include/from_lane.wgsl",
 ];
 
 /// The source of `shaders/<file>`.
