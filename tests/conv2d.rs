@@ -573,14 +573,14 @@ fn shared_weight_loads_match_the_reference() {
         bool,
     );
     let cases: [Case; 4] = [
-        // 33 groups of one row: 7 padding lanes; 9 taps × 4 vec4s = 36 per kernel row.
-        (9, 1, 16, &[3], 1, (33, 8), (4, 1), false),
-        // 2 × 7 × 3 = 42 groups; 13 channels of an 8-channel block.
-        (5, 1, 13, &[6], 2, (20, 24), (2, 3), true),
-        // Stride 2: a 36×16 output, 36 groups.
-        (3, 2, 16, &[16], 1, (72, 32), (4, 2), false),
-        // Three inputs, 48 groups.
-        (3, 1, 16, &[5, 8, 3], 2, (16, 24), (4, 2), true),
+        // 257 groups of one row: 7 padding lanes; 9 taps × 4 vec4s = 36 per kernel row.
+        (9, 1, 16, &[3], 1, (257, 8), (4, 1), false),
+        // 2 × 22 × 3 = 132 groups (4 padding lanes) in 2 blocks, the second of 5 channels.
+        (5, 1, 13, &[6], 2, (64, 24), (2, 3), true),
+        // Stride 2: a 72×32 output, 144 groups in 2 blocks.
+        (3, 2, 32, &[16], 1, (144, 64), (4, 2), false),
+        // Three inputs, 48 groups in 6 blocks.
+        (3, 1, 96, &[5, 8, 3], 2, (16, 24), (4, 2), true),
     ];
     for (k, stride, cout, split, n, hw, (cv, units), residual) in cases {
         let d = desc(split.iter().sum(), cout, k, stride);
@@ -597,14 +597,17 @@ fn shared_weight_loads_match_the_reference() {
             compare(&what, &layer, &p, input(n, split, hw), residual, &mut r);
         }
     }
-    // 1×1 layers never share (measured slower).
+    // 1×1 layers and tiny dispatches (a decoder head) never share (measured slower).
     let p = folded(desc(16, 16, 1, 1), Activation::Relu, &mut r);
     let layer = Conv2d::new(ctx(), &p).unwrap();
     assert!(!layer.shares_weights(Shape::new(1, 16, 64, 64)));
+    let p = folded(desc(16, 3, 3, 1), Activation::None, &mut r);
+    let layer = Conv2d::new(ctx(), &p).unwrap();
+    assert!(!layer.shares_weights(Shape::new(1, 16, 32, 32)));
     // An 8×8 map at batch 1 has 4 pixel groups of 2 rows: the layer takes rows of one (8 groups)
     // to share, whether it is a direct layer or a Winograd one falling back to the direct kernel.
     for k in [3, 5] {
-        let p = folded(desc(24, 32, k, 1), Activation::Relu, &mut r);
+        let p = folded(desc(24, 512, k, 1), Activation::Relu, &mut r);
         let layer = Conv2d::new(ctx(), &p).unwrap();
         let x = Shape::new(1, 24, 8, 8);
         assert_eq!(layer.launch_method(x), Method::Direct);

@@ -178,6 +178,11 @@ fn fills_subgroups(groups: usize) -> bool {
     groups % WINOGRAD_SUBGROUP as usize == 0 || groups >= 32
 }
 
+/// Dispatches smaller than this run the direct kernel without shared weight loads: the decoder
+/// heads (32 and 128 invocations) ran up to 2× slower with them, for no reason we could find,
+/// while every layer of 256 invocations or more gained (measured).
+const SHARED_MIN_INVOCATIONS: usize = 256;
+
 /// Whether the direct kernel on this adapter shares each subgroup's weight loads
 /// (`SHARE` in conv2d.wgsl): CPU adapters with subgroups of 8 (lavapipe), where every storage
 /// load is a loop over the lanes.
@@ -471,22 +476,26 @@ impl Conv2d {
         Ok(self)
     }
 
-    /// Whether [`Conv2d::record`] runs the direct kernel with shared weight loads for `input`:
-    /// the layer shares, the input takes the vectorised direct kernel, its pixel groups fill
-    /// whole subgroups ([`fills_subgroups`]), and the kernel is wider than 1×1 (a 1×1 row has
-    /// only CV weight vec4s; sharing them measured up to 1.4× slower, the broadcasts costing
-    /// more than the loads they save).
+    /// Whether [`Conv2d::record`] runs the direct kernel with shared weight loads for `input`
+    /// ([`Conv2d::shares_with`] at the launch block's rows).
     pub fn shares_weights(&self, input: Shape) -> bool {
-        if !self.share
-            || self.desc.kernel == 1
-            || self.launch_method(input) != Method::Direct
-            || !self.is_fast_path(input)
-        {
+        self.launch_method(input) == Method::Direct
+            && self.shares_with(input, self.launch_tile(input).units)
+    }
+
+    /// Whether the direct kernel with `units` rows per invocation would share weight loads for
+    /// `input`: the layer shares, the input takes the vectorised kernel, the kernel is wider
+    /// than 1×1 (a 1×1 row has only CV weight vec4s; sharing them measured up to 1.4× slower),
+    /// the pixel groups fill whole subgroups ([`fills_subgroups`]), and the dispatch is not
+    /// tiny ([`SHARED_MIN_INVOCATIONS`]).
+    fn shares_with(&self, input: Shape, units: usize) -> bool {
+        if !self.share || self.desc.kernel == 1 || !self.is_fast_path(input) {
             return false;
         }
         let (oh, ow) = self.desc.output_hw(input.h, input.w);
-        let units = self.launch_tile(input).units;
-        fills_subgroups(input.n * oh.div_ceil(units) * ow.div_ceil(8))
+        let groups = input.n * oh.div_ceil(units) * ow.div_ceil(8);
+        let blocks = self.desc.cout.div_ceil(4 * self.tile.cv);
+        fills_subgroups(groups) && groups * blocks >= SHARED_MIN_INVOCATIONS
     }
 
     pub fn desc(&self) -> Conv2dDesc {
@@ -601,12 +610,9 @@ impl Conv2d {
             return self.tile;
         }
         let mut tile = self.tile;
-        if self.share && self.desc.kernel > 1 && self.is_fast_path(input) {
-            let fills = |units: usize| fills_subgroups(out.n * oh.div_ceil(units) * ow.div_ceil(8));
-            if !fills(tile.units) {
-                if let Some(units) = (1..tile.units).rev().find(|&u| fills(u)) {
-                    tile.units = units;
-                }
+        if !self.shares_with(input, tile.units) {
+            if let Some(units) = (1..tile.units).rev().find(|&u| self.shares_with(input, u)) {
+                tile.units = units;
             }
         }
         tile.fitted(out, self.desc.cout)
