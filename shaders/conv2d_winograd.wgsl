@@ -26,11 +26,11 @@
 // (Two rows of tiles per invocation measured about as fast and took twice as long to compile;
 // fewer channels per invocation ran slower.)
 
-// lavapipe takes about 30 s to compile this kernel (LLVM allocating its 1024 accumulators), so
-// its block is fixed and two pipelines serve every layer: the activation and the residual are run-time parameters
-// (uniform branches, cheap) rather than constants, and there is one entry point with one
-// inlined copy of the channel loop. Only the concatenation is a constant (CAT), because
-// choosing the input tensor per channel at run time costs about 20%.
+// lavapipe takes 10–30 s to compile this kernel (LLVM allocating its 1024 accumulators), so its
+// block is fixed and two pipelines serve every layer: the activation and the residual are
+// run-time parameters (uniform branches, cheap) rather than constants. Only the concatenation
+// is a constant (CAT): with it the kernel has three copies of the channel loop, one per input
+// tensor, because choosing the tensor per channel at run time cost 20–40%.
 //
 const WG: u32 = 32u;
 // 1: the input channels are those of x0, x1 and x2 (p.c1 or p.c2 may be 0); 0: only x0.
@@ -217,8 +217,8 @@ fn column(b: u32, c0: vec4<f32>, c1: vec4<f32>, c2: vec4<f32>, c3: vec4<f32>) {
 }
 
 // Input channel ci of tensor seg (c channels): the 4 input rows of the block, their transforms
-// and the 16 products of each tile. Called from one place, since every call is
-// inlined. The channel's transformed weights start at vec4 index wi.
+// and the 16 products of each tile. Called from as few places as possible (once without CAT,
+// three times with it), since every call is inlined. The channel's transformed weights start at vec4 index wi.
 fn channel(seg: u32, c: u32, ci: u32, wi: u32) {
     own_lo = load_wt(wi + lane * CV);
     own_hi = load_wt(wi + (lane + 8u) * CV);
@@ -341,21 +341,24 @@ fn conv(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(subgroup_invocat
     let cb = start(id, l);
     let per_channel = 16u * CV;
     let wi = cb * p.cin * per_channel;
-    for (var ci = 0u; ci < p.cin; ci++) {
-        // The tensor and its channel (with CAT = 0 these stay constant and the branches fold).
-        var seg = 0u;
-        var c = p.c0;
-        var cs = ci;
-        if CAT == 1u && ci >= p.c0 + p.c1 {
-            seg = 2u;
-            c = p.c2;
-            cs = ci - p.c0 - p.c1;
-        } else if CAT == 1u && ci >= p.c0 {
-            seg = 1u;
-            c = p.c1;
-            cs = ci - p.c0;
+    if CAT == 0u {
+        for (var ci = 0u; ci < p.cin; ci++) {
+            channel(0u, p.c0, ci, wi + ci * per_channel);
         }
-        channel(seg, c, cs, wi + ci * per_channel);
+    } else {
+        // One loop per tensor, each with its tensor fixed (seg a literal): choosing the tensor
+        // per channel at run time cost 20–40% (measured).
+        for (var ci = 0u; ci < p.c0; ci++) {
+            channel(0u, p.c0, ci, wi + ci * per_channel);
+        }
+        let w1 = wi + p.c0 * per_channel;
+        for (var ci = 0u; ci < p.c1; ci++) {
+            channel(1u, p.c1, ci, w1 + ci * per_channel);
+        }
+        let w2 = w1 + p.c1 * per_channel;
+        for (var ci = 0u; ci < p.c2; ci++) {
+            channel(2u, p.c2, ci, w2 + ci * per_channel);
+        }
     }
     finish(cb);
 }
