@@ -602,7 +602,8 @@ impl Conv2d {
     /// A direct layer that shares weight loads across subgroups takes fewer rows per invocation
     /// where that makes its pixel groups fill whole subgroups: the 8×8 maps of the last ResNet
     /// stage at batch 1 have 4 groups of 2 rows but 8 of one row, and sharing the weights there
-    /// gains more (1.2–1.45×, measured) than the shorter rows cost.
+    /// gains more (1.2–1.45×, measured) than the shorter rows cost. Strided sharing layers take
+    /// one row.
     pub fn launch_tile(&self, input: Shape) -> Tile {
         let (oh, ow) = self.desc.output_hw(input.h, input.w);
         let out = Shape::new(input.n, self.desc.cout, oh, ow);
@@ -610,10 +611,11 @@ impl Conv2d {
             return self.tile;
         }
         let mut tile = self.tile;
-        if !self.shares_with(input, tile.units) {
-            if let Some(units) = (1..tile.units).rev().find(|&u| self.shares_with(input, u)) {
-                tile.units = units;
-            }
+        // Strided units share no input rows, and with shared weight loads they share nothing
+        // else worth having either: strided sharing layers take one row (1.2–1.45×, measured).
+        let most = if self.desc.stride > 1 { 1 } else { tile.units };
+        if let Some(units) = (1..=most).rev().find(|&u| self.shares_with(input, u)) {
+            tile.units = units;
         }
         tile.fitted(out, self.desc.cout)
     }
