@@ -622,4 +622,18 @@ fn shared_weight_loads_match_the_reference() {
             &mut r,
         );
     }
+    // Strided sharing layers take one row per invocation.
+    let p = folded(desc(16, 64, 3, 2), Activation::Relu, &mut r);
+    let layer = Conv2d::new(ctx(), &p).unwrap();
+    let x = Shape::new(1, 16, 64, 64);
+    assert!(layer.shares_weights(x));
+    assert_eq!(layer.launch_tile(x).units, 1);
+    compare(
+        "stride 2, one row",
+        &layer,
+        &p,
+        input(1, &[16], (64, 64)),
+        false,
+        &mut r,
+    );
 }
