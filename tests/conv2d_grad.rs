@@ -7,7 +7,7 @@ mod common;
 
 use common::*;
 use i2uv::cpu::Rng;
-use i2uv::ops::conv2d::{Activation, Conv2dDesc};
+use i2uv::ops::conv2d::{Activation, Conv2dDesc, Method};
 use i2uv::ops::conv2d_grad::{
     conv2d_backward_ref64, conv2d_forward_ref64, gradcheck, TrainConv, WeightTile,
 };
@@ -291,16 +291,32 @@ fn weight_gradient_every_chunking() {
     }
 }
 
+/// The forward as created and after re-packing new weights, and the input gradient, against
+/// the references: 3 output channels (direct kernels), and 16 channels each way on 16×16 maps,
+/// where lavapipe takes the Winograd kernel for the forward and for the input gradient (whose
+/// transformed weights `record_pack` writes on the GPU).
 #[test]
 fn forward_activations_and_repack() {
     let mut r = rng(603);
-    for (act, hw) in [
-        (Activation::None, (13, 13)),
-        (Activation::Relu, (16, 16)),
-        (Activation::Sigmoid, (12, 12)),
+    let narrow = desc(12, 3, 3, 1, 1);
+    let wide = desc(16, 16, 3, 1, 1);
+    for (d, split, act, hw) in [
+        (narrow, &[5, 4, 3], Activation::None, (13, 13)),
+        (narrow, &[5, 4, 3], Activation::Relu, (16, 16)),
+        (narrow, &[5, 4, 3], Activation::Sigmoid, (12, 12)),
+        (wide, &[8, 5, 3], Activation::Relu, (16, 16)),
+        (wide, &[8, 5, 3], Activation::Sigmoid, (16, 32)),
     ] {
-        let d = desc(12, 3, 3, 1, 1);
-        let c = case(d, &[5, 4, 3], 2, hw, true, act, &mut r);
+        let c = case(d, split, 2, hw, true, act, &mut r);
+        if d.cout == 16 && ctx().subgroup_size() == Some(8) {
+            let x = c.shapes[0];
+            assert_eq!(c.layer.forward_conv().launch_method(x), Method::Winograd);
+            let dy = c.layer.output_shape(&c.shapes).unwrap();
+            assert_eq!(
+                c.layer.input_grad_conv().launch_method(dy),
+                Method::Winograd
+            );
+        }
         let apply = |v: f64| match act {
             Activation::None => v,
             Activation::Relu => v.max(0.0),

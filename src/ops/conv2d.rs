@@ -517,16 +517,23 @@ impl Conv2d {
     }
 
     /// A layer with zero weights (scale 1, shift 0) whose packed buffers are then written on
-    /// the GPU: training re-packs its weights every step (`ops::conv2d_grad::TrainConv`).
-    /// The method is direct: the re-packing writes the direct layout.
+    /// the GPU: training re-packs its weights every step (`ops::conv2d_grad::TrainConv`), into
+    /// the direct layout and, for a Winograd layer, the transformed one too.
     pub fn zeroed(ctx: &GpuContext, desc: Conv2dDesc, activation: Activation) -> Result<Self> {
         desc.validate()?;
         let weight = vec![0.0; desc.cout * desc.cin * desc.kernel * desc.kernel];
         let params = Conv2dParams::with_bias(desc, weight, None, activation);
-        let tile = Tile::choose(ctx.profile, &desc);
-        let mut layer = Self::with_method(ctx, &params, tile, Method::Direct)?;
+        let method = Method::choose(ctx, &desc);
+        let tile = Tile::for_method(ctx.profile, &desc, method);
+        let mut layer = Self::with_method(ctx, &params, tile, method)?;
         layer.adapt = true;
         Ok(layer)
+    }
+
+    /// With [`Method::Winograd`], the transformed weights, `[cout / cob][cin][16][cob]` with
+    /// cob = [`Conv2d::packed_block`], zero-padded in cout.
+    pub fn packed_winograd(&self) -> Option<&Tensor> {
+        self.winograd.as_ref()
     }
 
     /// The packed weights, `[cout / cob][cin][k][k][cob]` with cob = [`Conv2d::packed_block`],

@@ -258,6 +258,16 @@ impl TrainConv {
         self.activation
     }
 
+    /// The forward layer (its method and blocks; its weights are re-packed by `record_pack`).
+    pub fn forward_conv(&self) -> &Conv2d {
+        &self.forward
+    }
+
+    /// The stride-1 conv of dL/dy that gives dL/dx (flipped, transposed weights).
+    pub fn input_grad_conv(&self) -> &Conv2d {
+        &self.transposed
+    }
+
     /// Uses `tile` for the weight gradient instead of [`WeightTile::choose`]'s (benchmarks).
     pub fn with_weight_tile(mut self, tile: WeightTile) -> Result<Self> {
         if !(1..=8).contains(&tile.co)
@@ -306,6 +316,21 @@ impl TrainConv {
             let spec = ShaderSpec::new(UTIL, "pack", &[Access::Read, Access::ReadWrite])
                 .with_constant("WG", UTIL_WG);
             rec.dispatch(&spec, &params, &[&self.weight, packed], grid)?;
+            // A Winograd layer also reads the transformed weights G g Gᵀ, 16 per 3×3 kernel.
+            if let Some(transformed) = layer.packed_winograd() {
+                // One invocation per (output channel, input channel) of the padded blocks.
+                let len = transformed.shape().len() / 16;
+                let grid = grid_1d(len, UTIL_WG);
+                let params = PackParams {
+                    len: len as u32,
+                    row: grid[0] * UTIL_WG,
+                    ..params
+                };
+                let spec =
+                    ShaderSpec::new(UTIL, "pack_winograd", &[Access::Read, Access::ReadWrite])
+                        .with_constant("WG", UTIL_WG);
+                rec.dispatch(&spec, &params, &[&self.weight, transformed], grid)?;
+            }
         }
         if let Some(bias) = &self.bias {
             let epi = self.forward.packed_epilogue();
