@@ -58,38 +58,7 @@ const PRE: u32 = (4u - PAD % 4u) % 4u;
 // Window length in vec4s: positions 0 .. PRE + KS - 1 + 7 * S (at most 7 vec4s for KS ≤ 9).
 const QV: u32 = (PRE + KS + 7u * STRIDE + 3u) / 4u;
 
-struct Params {
-    h: u32,
-    w: u32,
-    oh: u32,
-    ow: u32,
-    cin: u32,
-    cout: u32,
-    n: u32,
-    c0: u32,
-    c1: u32,
-    c2: u32,
-    // Runs of 8 columns per output row, blocks of U rows per image, pixel groups in all
-    // (with SHARE, padded to a multiple of 8).
-    cols: u32,
-    blocks: u32,
-    groups: u32,
-    // groups * output-channel blocks.
-    invocations: u32,
-    // Invocations per row of the dispatch grid (gpu::grid_1d).
-    row: u32,
-    // Offset of the shift vectors in `epi` (in vec4s); the scales start at 0.
-    shift_at: u32,
-}
-
-@group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> wt: array<vec4<f32>>;
-@group(0) @binding(2) var<storage, read> epi: array<vec4<f32>>;
-@group(0) @binding(3) var<storage, read> x0: array<vec4<f32>>;
-@group(0) @binding(4) var<storage, read> x1: array<vec4<f32>>;
-@group(0) @binding(5) var<storage, read> x2: array<vec4<f32>>;
-@group(0) @binding(6) var<storage, read> res: array<vec4<f32>>;
-@group(0) @binding(7) var<storage, read_write> out: array<vec4<f32>>;
+// #include include/conv2d_io.wgsl
 
 // A window of input positions; only the first QV vec4s are used.
 alias Win = array<vec4<f32>, 7>;

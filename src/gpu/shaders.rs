@@ -40,6 +40,7 @@ shader_files![
     "loss.wgsl",
     "optim.wgsl",
     "augment.wgsl",
+    "include/conv2d_io.wgsl",
     "include/conv2d_rows.wgsl",
     "include/from_lane.wgsl",
 ];

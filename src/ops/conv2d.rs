@@ -316,6 +316,7 @@ impl Tile {
     }
 }
 
+/// The vectorised kernels' parameters: `Params` in `shaders/include/conv2d_io.wgsl`.
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 struct Params {
@@ -335,13 +336,8 @@ struct Params {
     invocations: u32,
     row: u32,
     shift_at: u32,
-}
-
-/// The direct kernel's `Params` plus the epilogue, which the Winograd kernel takes at run time.
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct WinogradParams {
-    base: Params,
+    /// The epilogue at run time, which only the Winograd kernel reads (the direct one compiles
+    /// it in).
     act: u32,
     res: u32,
     _pad: [u32; 2],
@@ -715,6 +711,9 @@ impl Conv2d {
             invocations: invocations as u32,
             row,
             shift_at,
+            act: self.activation.code(),
+            res: residual.is_some() as u32,
+            _pad: [0; 2],
         };
         let winograd = self
             .winograd
@@ -731,12 +730,7 @@ impl Conv2d {
                 return Err(too_large());
             }
             let grid = grid_1d(invocations, t.wg);
-            let params = WinogradParams {
-                base: fast_params(groups, invocations, grid[0] * t.wg),
-                act: self.activation.code(),
-                res: residual.is_some() as u32,
-                _pad: [0; 2],
-            };
+            let params = fast_params(groups, invocations, grid[0] * t.wg);
             // Two pipelines in all (one input, or a concatenation): the epilogue is a run-time
             // parameter.
             let spec = ShaderSpec::new(WINOGRAD, "conv", &access)
