@@ -345,6 +345,92 @@ fn winograd_matches_the_reference() {
     }
 }
 
+/// The pointwise kernel against the reference: both channel blocks (32 and 64 channels), output
+/// channels that end inside a block or a vec4, input channels that end inside a chunk of 8,
+/// stride 2, batch 2 with quads per image odd (the two quads of a group in different images),
+/// padding lanes, the residual and every activation; and the direct kernel where it gives way
+/// (a concatenation, maps too small to fill a subgroup).
+#[test]
+fn pointwise_matches_the_reference() {
+    if ctx().subgroup_size() != Some(8) {
+        let p = folded(desc(8, 32, 1, 1), Activation::None, &mut rng(23));
+        let tile = Tile::for_method(ctx().profile, &p.desc, Method::Pointwise);
+        let err = Conv2d::with_method(ctx(), &p, tile, Method::Pointwise)
+            .err()
+            .expect("the pointwise kernel accepted an adapter without subgroups of 8");
+        assert!(err.to_string().contains("subgroups"), "{err}");
+        return;
+    }
+    let mut r = rng(23);
+    // (stride, cin, cout, batch, H×W, activation, residual)
+    type Case = (usize, usize, usize, usize, (usize, usize), Activation, bool);
+    let cases: [Case; 6] = [
+        // 64-channel blocks; 39 quads per image, 39 groups: 1 padding lane.
+        (1, 13, 80, 2, (13, 12), Activation::Relu, true),
+        (1, 24, 64, 1, (16, 12), Activation::Relu, false),
+        // 32-channel blocks, the second ending inside a vec4.
+        (1, 5, 42, 2, (8, 12), Activation::Sigmoid, false),
+        (1, 40, 32, 1, (12, 28), Activation::None, true),
+        // Stride 2: 16×8 and 33×4 outputs (33 quads per image).
+        (2, 19, 72, 2, (32, 16), Activation::Relu, false),
+        (2, 8, 48, 2, (66, 8), Activation::Relu, true),
+    ];
+    for (stride, cin, cout, n, hw, act, residual) in cases {
+        let d = Conv2dDesc {
+            cin,
+            cout,
+            kernel: 1,
+            stride,
+            pad: 0,
+        };
+        let p = folded(d, act, &mut r);
+        let layer = Conv2d::new(ctx(), &p).unwrap();
+        assert_eq!(layer.method(), Method::Pointwise, "{d:?}");
+        let x = Shape::new(n, cin, hw.0, hw.1);
+        assert_eq!(layer.launch_method(x), Method::Pointwise, "{d:?} {x}");
+        let what = format!("pointwise {d:?} n {n} {hw:?} {act:?} residual {residual}");
+        compare(&what, &layer, &p, input(n, &[cin], hw), residual, &mut r);
+    }
+    // A concatenation, and a 4×4 map (2 groups of 8 pixels), take the direct kernel.
+    let p = folded(desc(24, 64, 1, 1), Activation::Relu, &mut r);
+    let layer = Conv2d::new(ctx(), &p).unwrap();
+    assert_eq!(layer.launch_method(Shape::new(1, 24, 4, 4)), Method::Direct);
+    compare(
+        "pointwise, concatenation",
+        &layer,
+        &p,
+        input(1, &[16, 8], (8, 8)),
+        false,
+        &mut r,
+    );
+    compare(
+        "pointwise, 4×4",
+        &layer,
+        &p,
+        input(1, &[24], (4, 4)),
+        false,
+        &mut r,
+    );
+    // It reads the direct packing of 16-channel blocks, and needs 32 output channels.
+    let tile = Tile {
+        cv: 2,
+        units: 4,
+        wg: 32,
+    };
+    for (p, tile) in [
+        (&p, tile),
+        (
+            &folded(desc(8, 16, 1, 1), Activation::None, &mut r),
+            Tile::for_method(ctx().profile, &desc(8, 16, 1, 1), Method::Pointwise),
+        ),
+    ] {
+        let err = Conv2d::with_method(ctx(), p, tile, Method::Pointwise)
+            .err()
+            .expect("the pointwise kernel accepted a layer it cannot do");
+        assert!(err.to_string().contains("pointwise"), "{err}");
+    }
+}
+
 #[test]
 fn method_choice() {
     use i2uv::gpu::KernelProfile::{Cpu, Gpu};
@@ -355,9 +441,19 @@ fn method_choice() {
         desc(64, 3, 3, 1),
         desc(64, 64, 3, 2),
         desc(64, 32, 5, 1),
-        desc(64, 64, 1, 1),
+        desc(64, 16, 1, 1),
     ] {
         assert_eq!(Method::preferred(Cpu, Some(8), &d), Method::Direct, "{d:?}");
+    }
+    // The pointwise kernel for 1×1 layers of at least 32 output channels, either stride.
+    for d in [desc(64, 64, 1, 1), desc(256, 512, 1, 2), desc(7, 32, 1, 1)] {
+        assert_eq!(
+            Method::preferred(Cpu, Some(8), &d),
+            Method::Pointwise,
+            "{d:?}"
+        );
+        assert_eq!(Method::preferred(Gpu, Some(8), &d), Method::Direct, "{d:?}");
+        assert_eq!(Method::preferred(Cpu, None, &d), Method::Direct, "{d:?}");
     }
     // No subgroups of 8, or a real GPU: direct.
     for (profile, subgroups) in [

@@ -8,7 +8,9 @@ use std::time::Instant;
 use crate::cli::KernelBenchArgs;
 use crate::cpu::{HostTensor, Rng};
 use crate::gpu::{GpuContext, Recorder, Recording, Shape, Tensor};
-use crate::ops::conv2d::{Activation, Conv2d, Conv2dDesc, Conv2dParams, Method, Tile};
+use crate::ops::conv2d::{
+    pointwise_vecs, Activation, Conv2d, Conv2dDesc, Conv2dParams, Method, Tile,
+};
 
 /// Arithmetic ceiling of lavapipe for WGSL FMA loops (PERF_NOTES.md), in GFLOP/s.
 pub const LAVAPIPE_CEILING_GFLOPS: f64 = 45.0;
@@ -504,14 +506,21 @@ pub fn run(args: &KernelBenchArgs) -> anyhow::Result<()> {
         let tile = prepared.tile();
         let block = if prepared.layer.is_fast_path(prepared.input_shape()) {
             let input = prepared.input_shape();
-            let w = if prepared.layer.launch_method(input) == Method::Winograd {
-                "W "
-            } else if prepared.layer.shares_weights(input) {
-                "S "
-            } else {
-                ""
-            };
-            format!("{w}{}×{}/{}", tile.cv * 4, tile.units * 8, tile.wg)
+            match prepared.layer.launch_method(input) {
+                Method::Winograd => format!("W {}×{}/{}", tile.cv * 4, tile.units * 8, tile.wg),
+                Method::Pointwise => {
+                    let vecs = pointwise_vecs(d.cout).unwrap_or(4);
+                    format!("P {}×8/{}", vecs * 4, tile.wg)
+                }
+                Method::Direct => {
+                    let s = if prepared.layer.shares_weights(input) {
+                        "S "
+                    } else {
+                        ""
+                    };
+                    format!("{s}{}×{}/{}", tile.cv * 4, tile.units * 8, tile.wg)
+                }
+            }
         } else {
             "generic".to_string()
         };

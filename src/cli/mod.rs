@@ -172,7 +172,7 @@ pub struct KernelBenchArgs {
     /// rows of 8 pixels 1–4, workgroup size), for tuning `Tile::choose`.
     #[arg(long)]
     pub tile: Option<String>,
-    /// Override the method where it applies (`winograd`: 3×3 stride-1 convs only); by default
+    /// Override the method where it applies (`winograd`: 3×3 stride-1 convs; `pointwise`: 1×1 convs); by default
     /// each conv uses the adapter's choice (`Method::choose`).
     #[arg(long, value_enum)]
     pub method: Option<ConvMethod>,
@@ -190,6 +190,7 @@ pub struct KernelBenchArgs {
 pub enum ConvMethod {
     Direct,
     Winograd,
+    Pointwise,
 }
 
 impl From<ConvMethod> for crate::ops::conv2d::Method {
@@ -197,6 +198,7 @@ impl From<ConvMethod> for crate::ops::conv2d::Method {
         match m {
             ConvMethod::Direct => Self::Direct,
             ConvMethod::Winograd => Self::Winograd,
+            ConvMethod::Pointwise => Self::Pointwise,
         }
     }
 }

@@ -19,6 +19,7 @@ shader_files![
     "conv2d.wgsl",
     "conv2d_generic.wgsl",
     "conv2d_winograd.wgsl",
+    "conv2d_pointwise.wgsl",
     "batch_norm.wgsl",
     "pool.wgsl",
     "upsample.wgsl",

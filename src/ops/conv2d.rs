@@ -23,6 +23,7 @@ use crate::gpu::{grid_1d, Access, GpuContext, KernelProfile, Recorder, ShaderSpe
 const SHADER: &str = "conv2d.wgsl";
 const GENERIC: &str = "conv2d_generic.wgsl";
 const WINOGRAD: &str = "conv2d_winograd.wgsl";
+const POINTWISE: &str = "conv2d_pointwise.wgsl";
 /// Most inputs one conv reads as a channel concatenation.
 pub const MAX_INPUTS: usize = 3;
 /// Largest supported kernel size.
@@ -165,6 +166,10 @@ pub enum Method {
     /// 16 multiply-adds per 2×2 outputs and input channel instead of 36. The layer also keeps the
     /// direct packing for inputs the vectorised kernels do not take.
     Winograd,
+    /// `shaders/conv2d_pointwise.wgsl`, for 1×1 layers without padding: every multiply-add, in
+    /// a block of many output channels × 8 pixels whose weight loads the lanes of a subgroup
+    /// share. It reads the direct packing.
+    Pointwise,
 }
 
 /// The subgroup size the Winograd kernel, and the direct kernel's shared weight loads, are
@@ -213,10 +218,13 @@ impl Method {
         desc: &Conv2dDesc,
     ) -> Method {
         let subgroups = subgroup_size == Some(WINOGRAD_SUBGROUP);
+        let lavapipe = profile == KernelProfile::Cpu && subgroups;
         // Narrower layers (the heads) would waste most of its 16-channel block.
-        let wide = desc.cout >= 16;
-        if profile == KernelProfile::Cpu && subgroups && wide && Method::Winograd.applies(desc) {
+        if lavapipe && desc.cout >= 16 && Method::Winograd.applies(desc) {
             Method::Winograd
+        } else if lavapipe && pointwise_vecs(desc.cout).is_some() && Method::Pointwise.applies(desc)
+        {
+            Method::Pointwise
         } else {
             Method::Direct
         }
@@ -227,7 +235,19 @@ impl Method {
         match self {
             Method::Direct => true,
             Method::Winograd => desc.kernel == 3 && desc.stride == 1 && desc.pad == 1,
+            Method::Pointwise => desc.kernel == 1 && desc.pad == 0,
         }
+    }
+}
+
+/// The pointwise kernel's output-channel vec4s per invocation (`NV`) for `cout` channels: 16
+/// (64 channels) where the layer fills them, else 8; `None` for layers narrower than 32
+/// channels, which would waste most of the block.
+pub fn pointwise_vecs(cout: usize) -> Option<usize> {
+    match cout {
+        64.. => Some(16),
+        32.. => Some(8),
+        _ => None,
     }
 }
 
@@ -245,7 +265,8 @@ impl Tile {
     pub fn for_method(profile: KernelProfile, desc: &Conv2dDesc, method: Method) -> Tile {
         match method {
             Method::Winograd => WINOGRAD_TILE,
-            Method::Direct => Self::choose(profile, desc),
+            // The direct block: it fixes the packing, which the pointwise kernel reads too.
+            Method::Direct | Method::Pointwise => Self::choose(profile, desc),
         }
     }
 
@@ -409,15 +430,18 @@ impl Conv2d {
         params.validate()?;
         tile.validate()?;
         let tile = match method {
-            Method::Direct => tile,
+            Method::Direct | Method::Pointwise => tile,
             Method::Winograd => Tile {
                 wg: tile.wg,
                 ..WINOGRAD_TILE
             },
         };
         let cob = 4 * tile.cv;
+        if method == Method::Pointwise {
+            Self::check_pointwise(ctx, &params.desc, tile)?;
+        }
         let winograd = match method {
-            Method::Direct => None,
+            Method::Direct | Method::Pointwise => None,
             Method::Winograd => {
                 if !Method::Winograd.applies(&params.desc) {
                     return Err(Error::InvalidArgument(format!(
@@ -457,6 +481,32 @@ impl Conv2d {
             winograd,
             share: shares_weights_on(ctx.profile, ctx.subgroup_size()),
         })
+    }
+
+    /// The pointwise kernel needs subgroups of 8, a layer it applies to and the direct packing it
+    /// reads, that of 16-channel blocks.
+    fn check_pointwise(ctx: &GpuContext, desc: &Conv2dDesc, tile: Tile) -> Result<()> {
+        let bad = |m: String| Err(Error::InvalidArgument(format!("conv2d {desc:?}: {m}")));
+        if !Method::Pointwise.applies(desc) {
+            return bad("the pointwise method needs a 1×1 kernel without padding".into());
+        }
+        if ctx.subgroup_size() != Some(WINOGRAD_SUBGROUP) {
+            return bad(format!(
+                "the pointwise kernel needs subgroups of {WINOGRAD_SUBGROUP}; the adapter has {}",
+                ctx.subgroup_size()
+                    .map_or_else(|| "none of a fixed size".to_string(), |n| n.to_string())
+            ));
+        }
+        if tile.cv != 4 {
+            return bad(format!(
+                "the pointwise kernel reads 16-channel blocks; tile {tile:?} packs {}",
+                4 * tile.cv
+            ));
+        }
+        if pointwise_vecs(desc.cout).is_none() {
+            return bad("the pointwise kernel needs at least 32 output channels".into());
+        }
+        Ok(())
     }
 
     /// Switches the direct kernel's shared weight loads on or off (tests and benchmarks; by
@@ -633,11 +683,18 @@ impl Conv2d {
     /// for inputs the vectorised kernels do not take, and for outputs with too few 2-row × 8-column
     /// pixel groups to fill whole subgroups of 8 (padding lanes would be over a fifth of the
     /// work; the 8×8 maps of the last ResNet stage at batch 1 have 4).
+    ///
+    /// A pointwise layer likewise takes the direct kernel where its 8-pixel groups do not fill
+    /// whole subgroups, and for a concatenation of inputs ([`Conv2d::record`]).
     pub fn launch_method(&self, input: Shape) -> Method {
         let (oh, ow) = self.desc.output_hw(input.h, input.w);
-        let groups = input.n * oh.div_ceil(2) * ow.div_ceil(8);
-        if self.method == Method::Winograd && self.is_fast_path(input) && fills_subgroups(groups) {
-            Method::Winograd
+        let groups = match self.method {
+            Method::Direct => return Method::Direct,
+            Method::Winograd => input.n * oh.div_ceil(2) * ow.div_ceil(8),
+            Method::Pointwise => (input.n * oh * ow).div_ceil(8),
+        };
+        if self.is_fast_path(input) && fills_subgroups(groups) {
+            self.method
         } else {
             Method::Direct
         }
@@ -737,6 +794,33 @@ impl Conv2d {
                 .with_constant("WG", t.wg)
                 .with_constant("CAT", (inputs.len() > 1) as u32);
             let buffers = [weight, &self.epilogue, x0, x1, x2, res, out];
+            return rec.dispatch(&spec, &params, &buffers, grid);
+        }
+        let vecs = pointwise_vecs(d.cout).unwrap_or(4);
+        if self.launch_method(input) == Method::Pointwise && inputs.len() == 1 {
+            // Groups of 8 pixels (two quads), padded to whole subgroups of 8 per block of 4·vecs
+            // output channels (the lanes share the weight loads).
+            let groups = (expected.n * expected.h * expected.w)
+                .div_ceil(8)
+                .next_multiple_of(8);
+            let invocations = groups * d.cout.div_ceil(4 * vecs);
+            if invocations > u32::MAX as usize / 2 {
+                return Err(too_large());
+            }
+            // Enough workgroups for every core, as Tile::fitted does for the direct kernel.
+            let mut wg = t.wg;
+            while self.adapt && wg > 8 && invocations < 8 * wg as usize {
+                wg /= 2;
+            }
+            let grid = grid_1d(invocations, wg);
+            let params = fast_params(groups, invocations, grid[0] * wg);
+            let spec = ShaderSpec::new(POINTWISE, "conv", &access)
+                .with_constant("STRIDE", d.stride as u32)
+                .with_constant("NV", vecs as u32)
+                .with_constant("ACT", self.activation.code())
+                .with_constant("RES", residual.is_some() as u32)
+                .with_constant("WG", wg);
+            let buffers = [&self.weight, &self.epilogue, x0, x1, x2, res, out];
             return rec.dispatch(&spec, &params, &buffers, grid);
         }
         let (file, wg) = if fast { (SHADER, t.wg) } else { (GENERIC, 64) };
