@@ -166,31 +166,6 @@ fn activate(v: vec4<f32>) -> vec4<f32> {
     return v;
 }
 
-// Accumulator (pixel px, vec4 v) for v computed at run time and px a literal: a chain of
-// selects (a computed index would take the accumulators out of registers; see conv2d.wgsl).
-fn pick(v: u32, px: u32) -> vec4<f32> {
-    let i = px * NV;
-    var r = acc[i];
-    r = select(r, acc[i + 1u], v == 1u);
-    r = select(r, acc[i + 2u], v == 2u);
-    r = select(r, acc[i + 3u], v == 3u);
-    r = select(r, acc[i + 4u], v == 4u);
-    r = select(r, acc[i + 5u], v == 5u);
-    r = select(r, acc[i + 6u], v == 6u);
-    r = select(r, acc[i + 7u], v == 7u);
-    if NV > 8u {
-        r = select(r, acc[i + 8u], v == 8u);
-        r = select(r, acc[i + 9u], v == 9u);
-        r = select(r, acc[i + 10u], v == 10u);
-        r = select(r, acc[i + 11u], v == 11u);
-        r = select(r, acc[i + 12u], v == 12u);
-        r = select(r, acc[i + 13u], v == 13u);
-        r = select(r, acc[i + 14u], v == 14u);
-        r = select(r, acc[i + 15u], v == 15u);
-    }
-    return r;
-}
-
 // Writes output channel co of a quad (its first output value in channel 0: first).
 fn store4(ok: bool, first: u32, co: u32, v: vec4<f32>, scale: f32, shift: f32) {
     if live && ok && co < p.cout {
@@ -203,35 +178,52 @@ fn store4(ok: bool, first: u32, co: u32, v: vec4<f32>, scale: f32, shift: f32) {
     }
 }
 
-// The epilogue: for each output vec4 v and quad, transposes the 4×4 block (pixels × channels)
-// into one vec4 of pixels per channel.
+// The epilogue of output vec4 v (a literal): for both quads, transposes the 4×4 block (pixels ×
+// channels) into one vec4 of pixels per channel.
+fn finish_vec(cb: u32, v: u32) {
+    let e = min(cb * NV + v, p.shift_at - 1u);
+    let scale = epi[e];
+    let shift = epi[p.shift_at + e];
+    let co = (cb * NV + v) * 4u;
+    let a = acc[v];
+    let b = acc[NV + v];
+    let c = acc[2u * NV + v];
+    let d = acc[3u * NV + v];
+    store4(ok0, out0, co, vec4<f32>(a.x, b.x, c.x, d.x), scale.x, shift.x);
+    store4(ok0, out0, co + 1u, vec4<f32>(a.y, b.y, c.y, d.y), scale.y, shift.y);
+    store4(ok0, out0, co + 2u, vec4<f32>(a.z, b.z, c.z, d.z), scale.z, shift.z);
+    store4(ok0, out0, co + 3u, vec4<f32>(a.w, b.w, c.w, d.w), scale.w, shift.w);
+    let a1 = acc[4u * NV + v];
+    let b1 = acc[5u * NV + v];
+    let c1 = acc[6u * NV + v];
+    let d1 = acc[7u * NV + v];
+    store4(ok1, out1, co, vec4<f32>(a1.x, b1.x, c1.x, d1.x), scale.x, shift.x);
+    store4(ok1, out1, co + 1u, vec4<f32>(a1.y, b1.y, c1.y, d1.y), scale.y, shift.y);
+    store4(ok1, out1, co + 2u, vec4<f32>(a1.z, b1.z, c1.z, d1.z), scale.z, shift.z);
+    store4(ok1, out1, co + 3u, vec4<f32>(a1.w, b1.w, c1.w, d1.w), scale.w, shift.w);
+}
+
+// Written out for every v: choosing the accumulators of a v computed at run time (a chain of
+// selects) made the kernel 1.15× slower, even with 1024 input channels (measured), at the
+// price of a longer compile on lavapipe (about 9 s against 2 s for NV = 16).
 fn finish(cb: u32) {
-    let last = p.shift_at - 1u;
-    for (var v = 0u; v < NV; v++) {
-        let e = min(cb * NV + v, last);
-        let scale = epi[e];
-        let shift = epi[p.shift_at + e];
-        let co = (cb * NV + v) * 4u;
-        for (var h = 0u; h < 2u; h++) {
-            var a = pick(v, 0u);
-            var b = pick(v, 1u);
-            var c = pick(v, 2u);
-            var d = pick(v, 3u);
-            var first = out0;
-            var ok = ok0;
-            if h == 1u {
-                a = pick(v, 4u);
-                b = pick(v, 5u);
-                c = pick(v, 6u);
-                d = pick(v, 7u);
-                first = out1;
-                ok = ok1;
-            }
-            store4(ok, first, co, vec4<f32>(a.x, b.x, c.x, d.x), scale.x, shift.x);
-            store4(ok, first, co + 1u, vec4<f32>(a.y, b.y, c.y, d.y), scale.y, shift.y);
-            store4(ok, first, co + 2u, vec4<f32>(a.z, b.z, c.z, d.z), scale.z, shift.z);
-            store4(ok, first, co + 3u, vec4<f32>(a.w, b.w, c.w, d.w), scale.w, shift.w);
-        }
+    finish_vec(cb, 0u);
+    finish_vec(cb, 1u);
+    finish_vec(cb, 2u);
+    finish_vec(cb, 3u);
+    finish_vec(cb, 4u);
+    finish_vec(cb, 5u);
+    finish_vec(cb, 6u);
+    finish_vec(cb, 7u);
+    if NV > 8u {
+        finish_vec(cb, 8u);
+        finish_vec(cb, 9u);
+        finish_vec(cb, 10u);
+        finish_vec(cb, 11u);
+        finish_vec(cb, 12u);
+        finish_vec(cb, 13u);
+        finish_vec(cb, 14u);
+        finish_vec(cb, 15u);
     }
 }
 

@@ -118,5 +118,50 @@ pub fn run(args: &ModelBenchArgs) -> anyhow::Result<()> {
             ),
         }
     }
+    if args.by_kernel {
+        print_by_kernel(&forward.profile(&ctx)?);
+    }
     Ok(())
+}
+
+/// The profiled forward's time per kernel file, and its ten slowest dispatches.
+fn print_by_kernel(times: &[crate::gpu::DispatchTime]) {
+    let total: f64 = times.iter().map(|d| d.ms).sum();
+    let mut files: Vec<(&str, usize, f64)> = Vec::new();
+    for d in times {
+        match files.iter_mut().find(|f| f.0 == d.file) {
+            Some(f) => {
+                f.1 += 1;
+                f.2 += d.ms;
+            }
+            None => files.push((d.file, 1, d.ms)),
+        }
+    }
+    files.sort_by(|a, b| b.2.total_cmp(&a.2));
+    println!(
+        "\none forward, dispatch by dispatch ({} dispatches, {total:.0} ms with one submission each):",
+        times.len()
+    );
+    println!(
+        "{:<28} {:>6} {:>10} {:>7}",
+        "kernel file", "count", "ms", "share"
+    );
+    for (file, count, ms) in &files {
+        println!(
+            "{file:<28} {count:>6} {ms:>10.1} {:>6.1}%",
+            100.0 * ms / total
+        );
+    }
+    let mut slowest: Vec<_> = times.iter().collect();
+    slowest.sort_by(|a, b| b.ms.total_cmp(&a.ms));
+    println!("\nthe 10 slowest dispatches:");
+    for d in slowest.iter().take(10) {
+        println!(
+            "{:<10} {:<26} {:<40} {:>8.1}",
+            d.stage,
+            d.label,
+            format!("{}::{}", d.file, d.entry),
+            d.ms
+        );
+    }
 }

@@ -146,6 +146,10 @@ pub struct ModelBenchArgs {
     pub warmup: usize,
     #[arg(long, default_value_t = 5)]
     pub iters: usize,
+    /// Then run one forward dispatch by dispatch and list the time per kernel file and the
+    /// slowest dispatches (each dispatch pays its own submission).
+    #[arg(long)]
+    pub by_kernel: bool,
     #[arg(long)]
     pub json: bool,
 }

@@ -8,7 +8,7 @@ pub mod tensor;
 
 pub use context::{GpuContext, KernelProfile};
 pub use pipeline::{Access, ShaderSpec};
-pub use recorder::{submit_all, Recorder, Recording};
+pub use recorder::{submit_all, DispatchTime, Recorder, Recording};
 pub use tensor::{download_many, Shape, Tensor};
 
 /// Workgroup counts for `len` invocations of `per_group` threads, split over x and y so that no

@@ -497,6 +497,12 @@ impl Forward {
         ctx.wait()
     }
 
+    /// Runs the recorded forward dispatch by dispatch (one submission each, on whatever the
+    /// input holds) and returns each dispatch's wall time: where a frame's time goes.
+    pub fn profile(&self, ctx: &GpuContext) -> Result<Vec<crate::gpu::DispatchTime>> {
+        self.recording.profile(ctx)
+    }
+
     /// Per-part GPU milliseconds of the last run, where the adapter has timestamps.
     pub fn stage_times(&self, ctx: &GpuContext) -> Result<Option<Vec<(String, f64)>>> {
         self.recording.stage_times(ctx)
