@@ -57,6 +57,8 @@ const COB: u32 = CV * 4u;
 const PRE: u32 = (4u - PAD % 4u) % 4u;
 // Window length in vec4s: positions 0 .. PRE + KS - 1 + 7 * S (at most 7 vec4s for KS ≤ 9).
 const QV: u32 = (PRE + KS + 7u * STRIDE + 3u) / 4u;
+// Positions used in the window's last vec4 (1..4).
+const TAIL: u32 = (PRE + KS - 1u + 7u * STRIDE) % 4u + 1u;
 
 // #include include/conv2d_io.wgsl
 
@@ -187,46 +189,81 @@ var<private> r3: Win;
 
 // #include include/conv2d_rows.wgsl
 
+// Vec4 e (a literal) of a window: a single value where the window uses only one of its
+// positions (the first vec4 with PRE = 3, the last with TAIL = 1), since every load costs a
+// loop over the lanes per component (3×3 convs 1.05× faster, measured).
+fn part0(r: Row, k: i32, e: u32) -> vec4<f32> {
+    if e == 0u && PRE == 3u {
+        return vec4<f32>(0.0, 0.0, 0.0, ls0(r, k, 3u));
+    }
+    if e == QV - 1u && TAIL == 1u {
+        return vec4<f32>(ls0(r, k + i32(e), 0u), 0.0, 0.0, 0.0);
+    }
+    return ld0(r, k + i32(e));
+}
+
 // The window of input row iy of channel ci of x0 (x1, x2).
 fn win0(c: u32, ci: u32, iy: i32) -> Win {
     let r = row_at(c, ci, iy);
     let k = at_col;
     var q: Win;
-    q[0] = ld0(r, k);
-    q[1] = ld0(r, k + 1);
-    if QV > 2u { q[2] = ld0(r, k + 2); }
-    if QV > 3u { q[3] = ld0(r, k + 3); }
-    if QV > 4u { q[4] = ld0(r, k + 4); }
-    if QV > 5u { q[5] = ld0(r, k + 5); }
-    if QV > 6u { q[6] = ld0(r, k + 6); }
+    q[0] = part0(r, k, 0u);
+    q[1] = part0(r, k, 1u);
+    if QV > 2u { q[2] = part0(r, k, 2u); }
+    if QV > 3u { q[3] = part0(r, k, 3u); }
+    if QV > 4u { q[4] = part0(r, k, 4u); }
+    if QV > 5u { q[5] = part0(r, k, 5u); }
+    if QV > 6u { q[6] = part0(r, k, 6u); }
     return q;
+}
+
+// part0 for x1.
+fn part1(r: Row, k: i32, e: u32) -> vec4<f32> {
+    if e == 0u && PRE == 3u {
+        return vec4<f32>(0.0, 0.0, 0.0, ls1(r, k, 3u));
+    }
+    if e == QV - 1u && TAIL == 1u {
+        return vec4<f32>(ls1(r, k + i32(e), 0u), 0.0, 0.0, 0.0);
+    }
+    return ld1(r, k + i32(e));
 }
 
 fn win1(c: u32, ci: u32, iy: i32) -> Win {
     let r = row_at(c, ci, iy);
     let k = at_col;
     var q: Win;
-    q[0] = ld1(r, k);
-    q[1] = ld1(r, k + 1);
-    if QV > 2u { q[2] = ld1(r, k + 2); }
-    if QV > 3u { q[3] = ld1(r, k + 3); }
-    if QV > 4u { q[4] = ld1(r, k + 4); }
-    if QV > 5u { q[5] = ld1(r, k + 5); }
-    if QV > 6u { q[6] = ld1(r, k + 6); }
+    q[0] = part1(r, k, 0u);
+    q[1] = part1(r, k, 1u);
+    if QV > 2u { q[2] = part1(r, k, 2u); }
+    if QV > 3u { q[3] = part1(r, k, 3u); }
+    if QV > 4u { q[4] = part1(r, k, 4u); }
+    if QV > 5u { q[5] = part1(r, k, 5u); }
+    if QV > 6u { q[6] = part1(r, k, 6u); }
     return q;
+}
+
+// part0 for x2.
+fn part2(r: Row, k: i32, e: u32) -> vec4<f32> {
+    if e == 0u && PRE == 3u {
+        return vec4<f32>(0.0, 0.0, 0.0, ls2(r, k, 3u));
+    }
+    if e == QV - 1u && TAIL == 1u {
+        return vec4<f32>(ls2(r, k + i32(e), 0u), 0.0, 0.0, 0.0);
+    }
+    return ld2(r, k + i32(e));
 }
 
 fn win2(c: u32, ci: u32, iy: i32) -> Win {
     let r = row_at(c, ci, iy);
     let k = at_col;
     var q: Win;
-    q[0] = ld2(r, k);
-    q[1] = ld2(r, k + 1);
-    if QV > 2u { q[2] = ld2(r, k + 2); }
-    if QV > 3u { q[3] = ld2(r, k + 3); }
-    if QV > 4u { q[4] = ld2(r, k + 4); }
-    if QV > 5u { q[5] = ld2(r, k + 5); }
-    if QV > 6u { q[6] = ld2(r, k + 6); }
+    q[0] = part2(r, k, 0u);
+    q[1] = part2(r, k, 1u);
+    if QV > 2u { q[2] = part2(r, k, 2u); }
+    if QV > 3u { q[3] = part2(r, k, 3u); }
+    if QV > 4u { q[4] = part2(r, k, 4u); }
+    if QV > 5u { q[5] = part2(r, k, 5u); }
+    if QV > 6u { q[6] = part2(r, k, 6u); }
     return q;
 }
 

@@ -42,7 +42,9 @@ const COB: u32 = CV * 4u;
 
 // #include include/conv2d_io.wgsl
 
-// One input row of the invocation: input columns at_ox - 4 .. at_ox + 11.
+// One input row of the invocation: input columns at_ox - 4 .. at_ox + 11, of which the tiles
+// read at_ox - 1 .. at_ox + 8, so q0 holds only its .w and q3 only its .x: those two are
+// single-value loads (every load costs a loop over the lanes per component; 1.05×, measured).
 struct Win {
     q0: vec4<f32>,
     q1: vec4<f32>,
@@ -86,19 +88,25 @@ var<private> outv: array<vec4<f32>, 64>;
 fn win0(c: u32, ci: u32, iy: i32) -> Win {
     let r = row_at(c, ci, iy);
     let k = at_col;
-    return Win(ld0(r, k), ld0(r, k + 1), ld0(r, k + 2), ld0(r, k + 3));
+    let first = vec4<f32>(0.0, 0.0, 0.0, ls0(r, k, 3u));
+    let last = vec4<f32>(ls0(r, k + 3, 0u), 0.0, 0.0, 0.0);
+    return Win(first, ld0(r, k + 1), ld0(r, k + 2), last);
 }
 
 fn win1(c: u32, ci: u32, iy: i32) -> Win {
     let r = row_at(c, ci, iy);
     let k = at_col;
-    return Win(ld1(r, k), ld1(r, k + 1), ld1(r, k + 2), ld1(r, k + 3));
+    let first = vec4<f32>(0.0, 0.0, 0.0, ls1(r, k, 3u));
+    let last = vec4<f32>(ls1(r, k + 3, 0u), 0.0, 0.0, 0.0);
+    return Win(first, ld1(r, k + 1), ld1(r, k + 2), last);
 }
 
 fn win2(c: u32, ci: u32, iy: i32) -> Win {
     let r = row_at(c, ci, iy);
     let k = at_col;
-    return Win(ld2(r, k), ld2(r, k + 1), ld2(r, k + 2), ld2(r, k + 3));
+    let first = vec4<f32>(0.0, 0.0, 0.0, ls2(r, k, 3u));
+    let last = vec4<f32>(ls2(r, k + 3, 0u), 0.0, 0.0, 0.0);
+    return Win(first, ld2(r, k + 1), ld2(r, k + 2), last);
 }
 
 fn fetch(seg: u32, c: u32, ci: u32, iy: i32) -> Win {

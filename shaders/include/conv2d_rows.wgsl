@@ -34,3 +34,23 @@ fn ld2(r: Row, j: i32) -> vec4<f32> {
     let v = x2[u32(r.base + clamp(j, 0, w4 - 1))];
     return select(vec4<f32>(0.0), v, r.ok && j >= 0 && j < w4);
 }
+
+// Component c (a literal) of vec4 j of row r of x0 (x1, x2), as one single-value load: for the
+// ends of a window, which use only part of their vec4.
+fn ls0(r: Row, j: i32, c: u32) -> f32 {
+    let w4 = i32(p.w / 4u);
+    let v = x0[u32(r.base + clamp(j, 0, w4 - 1))][c];
+    return select(0.0, v, r.ok && j >= 0 && j < w4);
+}
+
+fn ls1(r: Row, j: i32, c: u32) -> f32 {
+    let w4 = i32(p.w / 4u);
+    let v = x1[u32(r.base + clamp(j, 0, w4 - 1))][c];
+    return select(0.0, v, r.ok && j >= 0 && j < w4);
+}
+
+fn ls2(r: Row, j: i32, c: u32) -> f32 {
+    let w4 = i32(p.w / 4u);
+    let v = x2[u32(r.base + clamp(j, 0, w4 - 1))][c];
+    return select(0.0, v, r.ok && j >= 0 && j < w4);
+}
