@@ -348,6 +348,7 @@ impl HandNet {
             let a = p
                 .pool
                 .take(Shape::new(batch, e[i].shape().c, 2 * sh.h, 2 * sh.w), "A")?;
+            p.rec.label(&format!("affine A{i}"));
             grid_sample_uv_up2x(&mut p.rec, &e[i], &prev, &a)?;
             let ud = p.upsample(&d_prime)?;
             p.pool.give(d_prime);
@@ -425,9 +426,16 @@ impl Planner<'_> {
         inputs: &[&Tensor],
         residual: Option<&Tensor>,
         out: &Tensor,
+        label: &str,
     ) -> Result<()> {
-        layer.record(&mut self.rec, inputs, residual, out)?;
         let i = inputs[0].shape();
+        let d = layer.desc();
+        // Profiles name the dispatch by the tensor it writes and its shape.
+        self.rec.label(&format!(
+            "{label} {}x{} {}->{} @{}",
+            d.kernel, d.kernel, d.cin, d.cout, i.h
+        ));
+        layer.record(&mut self.rec, inputs, residual, out)?;
         self.counted += layer.desc().macs(i.n, i.h, i.w);
         Ok(())
     }
@@ -441,7 +449,7 @@ impl Planner<'_> {
     ) -> Result<Tensor> {
         let shapes: Vec<Shape> = inputs.iter().map(|t| t.shape()).collect();
         let out = self.pool.take(layer.output_shape(&shapes)?, label)?;
-        self.record(layer, inputs, residual, &out)?;
+        self.record(layer, inputs, residual, &out, label)?;
         Ok(out)
     }
 
@@ -454,7 +462,7 @@ impl Planner<'_> {
         label: &str,
     ) -> Result<Tensor> {
         let out = Tensor::empty(self.pool.ctx, layer.output_shape(&[input.shape()])?, label)?;
-        self.record(layer, &[input], residual, &out)?;
+        self.record(layer, &[input], residual, &out, label)?;
         Ok(out)
     }
 
@@ -469,6 +477,7 @@ impl Planner<'_> {
         let out = self
             .pool
             .take(Shape::new(sh.n, sh.c, 2 * sh.h, 2 * sh.w), "up")?;
+        self.rec.label(&format!("upsample {}x{}", sh.c, sh.h));
         upsample_bilinear2x(&mut self.rec, t, &out)?;
         Ok(out)
     }
