@@ -17,24 +17,29 @@
 // (GpuContext::subgroup_size); the host pads the pixel groups to a multiple of 8 so that a
 // subgroup never straddles two channel blocks, and padding lanes compute but do not store.
 //
-// Register block. An invocation owns 4 horizontally adjacent 2×2 tiles (8 output columns by 2
-// rows) times 16 output channels (CV = 4 vec4s); the accumulators hold the transformed
-// products, element [(k * 4 + t) * CV + cv] for transformed position k (0..15, row-major 4×4),
-// tile t and output-channel vec4 cv: 1024 floats, which lavapipe keeps in its spill area. The
-// input windows are those of conv2d.wgsl with PAD = 1: 4 aligned vec4s per input row, position
-// j being input column at_ox - 4 + j; tile t reads positions 3 + 2t .. 6 + 2t of the 4 rows.
-// (Two rows of tiles per invocation measured about as fast and took twice as long to compile;
-// fewer channels per invocation ran slower.)
+// Register block. An invocation owns TR rows of 4 horizontally adjacent 2×2 tiles (8 output
+// columns by 2·TR rows) times 16 output channels (CV = 4 vec4s); the accumulators hold the
+// transformed products, element [((r * 16 + k) * 4 + t) * CV + cv] for tile row r, transformed
+// position k (0..15, row-major 4×4), tile t and output-channel vec4 cv: 1024 floats per row of
+// tiles, which lavapipe keeps in its spill area. The input windows are those of conv2d.wgsl with
+// PAD = 1: 4 aligned vec4s per input row, position j being input column at_ox - 4 + j; tile t
+// reads positions 3 + 2t .. 6 + 2t of its 4 rows. The host takes TR = 2: the two rows of tiles
+// read 6 input rows instead of 8 and share each broadcast weight, which measured 1.1–1.24×
+// faster than TR = 1 once the weights were shared (before that, about as fast). Fewer channels
+// per invocation ran slower.
 
-// lavapipe takes 10–30 s to compile this kernel (LLVM allocating its 1024 accumulators), so its
-// block is fixed and two pipelines serve every layer: the activation and the residual are
-// run-time parameters (uniform branches, cheap) rather than constants. Only the concatenation
-// is a constant (CAT): with it the kernel has three copies of the channel loop, one per input
-// tensor, because choosing the tensor per channel at run time cost 20–40%.
+// lavapipe takes about a minute to compile this kernel with TR = 2 (LLVM placing its 2048
+// accumulators; 10–30 s with TR = 1), so its block is fixed and two pipelines serve every
+// layer: the activation and the residual are run-time parameters (uniform branches, cheap)
+// rather than constants. Only the concatenation is a constant (CAT): with it the kernel has
+// three copies of the channel loop, one per input tensor, because choosing the tensor per
+// channel at run time cost 20–40%.
 //
 const WG: u32 = 32u;
 // 1: the input channels are those of x0, x1 and x2 (p.c1 or p.c2 may be 0); 0: only x0.
 const CAT: u32 = 0u;
+// Rows of tiles per invocation (1 or 2; see above).
+const TR: u32 = 1u;
 
 // Output-channel vec4s per invocation, and channels.
 const CV: u32 = 4u;
@@ -78,10 +83,10 @@ var<private> own_hi: Wt;
 var<private> at_oy: u32;
 var<private> at_ox: u32;
 var<private> at_col: i32;
-var<private> acc: array<vec4<f32>, 256>;
+var<private> acc: array<vec4<f32>, 512>;
 // The block's outputs after the output transform, [((dy * 2 + g) * CV + cv) * 4 + i] holding
 // the channels of vec4 cv at pixel 4g + i of output row at_oy + dy.
-var<private> outv: array<vec4<f32>, 64>;
+var<private> outv: array<vec4<f32>, 128>;
 
 // #include include/conv2d_rows.wgsl
 
@@ -170,7 +175,8 @@ fn shared_wt(k: u32) -> Wt {
 
 // Transformed position k = 4a + b (literals) for the 4 tiles: c0..c3 are column b of the row
 // transforms of the 4 input rows (component t: tile t).
-fn position(a: u32, b: u32, c0: vec4<f32>, c1: vec4<f32>, c2: vec4<f32>, c3: vec4<f32>) {
+// With TR = 2, d0..d3 are those of the second row of tiles (input rows 2..5).
+fn position(a: u32, b: u32, c0: vec4<f32>, c1: vec4<f32>, c2: vec4<f32>, c3: vec4<f32>, d0: vec4<f32>, d1: vec4<f32>, d2: vec4<f32>, d3: vec4<f32>) {
     let k = 4u * a + b;
     let w = shared_wt(k);
     let v = down(a, c0, c1, c2, c3);
@@ -178,13 +184,20 @@ fn position(a: u32, b: u32, c0: vec4<f32>, c1: vec4<f32>, c2: vec4<f32>, c3: vec
     mac_t(k * 4u + 1u, v.y, w);
     mac_t(k * 4u + 2u, v.z, w);
     mac_t(k * 4u + 3u, v.w, w);
+    if TR > 1u {
+        let u = down(a, d0, d1, d2, d3);
+        mac_t(64u + k * 4u, u.x, w);
+        mac_t(64u + k * 4u + 1u, u.y, w);
+        mac_t(64u + k * 4u + 2u, u.z, w);
+        mac_t(64u + k * 4u + 3u, u.w, w);
+    }
 }
 
-fn column(b: u32, c0: vec4<f32>, c1: vec4<f32>, c2: vec4<f32>, c3: vec4<f32>) {
-    position(0u, b, c0, c1, c2, c3);
-    position(1u, b, c0, c1, c2, c3);
-    position(2u, b, c0, c1, c2, c3);
-    position(3u, b, c0, c1, c2, c3);
+fn column(b: u32, c0: vec4<f32>, c1: vec4<f32>, c2: vec4<f32>, c3: vec4<f32>, d0: vec4<f32>, d1: vec4<f32>, d2: vec4<f32>, d3: vec4<f32>) {
+    position(0u, b, c0, c1, c2, c3, d0, d1, d2, d3);
+    position(1u, b, c0, c1, c2, c3, d0, d1, d2, d3);
+    position(2u, b, c0, c1, c2, c3, d0, d1, d2, d3);
+    position(3u, b, c0, c1, c2, c3, d0, d1, d2, d3);
 }
 
 // Input channel ci of tensor seg (c channels): the 4 input rows of the block, their transforms
@@ -198,41 +211,55 @@ fn channel(seg: u32, c: u32, ci: u32, wi: u32) {
     let h1 = hrow(fetch(seg, c, ci, iy + 1));
     let h2 = hrow(fetch(seg, c, ci, iy + 2));
     let h3 = hrow(fetch(seg, c, ci, iy + 3));
-    column(0u, h0.e0, h1.e0, h2.e0, h3.e0);
-    column(1u, h0.e1, h1.e1, h2.e1, h3.e1);
-    column(2u, h0.e2, h1.e2, h2.e2, h3.e2);
-    column(3u, h0.e3, h1.e3, h2.e3, h3.e3);
+    var h4 = h2;
+    var h5 = h3;
+    if TR > 1u {
+        h4 = hrow(fetch(seg, c, ci, iy + 4));
+        h5 = hrow(fetch(seg, c, ci, iy + 5));
+    }
+    column(0u, h0.e0, h1.e0, h2.e0, h3.e0, h2.e0, h3.e0, h4.e0, h5.e0);
+    column(1u, h0.e1, h1.e1, h2.e1, h3.e1, h2.e1, h3.e1, h4.e1, h5.e1);
+    column(2u, h0.e2, h1.e2, h2.e2, h3.e2, h2.e2, h3.e2, h4.e2, h5.e2);
+    column(3u, h0.e3, h1.e3, h2.e3, h3.e3, h2.e3, h3.e3, h4.e3, h5.e3);
 }
 
-fn m(k: u32, t: u32, cv: u32) -> vec4<f32> {
-    return acc[(k * 4u + t) * CV + cv];
+fn m(r: u32, k: u32, t: u32, cv: u32) -> vec4<f32> {
+    return acc[((r * 16u + k) * 4u + t) * CV + cv];
 }
 
-// Aᵀ M A for tile t and channel vec4 cv (literals): the tile's 2×2 outputs go to `outv`.
-fn untransform(t: u32, cv: u32) {
+// Aᵀ M A for tile t of tile row r and channel vec4 cv (literals): the tile's 2×2 outputs go to
+// `outv`, output rows 2r and 2r + 1 of the block.
+fn untransform(r: u32, t: u32, cv: u32) {
     // Aᵀ = [[1, 1, 1, 0], [0, 1, -1, -1]], first down the columns...
-    let s00 = m(0u, t, cv) + m(4u, t, cv) + m(8u, t, cv);
-    let s01 = m(1u, t, cv) + m(5u, t, cv) + m(9u, t, cv);
-    let s02 = m(2u, t, cv) + m(6u, t, cv) + m(10u, t, cv);
-    let s03 = m(3u, t, cv) + m(7u, t, cv) + m(11u, t, cv);
-    let s10 = m(4u, t, cv) - m(8u, t, cv) - m(12u, t, cv);
-    let s11 = m(5u, t, cv) - m(9u, t, cv) - m(13u, t, cv);
-    let s12 = m(6u, t, cv) - m(10u, t, cv) - m(14u, t, cv);
-    let s13 = m(7u, t, cv) - m(11u, t, cv) - m(15u, t, cv);
+    let s00 = m(r, 0u, t, cv) + m(r, 4u, t, cv) + m(r, 8u, t, cv);
+    let s01 = m(r, 1u, t, cv) + m(r, 5u, t, cv) + m(r, 9u, t, cv);
+    let s02 = m(r, 2u, t, cv) + m(r, 6u, t, cv) + m(r, 10u, t, cv);
+    let s03 = m(r, 3u, t, cv) + m(r, 7u, t, cv) + m(r, 11u, t, cv);
+    let s10 = m(r, 4u, t, cv) - m(r, 8u, t, cv) - m(r, 12u, t, cv);
+    let s11 = m(r, 5u, t, cv) - m(r, 9u, t, cv) - m(r, 13u, t, cv);
+    let s12 = m(r, 6u, t, cv) - m(r, 10u, t, cv) - m(r, 14u, t, cv);
+    let s13 = m(r, 7u, t, cv) - m(r, 11u, t, cv) - m(r, 15u, t, cv);
     // ...then along the rows. Tile t covers pixels 2t + dx: group t / 2, slots 2(t % 2) + dx.
     let g = t / 2u;
     let i = 2u * (t % 2u);
-    outv[(g * CV + cv) * 4u + i] = s00 + s01 + s02;
-    outv[(g * CV + cv) * 4u + i + 1u] = s01 - s02 - s03;
-    outv[((2u + g) * CV + cv) * 4u + i] = s10 + s11 + s12;
-    outv[((2u + g) * CV + cv) * 4u + i + 1u] = s11 - s12 - s13;
+    let top = 4u * r + g;
+    outv[(top * CV + cv) * 4u + i] = s00 + s01 + s02;
+    outv[(top * CV + cv) * 4u + i + 1u] = s01 - s02 - s03;
+    outv[((top + 2u) * CV + cv) * 4u + i] = s10 + s11 + s12;
+    outv[((top + 2u) * CV + cv) * 4u + i + 1u] = s11 - s12 - s13;
 }
 
 fn untransform_tiles(cv: u32) {
-    untransform(0u, cv);
-    untransform(1u, cv);
-    untransform(2u, cv);
-    untransform(3u, cv);
+    untransform(0u, 0u, cv);
+    untransform(0u, 1u, cv);
+    untransform(0u, 2u, cv);
+    untransform(0u, 3u, cv);
+    if TR > 1u {
+        untransform(1u, 0u, cv);
+        untransform(1u, 1u, cv);
+        untransform(1u, 2u, cv);
+        untransform(1u, 3u, cv);
+    }
 }
 
 fn activate(v: vec4<f32>) -> vec4<f32> {
@@ -267,7 +294,7 @@ fn finish(cb: u32) {
     untransform_tiles(1u);
     untransform_tiles(2u);
     untransform_tiles(3u);
-    for (var j = 0u; j < 4u * CV; j++) {
+    for (var j = 0u; j < 4u * CV * TR; j++) {
         let cv = j % CV;
         let g = (j / CV) % 2u;
         let dy = j / (2u * CV);
@@ -295,7 +322,7 @@ fn start(id: u32, l: u32) -> u32 {
     let g = min(id % p.groups, real - 1u);
     let rem = g % per_image;
     at_n = g / per_image;
-    at_oy = (rem / p.cols) * 2u;
+    at_oy = (rem / p.cols) * 2u * TR;
     at_ox = (rem % p.cols) * 8u;
     at_col = i32(at_ox / 4u) - 1;
     return id / p.groups;

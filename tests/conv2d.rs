@@ -307,11 +307,16 @@ fn winograd_matches_the_reference() {
     let mut r = rng(21);
     // (cout, input channels per tensor, H×W, activation, residual)
     type Case<'a> = (usize, &'a [usize], (usize, usize), Activation, bool);
+    // Every case fills whole subgroups, so that the Winograd kernel runs (asserted): at batch 2,
+    // 2·⌈H/4⌉·⌈W/8⌉ pixel groups of two rows of tiles.
     let cases: [Case; 6] = [
-        (16, &[7], (9, 12), Activation::Relu, false),
-        (16, &[7], (11, 20), Activation::Sigmoid, true),
-        (12, &[5], (6, 20), Activation::None, true),
-        (8, &[3, 6, 4], (7, 8), Activation::Sigmoid, false),
+        // The last block ends inside its second row of tiles; W ends in half a run of 8.
+        (16, &[7], (15, 12), Activation::Relu, false),
+        // 60 groups: 4 padding lanes.
+        (16, &[7], (18, 44), Activation::Sigmoid, true),
+        // H = 6: the second block's second row of tiles lies wholly outside.
+        (12, &[5], (6, 28), Activation::None, true),
+        (8, &[3, 6, 4], (7, 32), Activation::Sigmoid, false),
         (3, &[9], (13, 4), Activation::Relu, false),
         (20, &[16, 4], (16, 16), Activation::Relu, true),
     ];
@@ -331,6 +336,8 @@ fn winograd_matches_the_reference() {
         let layer = Conv2d::with_method(ctx(), &p, tile, Method::Winograd).unwrap();
         assert_eq!(layer.method(), Method::Winograd);
         assert_eq!(layer.tile(), WINOGRAD_TILE);
+        let x = Shape::new(2, split[0], hw.0, hw.1);
+        assert_eq!(layer.launch_method(x), Method::Winograd, "{d:?} {hw:?}");
         let what = format!("winograd {d:?} {act:?} residual {residual} {split:?} {hw:?}");
         compare(&what, &layer, &p, input(2, split, hw), residual, &mut r);
     }
@@ -473,13 +480,14 @@ fn method_choice() {
         WINOGRAD_TILE
     );
     // A Winograd layer takes the direct kernels where its subgroups would be mostly padding
-    // (8×8 at batch 1: 4 pixel groups) or the input is not vectorisable.
+    // (8×8 at batch 2: 4 pixel groups of 4 rows × 8 columns) or the input is not vectorisable.
     let d = desc(32, 32, 3, 1);
     let p = folded(d, Activation::Relu, &mut rng(5));
     let layer = Conv2d::with_method(ctx(), &p, WINOGRAD_TILE, Method::Winograd).unwrap();
     for (input, method) in [
         (Shape::new(1, 32, 8, 8), Method::Direct),
-        (Shape::new(2, 32, 8, 8), Method::Winograd),
+        (Shape::new(2, 32, 8, 8), Method::Direct),
+        (Shape::new(4, 32, 8, 8), Method::Winograd),
         (Shape::new(1, 32, 16, 16), Method::Winograd),
         (Shape::new(1, 32, 13, 13), Method::Direct),
         (Shape::new(1, 32, 64, 36), Method::Winograd),

@@ -195,12 +195,13 @@ pub fn shares_weights_on(profile: KernelProfile, subgroup_size: Option<u32>) -> 
     profile == KernelProfile::Cpu && subgroup_size == Some(WINOGRAD_SUBGROUP)
 }
 
-/// The Winograd kernel's fixed block: 16 channels × 8 columns × 2 rows (a row of four 2×2
-/// tiles), 1024 accumulators. lavapipe takes ~30 s to compile it, so it has no variants but
-/// the workgroup size.
+/// The Winograd kernel's fixed block: 16 channels × 8 columns × 4 rows (two rows of four 2×2
+/// tiles, `TR` = units / 2 in the shader), 2048 accumulators. Two rows of tiles share two of
+/// their six input rows, which made the kernel 1.1–1.24× faster than one row (measured). lavapipe
+/// takes about a minute to compile it, so it has no variants but the workgroup size.
 pub const WINOGRAD_TILE: Tile = Tile {
     cv: 4,
-    units: 2,
+    units: 4,
     wg: 32,
 };
 
@@ -680,9 +681,9 @@ impl Conv2d {
     }
 
     /// The method [`Conv2d::record`] uses for `input`: a Winograd layer takes the direct kernels
-    /// for inputs the vectorised kernels do not take, and for outputs with too few 2-row × 8-column
+    /// for inputs the vectorised kernels do not take, and for outputs with too few 4-row × 8-column
     /// pixel groups to fill whole subgroups of 8 (padding lanes would be over a fifth of the
-    /// work; the 8×8 maps of the last ResNet stage at batch 1 have 4).
+    /// work; the 8×8 maps of the last ResNet stage at batch 1 have 2).
     ///
     /// A pointwise layer likewise takes the direct kernel where its 8-pixel groups do not fill
     /// whole subgroups, and for a concatenation of inputs ([`Conv2d::record`]).
@@ -690,7 +691,7 @@ impl Conv2d {
         let (oh, ow) = self.desc.output_hw(input.h, input.w);
         let groups = match self.method {
             Method::Direct => return Method::Direct,
-            Method::Winograd => input.n * oh.div_ceil(2) * ow.div_ceil(8),
+            Method::Winograd => input.n * oh.div_ceil(WINOGRAD_TILE.units) * ow.div_ceil(8),
             Method::Pointwise => (input.n * oh * ow).div_ceil(8),
         };
         if self.is_fast_path(input) && fills_subgroups(groups) {
@@ -792,7 +793,8 @@ impl Conv2d {
             // parameter.
             let spec = ShaderSpec::new(WINOGRAD, "conv", &access)
                 .with_constant("WG", t.wg)
-                .with_constant("CAT", (inputs.len() > 1) as u32);
+                .with_constant("CAT", (inputs.len() > 1) as u32)
+                .with_constant("TR", (t.units / 2) as u32);
             let buffers = [weight, &self.epilogue, x0, x1, x2, res, out];
             return rec.dispatch(&spec, &params, &buffers, grid);
         }
