@@ -24,16 +24,16 @@
 // past cin (the last chunk) read as zero inputs at clamped indices; output channels past cout
 // read clamped weights and are never stored.
 //
+// The activation and the residual are run-time parameters (p.act, p.res: uniform branches,
+// cheap) rather than constants, so that one pipeline per stride, block and workgroup size
+// serves every layer: lavapipe takes about 9 s to compile each.
+//
 // The host pads the pixel groups to a multiple of 8 so that a subgroup never straddles two
 // channel blocks; padding lanes compute but do not store.
 
 const STRIDE: u32 = 1u;
 // Output-channel vec4s per invocation: 8 or 16.
 const NV: u32 = 16u;
-// 0: none, 1: ReLU, 2: sigmoid.
-const ACT: u32 = 0u;
-// 1: add the residual tensor before the activation.
-const RES: u32 = 0u;
 const WG: u32 = 32u;
 
 const COB: u32 = NV * 4u;
@@ -156,10 +156,10 @@ fn channel(k: u32, ci: u32) {
 }
 
 fn activate(v: vec4<f32>) -> vec4<f32> {
-    if ACT == 1u {
+    if p.act == 1u {
         return max(v, vec4<f32>(0.0));
     }
-    if ACT == 2u {
+    if p.act == 2u {
         let s = 1.0 / (1.0 + exp(-abs(v)));
         return select(1.0 - s, s, v >= vec4<f32>(0.0));
     }
@@ -171,7 +171,7 @@ fn store4(ok: bool, first: u32, co: u32, v: vec4<f32>, scale: f32, shift: f32) {
     if live && ok && co < p.cout {
         let o = (first + co * p.oh * p.ow) / 4u;
         var y = fma(v, vec4<f32>(scale), vec4<f32>(shift));
-        if RES == 1u {
+        if p.res == 1u {
             y += res[o];
         }
         out[o] = activate(y);

@@ -24,8 +24,8 @@ struct Params {
     row: u32,
     // Offset of the shift vectors in `epi` (in vec4s); the scales start at 0.
     shift_at: u32,
-    // The epilogue at run time, read by the Winograd kernel only (conv2d.wgsl compiles it in
-    // as ACT and RES): 0 no activation, 1 ReLU, 2 sigmoid; 1: add the residual.
+    // The epilogue at run time, read by the Winograd and pointwise kernels (conv2d.wgsl
+    // compiles it in as ACT and RES): 0 no activation, 1 ReLU, 2 sigmoid; 1: add the residual.
     act: u32,
     res: u32,
     _pad0: u32,

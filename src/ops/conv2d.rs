@@ -358,8 +358,8 @@ struct Params {
     invocations: u32,
     row: u32,
     shift_at: u32,
-    /// The epilogue at run time, which only the Winograd kernel reads (the direct one compiles
-    /// it in).
+    /// The epilogue at run time, which the Winograd and pointwise kernels read (the direct one
+    /// compiles it in).
     act: u32,
     res: u32,
     _pad: [u32; 2],
@@ -819,8 +819,6 @@ impl Conv2d {
             let spec = ShaderSpec::new(POINTWISE, "conv", &access)
                 .with_constant("STRIDE", d.stride as u32)
                 .with_constant("NV", vecs as u32)
-                .with_constant("ACT", self.activation.code())
-                .with_constant("RES", residual.is_some() as u32)
                 .with_constant("WG", wg);
             let buffers = [&self.weight, &self.epilogue, x0, x1, x2, res, out];
             return rec.dispatch(&spec, &params, &buffers, grid);
