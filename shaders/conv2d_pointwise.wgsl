@@ -39,6 +39,7 @@ const WG: u32 = 32u;
 const COB: u32 = NV * 4u;
 
 // #include include/conv2d_io.wgsl
+// #include include/conv2d_epilogue.wgsl
 // #include include/from_lane.wgsl
 
 var<private> lane: u32;
@@ -155,26 +156,11 @@ fn channel(k: u32, ci: u32) {
     }
 }
 
-fn activate(v: vec4<f32>) -> vec4<f32> {
-    if p.act == 1u {
-        return max(v, vec4<f32>(0.0));
-    }
-    if p.act == 2u {
-        let s = 1.0 / (1.0 + exp(-abs(v)));
-        return select(1.0 - s, s, v >= vec4<f32>(0.0));
-    }
-    return v;
-}
-
 // Writes output channel co of a quad (its first output value in channel 0: first).
 fn store4(ok: bool, first: u32, co: u32, v: vec4<f32>, scale: f32, shift: f32) {
     if live && ok && co < p.cout {
         let o = (first + co * p.oh * p.ow) / 4u;
-        var y = fma(v, vec4<f32>(scale), vec4<f32>(shift));
-        if p.res == 1u {
-            y += res[o];
-        }
-        out[o] = activate(y);
+        write_out(o, v, scale, shift);
     }
 }
 

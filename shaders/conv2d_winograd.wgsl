@@ -46,6 +46,7 @@ const CV: u32 = 4u;
 const COB: u32 = CV * 4u;
 
 // #include include/conv2d_io.wgsl
+// #include include/conv2d_epilogue.wgsl
 
 // One input row of the invocation: input columns at_ox - 4 .. at_ox + 11, of which the tiles
 // read at_ox - 1 .. at_ox + 8, so q0 holds only its .w and q3 only its .x: those two are
@@ -262,28 +263,13 @@ fn untransform_tiles(cv: u32) {
     }
 }
 
-fn activate(v: vec4<f32>) -> vec4<f32> {
-    if p.act == 1u {
-        return max(v, vec4<f32>(0.0));
-    }
-    if p.act == 2u {
-        let s = 1.0 / (1.0 + exp(-abs(v)));
-        return select(1.0 - s, s, v >= vec4<f32>(0.0));
-    }
-    return v;
-}
-
 // Writes output channel co for pixels 4g..4g+3 of output row at_oy + dy.
 fn store4(dy: u32, co: u32, g: u32, v: vec4<f32>, scale: f32, shift: f32) {
     let oy = at_oy + dy;
     let ox = at_ox + 4u * g;
     if live && co < p.cout && oy < p.oh && ox < p.ow {
         let o = (((at_n * p.cout + co) * p.oh + oy) * p.ow + ox) / 4u;
-        var y = fma(v, vec4<f32>(scale), vec4<f32>(shift));
-        if p.res == 1u {
-            y += res[o];
-        }
-        out[o] = activate(y);
+        write_out(o, v, scale, shift);
     }
 }
 

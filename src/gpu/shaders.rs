@@ -42,6 +42,7 @@ shader_files![
     "optim.wgsl",
     "augment.wgsl",
     "include/conv2d_io.wgsl",
+    "include/conv2d_epilogue.wgsl",
     "include/conv2d_rows.wgsl",
     "include/from_lane.wgsl",
 ];
