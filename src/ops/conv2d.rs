@@ -14,7 +14,9 @@
 //! On lavapipe, 3×3 stride-1 layers of 16 or more output channels take Winograd's F(2×2, 3×3)
 //! instead (`shaders/conv2d_winograd.wgsl`, [`Method`]): 16 multiply-adds per 2×2 outputs and
 //! input channel instead of 36, with the weights transformed once at creation. Benchmarks still
-//! count the direct conv's multiply-adds (effective GFLOP/s).
+//! count the direct conv's multiply-adds (effective GFLOP/s). 1×1 layers of 32 or more output
+//! channels take the pointwise kernel there (`shaders/conv2d_pointwise.wgsl`): 64 output
+//! channels × 8 pixels per invocation, reading the direct packing.
 
 use crate::cpu::HostTensor;
 use crate::error::{Error, Result};
