@@ -57,60 +57,6 @@ fn pack(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
 }
 
-// Winograd packing for conv2d_winograd.wgsl: packed[((cb * cin + ci) * 16 + k) * cob + j] =
-// (G g Gᵀ)[a][b], k = 4a + b, for the 3×3 kernel g of output channel co = cb * cob + j and input
-// channel ci (0 where the channel is padding), g read as `pack` reads it (transposed and flipped
-// when pk.transpose = 1). G = [[1, 0, 0], [½, ½, ½], [½, −½, ½], [0, 0, 1]]. One invocation per
-// (co, ci) of the padded block: it loads the 9 weights once and writes the 16 transformed ones.
-// The host packs the same values in f64 (ops/conv2d.rs, pack_winograd); here they are f32.
-
-@compute @workgroup_size(WG)
-fn pack_winograd(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let g = gid.x + gid.y * pk.row;
-    if g >= pk.len {
-        return;
-    }
-    // g = (cb * cin + ci) * cob + j.
-    let j = g % pk.cob;
-    let ci = (g / pk.cob) % pk.cin;
-    let cb = g / (pk.cob * pk.cin);
-    let co = cb * pk.cob + j;
-    let out = (cb * pk.cin + ci) * 16u * pk.cob + j;
-    var w: array<f32, 9>;
-    for (var t = 0u; t < 9u; t++) {
-        var v = 0.0;
-        if co < pk.cout {
-            if pk.transpose == 1u {
-                v = pk_w[(ci * pk.cout + co) * 9u + (8u - t)];
-            } else {
-                v = pk_w[(co * pk.cin + ci) * 9u + t];
-            }
-        }
-        w[t] = v;
-    }
-    // G g (4×3), row by row, then (G g) Gᵀ.
-    var h: array<f32, 12>;
-    for (var x = 0u; x < 3u; x++) {
-        let g0 = w[x];
-        let g1 = w[3u + x];
-        let g2 = w[6u + x];
-        h[x] = g0;
-        h[3u + x] = 0.5 * (g0 + g1 + g2);
-        h[6u + x] = 0.5 * (g0 - g1 + g2);
-        h[9u + x] = g2;
-    }
-    for (var a = 0u; a < 4u; a++) {
-        let r0 = h[a * 3u];
-        let r1 = h[a * 3u + 1u];
-        let r2 = h[a * 3u + 2u];
-        let k = a * 4u;
-        pk_out[out + k * pk.cob] = r0;
-        pk_out[out + (k + 1u) * pk.cob] = 0.5 * (r0 + r1 + r2);
-        pk_out[out + (k + 2u) * pk.cob] = 0.5 * (r0 - r1 + r2);
-        pk_out[out + (k + 3u) * pk.cob] = r2;
-    }
-}
-
 // The bias into the shifts of the forward epilogue (which start at float `at`).
 struct BiasParams {
     len: u32,

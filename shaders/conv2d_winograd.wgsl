@@ -1,45 +1,45 @@
-// 3×3, stride 1, padding 1 convolution by Winograd's minimal filtering F(2×2, 3×3), with the
-// same fused epilogue as conv2d.wgsl (ops/conv2d.rs picks it on CPU adapters):
+// 3×3, stride 1, padding 1 convolution by Winograd's minimal filtering F(4×4, 3×3), with the
+// fused epilogue of the other conv kernels (ops/conv2d.rs picks it on lavapipe, for maps whose
+// pixel groups fill subgroups of 8):
 //
 //   out[n, co, oy, ox] = act(acc * scale[co] + shift[co] (+ residual[n, co, oy, ox]))
 //
-// Each 2×2 block of outputs is Aᵀ [ Σ_ci (G g Gᵀ) ⊙ (Bᵀ d B) ] A, where d is the 4×4 input patch
-// and g the 3×3 kernel of (co, ci): 16 multiply-adds per input channel instead of 36. The host
-// transforms the weights once (U = G g Gᵀ, packed as [cout/COB][cin][16][COB]), so the inner
-// loop only transforms the input patches (adds) and accumulates 16 products per output channel.
+// Each 4×4 block of outputs is Aᵀ [ Σ_ci (G g Gᵀ) ⊙ (Bᵀ d B) ] A, where d is the 6×6 input
+// patch and g the 3×3 kernel of (co, ci): 36 multiply-adds per input channel instead of 144.
+// Why it pays on lavapipe: the accumulator updates are most of a Winograd kernel's time (an
+// ablation that dropped half of them ran the earlier F(2×2, 3×3) kernel 1.5× faster), so this
+// kernel trades them for register arithmetic in the transforms. It replaced F(2×2, 3×3), 16
+// multiply-adds per 2×2 outputs, on the same pixel groups: 1.18–1.25× faster (measured).
 //
-// Why it pays on lavapipe (see conv2d.wgsl): the direct kernel spends its time in the FMAs of
-// its register block and in loads. This kernel loads the input rows of its outputs and does
-// 2.25× fewer multiply-adds. Its weight loads would then cost most of the time (every storage
-// load is a per-lane loop), so the 8 lanes of a subgroup, which share an output-channel block,
-// share them: lane l loads transformed positions l and l + 8 of the channel and
-// subgroupBroadcast hands each to the others. The kernel is only used with subgroups of 8
-// (GpuContext::subgroup_size); the host pads the pixel groups to a multiple of 8 so that a
-// subgroup never straddles two channel blocks, and padding lanes compute but do not store.
+// Weights. The kernel reads the direct packing ([cout/16][cin][3][3][16], as conv2d.wgsl) and
+// transforms each channel's weights itself: U = G g Gᵀ is 36 positions × 16 channels, 144 vec4s,
+// too many to load, while g is 36 vec4s. The 8 lanes of a subgroup share an output-channel
+// block, so lane l transforms channel vec4 l % 4, rows 3(l / 4) .. 3(l / 4) + 2 of U: 9 loads and
+// about 80 vec4 multiply-adds in registers per input channel, and subgroupBroadcast hands each
+// transformed vec4 to the lanes. So the kernel needs subgroups of 8 and no packing of its own
+// (training's per-step re-packing serves it as is). The host pads the pixel groups to a
+// multiple of 8 so that a subgroup never straddles two channel blocks; padding lanes compute but
+// do not store.
 //
-// Register block. An invocation owns TR rows of 4 horizontally adjacent 2×2 tiles (8 output
-// columns by 2·TR rows) times 16 output channels (CV = 4 vec4s); the accumulators hold the
-// transformed products, element [((r * 16 + k) * 4 + t) * CV + cv] for tile row r, transformed
-// position k (0..15, row-major 4×4), tile t and output-channel vec4 cv: 1024 floats per row of
-// tiles, which lavapipe keeps in its spill area. The input windows are those of conv2d.wgsl with
-// PAD = 1: 4 aligned vec4s per input row, position j being input column at_ox - 4 + j; tile t
-// reads positions 3 + 2t .. 6 + 2t of its 4 rows. The host takes TR = 2: the two rows of tiles
-// read 6 input rows instead of 8 and share each broadcast weight, which measured 1.1–1.24×
-// faster than TR = 1 once the weights were shared (before that, about as fast). Fewer channels
-// per invocation ran slower.
+// Register block. An invocation owns TW (2 or 4) horizontally adjacent 4×4 tiles (4·TW output
+// columns by 4 rows) times 16 output channels (CV = 4 vec4s): acc[(k * TW + t) * CV + cv] holds
+// transformed position k (0..35, row-major 6×6) of tile t for channel vec4 cv, 576·TW floats in
+// lavapipe's spill area. Per input channel it reads 6 input rows of 4·TW + 2 columns,
+// at_ox - 1 .. at_ox + 4·TW, as TW vec4s and two single values. The host takes TW = 2 (the
+// pixel groups of 8 columns × 4 rows that F(2×2, 3×3) had): TW = 4 ran 1.1× faster still on
+// maps of 32×32 and more, but lavapipe took 206 s to compile it against 47 s.
+//
+// lavapipe's compile time is why the activation and the residual are run-time parameters
+// (uniform branches, cheap) rather than constants, so that two pipelines serve every layer.
+// Only the concatenation is a constant (CAT): with it the kernel has three copies of the
+// channel loop, one per input tensor, because choosing the tensor per channel at run time cost
+// 20–40% (measured on the F(2×2, 3×3) kernel).
 
-// lavapipe takes about a minute to compile this kernel with TR = 2 (LLVM placing its 2048
-// accumulators; 10–30 s with TR = 1), so its block is fixed and two pipelines serve every
-// layer: the activation and the residual are run-time parameters (uniform branches, cheap)
-// rather than constants. Only the concatenation is a constant (CAT): with it the kernel has
-// three copies of the channel loop, one per input tensor, because choosing the tensor per
-// channel at run time cost 20–40%.
-//
 const WG: u32 = 32u;
+// Tiles per invocation, side by side (2 or 4; see above).
+const TW: u32 = 2u;
 // 1: the input channels are those of x0, x1 and x2 (p.c1 or p.c2 may be 0); 0: only x0.
 const CAT: u32 = 0u;
-// Rows of tiles per invocation (1 or 2; see above).
-const TR: u32 = 1u;
 
 // Output-channel vec4s per invocation, and channels.
 const CV: u32 = 4u;
@@ -48,46 +48,43 @@ const COB: u32 = CV * 4u;
 // #include include/conv2d_io.wgsl
 // #include include/conv2d_epilogue.wgsl
 
-// One input row of the invocation: input columns at_ox - 4 .. at_ox + 11, of which the tiles
-// read at_ox - 1 .. at_ox + 8, so q0 holds only its .w and q3 only its .x: those two are
-// single-value loads (every load costs a loop over the lanes per component; 1.05×, measured).
+// One input row: input columns at_ox - 4 .. at_ox + 19 in 6 vec4s, of which the tiles read
+// at_ox - 1 .. at_ox + 4·TW: q0 holds only its .w and q(TW + 1) only its .x (single-value
+// loads); with TW = 2, q4 and q5 are unused.
 struct Win {
     q0: vec4<f32>,
     q1: vec4<f32>,
     q2: vec4<f32>,
     q3: vec4<f32>,
+    q4: vec4<f32>,
+    q5: vec4<f32>,
 }
 
-// The COB transformed weights of one position.
-struct Wt {
-    w0: vec4<f32>,
-    w1: vec4<f32>,
-    w2: vec4<f32>,
-    w3: vec4<f32>,
-}
-
-// A row of the input transform, for the 4 tiles at once (component t is tile t).
-struct Hrow {
+// Six transformed values, for the tiles at once (component t is tile t; with TW = 2 only .x
+// and .y count), or one row of six.
+struct Six {
     e0: vec4<f32>,
     e1: vec4<f32>,
     e2: vec4<f32>,
     e3: vec4<f32>,
+    e4: vec4<f32>,
+    e5: vec4<f32>,
 }
 
 var<private> at_n: u32;
-// Whether the invocation's pixel group exists (padding lanes only help load weights).
+// Whether the invocation's pixel group exists (padding lanes only help with the weights).
 var<private> live: bool;
 var<private> lane: u32;
-// This lane's share of the channel's transformed weights: positions lane and lane + 8.
-var<private> own_lo: Wt;
-var<private> own_hi: Wt;
 var<private> at_oy: u32;
 var<private> at_ox: u32;
 var<private> at_col: i32;
-var<private> acc: array<vec4<f32>, 512>;
-// The block's outputs after the output transform, [((dy * 2 + g) * CV + cv) * 4 + i] holding
-// the channels of vec4 cv at pixel 4g + i of output row at_oy + dy.
-var<private> outv: array<vec4<f32>, 128>;
+var<private> acc: array<vec4<f32>, 144 * TW>;
+// This lane's transformed weights of the channel: U[3h + r][j] at [r * 6 + j] for channel
+// vec4 lane % 4, h = lane / 4 (only literal indices, so they stay in registers).
+var<private> own: array<vec4<f32>, 18>;
+// The block's outputs, [((y * TW + t) * CV + cv) * 4 + x] holding the channels of vec4 cv at
+// pixel x of tile t in output row at_oy + y.
+var<private> outv: array<vec4<f32>, 64 * TW>;
 
 // #include include/conv2d_rows.wgsl
 
@@ -95,24 +92,36 @@ fn win0(c: u32, ci: u32, iy: i32) -> Win {
     let r = row_at(c, ci, iy);
     let k = at_col;
     let first = vec4<f32>(0.0, 0.0, 0.0, ls0(r, k, 3u));
-    let last = vec4<f32>(ls0(r, k + 3, 0u), 0.0, 0.0, 0.0);
-    return Win(first, ld0(r, k + 1), ld0(r, k + 2), last);
+    if TW == 2u {
+        let end = vec4<f32>(ls0(r, k + 3, 0u), 0.0, 0.0, 0.0);
+        return Win(first, ld0(r, k + 1), ld0(r, k + 2), end, vec4<f32>(0.0), vec4<f32>(0.0));
+    }
+    let last = vec4<f32>(ls0(r, k + 5, 0u), 0.0, 0.0, 0.0);
+    return Win(first, ld0(r, k + 1), ld0(r, k + 2), ld0(r, k + 3), ld0(r, k + 4), last);
 }
 
 fn win1(c: u32, ci: u32, iy: i32) -> Win {
     let r = row_at(c, ci, iy);
     let k = at_col;
     let first = vec4<f32>(0.0, 0.0, 0.0, ls1(r, k, 3u));
-    let last = vec4<f32>(ls1(r, k + 3, 0u), 0.0, 0.0, 0.0);
-    return Win(first, ld1(r, k + 1), ld1(r, k + 2), last);
+    if TW == 2u {
+        let end = vec4<f32>(ls1(r, k + 3, 0u), 0.0, 0.0, 0.0);
+        return Win(first, ld1(r, k + 1), ld1(r, k + 2), end, vec4<f32>(0.0), vec4<f32>(0.0));
+    }
+    let last = vec4<f32>(ls1(r, k + 5, 0u), 0.0, 0.0, 0.0);
+    return Win(first, ld1(r, k + 1), ld1(r, k + 2), ld1(r, k + 3), ld1(r, k + 4), last);
 }
 
 fn win2(c: u32, ci: u32, iy: i32) -> Win {
     let r = row_at(c, ci, iy);
     let k = at_col;
     let first = vec4<f32>(0.0, 0.0, 0.0, ls2(r, k, 3u));
-    let last = vec4<f32>(ls2(r, k + 3, 0u), 0.0, 0.0, 0.0);
-    return Win(first, ld2(r, k + 1), ld2(r, k + 2), last);
+    if TW == 2u {
+        let end = vec4<f32>(ls2(r, k + 3, 0u), 0.0, 0.0, 0.0);
+        return Win(first, ld2(r, k + 1), ld2(r, k + 2), end, vec4<f32>(0.0), vec4<f32>(0.0));
+    }
+    let last = vec4<f32>(ls2(r, k + 5, 0u), 0.0, 0.0, 0.0);
+    return Win(first, ld2(r, k + 1), ld2(r, k + 2), ld2(r, k + 3), ld2(r, k + 4), last);
 }
 
 fn fetch(seg: u32, c: u32, ci: u32, iy: i32) -> Win {
@@ -125,165 +134,209 @@ fn fetch(seg: u32, c: u32, ci: u32, iy: i32) -> Win {
     return win2(c, ci, iy);
 }
 
-// Bᵀ d along a row, for the 4 tiles: d_k of tile t is window position 3 + 2t + k, so
-// d0 = positions 3, 5, 7, 9 = (q0.w, q1.y, q1.w, q2.y), and so on for k = 1..3.
-fn hrow(q: Win) -> Hrow {
-    let d0 = vec4<f32>(q.q0.w, q.q1.y, q.q1.w, q.q2.y);
-    let d1 = vec4<f32>(q.q1.x, q.q1.z, q.q2.x, q.q2.z);
-    let d2 = vec4<f32>(q.q1.y, q.q1.w, q.q2.y, q.q2.w);
-    let d3 = vec4<f32>(q.q1.z, q.q2.x, q.q2.z, q.q3.x);
-    return Hrow(d0 - d2, d1 + d2, d2 - d1, d1 - d3);
+// Bᵀ applied to six values d0..d5 (the interpolation points 0, ±1, ±2 and ∞).
+fn bt(d0: vec4<f32>, d1: vec4<f32>, d2: vec4<f32>, d3: vec4<f32>, d4: vec4<f32>, d5: vec4<f32>) -> Six {
+    return Six(
+        4.0 * d0 - 5.0 * d2 + d4,
+        d3 + d4 - 4.0 * (d1 + d2),
+        d4 - d3 + 4.0 * (d1 - d2),
+        d4 - d2 + 2.0 * (d3 - d1),
+        d4 - d2 + 2.0 * (d1 - d3),
+        4.0 * d1 - 5.0 * d3 + d5,
+    );
 }
 
-fn load_wt(i: u32) -> Wt {
-    return Wt(wt[i], wt[i + 1u], wt[i + 2u], wt[i + 3u]);
+// d B along an input row, for the tiles: d_k of tile t is window position 3 + 4t + k.
+fn hrow(q: Win) -> Six {
+    let d0 = vec4<f32>(q.q0.w, q.q1.w, q.q2.w, q.q3.w);
+    let d1 = vec4<f32>(q.q1.x, q.q2.x, q.q3.x, q.q4.x);
+    let d2 = vec4<f32>(q.q1.y, q.q2.y, q.q3.y, q.q4.y);
+    let d3 = vec4<f32>(q.q1.z, q.q2.z, q.q3.z, q.q4.z);
+    let d4 = vec4<f32>(q.q1.w, q.q2.w, q.q3.w, q.q4.w);
+    let d5 = vec4<f32>(q.q2.x, q.q3.x, q.q4.x, q.q5.x);
+    return bt(d0, d1, d2, d3, d4, d5);
 }
 
-// acc[(k * 4 + t) * CV + cv] += x * w for the 16 channels (i = k * 4 + t is a literal).
-fn mac_t(i: u32, x: f32, w: Wt) {
-    let xv = vec4<f32>(x);
-    acc[i * CV] = fma(xv, w.w0, acc[i * CV]);
-    acc[i * CV + 1u] = fma(xv, w.w1, acc[i * CV + 1u]);
-    acc[i * CV + 2u] = fma(xv, w.w2, acc[i * CV + 2u]);
-    acc[i * CV + 3u] = fma(xv, w.w3, acc[i * CV + 3u]);
+// Row a (a literal) of Bᵀ applied down a column of the six row transforms.
+fn down(a: u32, c: Six) -> vec4<f32> {
+    switch a {
+        case 0u: { return 4.0 * c.e0 - 5.0 * c.e2 + c.e4; }
+        case 1u: { return c.e3 + c.e4 - 4.0 * (c.e1 + c.e2); }
+        case 2u: { return c.e4 - c.e3 + 4.0 * (c.e1 - c.e2); }
+        case 3u: { return c.e4 - c.e2 + 2.0 * (c.e3 - c.e1); }
+        case 4u: { return c.e4 - c.e2 + 2.0 * (c.e1 - c.e3); }
+        default: { return 4.0 * c.e1 - 5.0 * c.e3 + c.e5; }
+    }
 }
 
-// Row a (a literal) of Bᵀ applied across 4 consecutive row transforms.
-fn down(a: u32, h0: vec4<f32>, h1: vec4<f32>, h2: vec4<f32>, h3: vec4<f32>) -> vec4<f32> {
-    if a == 0u {
-        return h0 - h2;
+// Row j (a literal) of G: the weights of the three taps in transformed position j.
+fn g_row(j: u32) -> vec3<f32> {
+    switch j {
+        case 0u: { return vec3<f32>(0.25, 0.0, 0.0); }
+        case 1u: { return vec3<f32>(-1.0 / 6.0, -1.0 / 6.0, -1.0 / 6.0); }
+        case 2u: { return vec3<f32>(-1.0 / 6.0, 1.0 / 6.0, -1.0 / 6.0); }
+        case 3u: { return vec3<f32>(1.0 / 24.0, 1.0 / 12.0, 1.0 / 6.0); }
+        case 4u: { return vec3<f32>(1.0 / 24.0, -1.0 / 12.0, 1.0 / 6.0); }
+        default: { return vec3<f32>(0.0, 0.0, 1.0); }
     }
-    if a == 1u {
-        return h1 + h2;
-    }
-    if a == 2u {
-        return h2 - h1;
-    }
-    return h1 - h3;
+}
+
+// Row r (a literal) of this lane's three rows of U = G g Gᵀ: row 3h + r of G g, given the
+// kernel's columns g0..g2 (each three taps down a column), then times Gᵀ.
+fn own_row(r: u32, h: bool, g0: array<vec4<f32>, 3>, g1: array<vec4<f32>, 3>, g2: array<vec4<f32>, 3>) {
+    let gr = select(g_row(r), g_row(3u + r), h);
+    // (G g)[i][kx] for the three kernel columns.
+    let a0 = gr.x * g0[0] + gr.y * g0[1] + gr.z * g0[2];
+    let a1 = gr.x * g1[0] + gr.y * g1[1] + gr.z * g1[2];
+    let a2 = gr.x * g2[0] + gr.y * g2[1] + gr.z * g2[2];
+    own[r * 6u] = 0.25 * a0;
+    own[r * 6u + 1u] = (-1.0 / 6.0) * (a0 + a1 + a2);
+    own[r * 6u + 2u] = (-1.0 / 6.0) * (a0 - a1 + a2);
+    own[r * 6u + 3u] = (1.0 / 24.0) * a0 + (1.0 / 12.0) * a1 + (1.0 / 6.0) * a2;
+    own[r * 6u + 4u] = (1.0 / 24.0) * a0 - (1.0 / 12.0) * a1 + (1.0 / 6.0) * a2;
+    own[r * 6u + 5u] = a2;
+}
+
+// This lane's share of the channel's transformed weights, from the direct packing at wi.
+fn transform_weights(wi: u32) {
+    let cv = lane % 4u;
+    let h = lane >= 4u;
+    // g[ky][kx] of channel vec4 cv is vec4 (ky * 3 + kx) * CV + cv; columns kx.
+    let g0 = array<vec4<f32>, 3>(wt[wi + cv], wt[wi + 3u * CV + cv], wt[wi + 6u * CV + cv]);
+    let g1 = array<vec4<f32>, 3>(wt[wi + CV + cv], wt[wi + 4u * CV + cv], wt[wi + 7u * CV + cv]);
+    let g2 = array<vec4<f32>, 3>(wt[wi + 2u * CV + cv], wt[wi + 5u * CV + cv], wt[wi + 8u * CV + cv]);
+    own_row(0u, h, g0, g1, g2);
+    own_row(1u, h, g0, g1, g2);
+    own_row(2u, h, g0, g1, g2);
 }
 
 // #include include/from_lane.wgsl
 
-// The transformed weights of position k (a literal), from the lane that loaded them.
-fn shared_wt(k: u32) -> Wt {
-    var src = own_lo;
-    if k >= 8u {
-        src = own_hi;
-    }
-    let l = k % 8u;
-    return Wt(from_lane(src.w0, l), from_lane(src.w1, l), from_lane(src.w2, l), from_lane(src.w3, l));
-}
-
-// Transformed position k = 4a + b (literals) for the 4 tiles: c0..c3 are column b of the row
-// transforms of the 4 input rows (component t: tile t).
-// With TR = 2, d0..d3 are those of the second row of tiles (input rows 2..5).
-fn position(a: u32, b: u32, c0: vec4<f32>, c1: vec4<f32>, c2: vec4<f32>, c3: vec4<f32>, d0: vec4<f32>, d1: vec4<f32>, d2: vec4<f32>, d3: vec4<f32>) {
-    let k = 4u * a + b;
-    let w = shared_wt(k);
-    let v = down(a, c0, c1, c2, c3);
-    mac_t(k * 4u, v.x, w);
-    mac_t(k * 4u + 1u, v.y, w);
-    mac_t(k * 4u + 2u, v.z, w);
-    mac_t(k * 4u + 3u, v.w, w);
-    if TR > 1u {
-        let u = down(a, d0, d1, d2, d3);
-        mac_t(64u + k * 4u, u.x, w);
-        mac_t(64u + k * 4u + 1u, u.y, w);
-        mac_t(64u + k * 4u + 2u, u.z, w);
-        mac_t(64u + k * 4u + 3u, u.w, w);
+// acc[(k * TW + t) * CV + cv] += v[t] * w for the TW tiles (k, cv literals).
+fn mac4(k: u32, cv: u32, v: vec4<f32>, w: vec4<f32>) {
+    let i = k * TW * CV + cv;
+    acc[i] = fma(vec4<f32>(v.x), w, acc[i]);
+    acc[i + CV] = fma(vec4<f32>(v.y), w, acc[i + CV]);
+    if TW > 2u {
+        acc[i + 2u * CV] = fma(vec4<f32>(v.z), w, acc[i + 2u * CV]);
+        acc[i + 3u * CV] = fma(vec4<f32>(v.w), w, acc[i + 3u * CV]);
     }
 }
 
-fn column(b: u32, c0: vec4<f32>, c1: vec4<f32>, c2: vec4<f32>, c3: vec4<f32>, d0: vec4<f32>, d1: vec4<f32>, d2: vec4<f32>, d3: vec4<f32>) {
-    position(0u, b, c0, c1, c2, c3, d0, d1, d2, d3);
-    position(1u, b, c0, c1, c2, c3, d0, d1, d2, d3);
-    position(2u, b, c0, c1, c2, c3, d0, d1, d2, d3);
-    position(3u, b, c0, c1, c2, c3, d0, d1, d2, d3);
+// Transformed position (a, b) (literals) for the tiles, from column b of the row transforms.
+// U[a][b] of channel vec4 cv is in lane cv + 4 (a / 3), slot (a % 3) * 6 + b.
+fn position(a: u32, b: u32, col: Six) {
+    let k = 6u * a + b;
+    let v = down(a, col);
+    let slot = (a % 3u) * 6u + b;
+    let first = 4u * (a / 3u);
+    mac4(k, 0u, v, from_lane(own[slot], first));
+    mac4(k, 1u, v, from_lane(own[slot], first + 1u));
+    mac4(k, 2u, v, from_lane(own[slot], first + 2u));
+    mac4(k, 3u, v, from_lane(own[slot], first + 3u));
 }
 
-// Input channel ci of tensor seg (c channels): the 4 input rows of the block, their transforms
-// and the 16 products of each tile. Called from as few places as possible (once without CAT,
-// three times with it), since every call is inlined. The channel's transformed weights start at vec4 index wi.
+fn column(b: u32, col: Six) {
+    position(0u, b, col);
+    position(1u, b, col);
+    position(2u, b, col);
+    position(3u, b, col);
+    position(4u, b, col);
+    position(5u, b, col);
+}
+
+// Input channel ci of tensor seg (c channels): the 6 input rows of the block, their transforms
+// and the 36 products of each tile. Called from as few places as possible (once without CAT,
+// three times with it), since every call is inlined. The channel's direct weights start at wi.
 fn channel(seg: u32, c: u32, ci: u32, wi: u32) {
-    own_lo = load_wt(wi + lane * CV);
-    own_hi = load_wt(wi + (lane + 8u) * CV);
+    transform_weights(wi);
     let iy = i32(at_oy) - 1;
     let h0 = hrow(fetch(seg, c, ci, iy));
     let h1 = hrow(fetch(seg, c, ci, iy + 1));
     let h2 = hrow(fetch(seg, c, ci, iy + 2));
     let h3 = hrow(fetch(seg, c, ci, iy + 3));
-    var h4 = h2;
-    var h5 = h3;
-    if TR > 1u {
-        h4 = hrow(fetch(seg, c, ci, iy + 4));
-        h5 = hrow(fetch(seg, c, ci, iy + 5));
+    let h4 = hrow(fetch(seg, c, ci, iy + 4));
+    let h5 = hrow(fetch(seg, c, ci, iy + 5));
+    column(0u, Six(h0.e0, h1.e0, h2.e0, h3.e0, h4.e0, h5.e0));
+    column(1u, Six(h0.e1, h1.e1, h2.e1, h3.e1, h4.e1, h5.e1));
+    column(2u, Six(h0.e2, h1.e2, h2.e2, h3.e2, h4.e2, h5.e2));
+    column(3u, Six(h0.e3, h1.e3, h2.e3, h3.e3, h4.e3, h5.e3));
+    column(4u, Six(h0.e4, h1.e4, h2.e4, h3.e4, h4.e4, h5.e4));
+    column(5u, Six(h0.e5, h1.e5, h2.e5, h3.e5, h4.e5, h5.e5));
+}
+
+fn m(k: u32, t: u32, cv: u32) -> vec4<f32> {
+    return acc[(k * TW + t) * CV + cv];
+}
+
+// Row i (a literal) of Aᵀ applied to six values.
+fn at_row(i: u32, s: Six) -> vec4<f32> {
+    switch i {
+        case 0u: { return s.e0 + s.e1 + s.e2 + s.e3 + s.e4; }
+        case 1u: { return s.e1 - s.e2 + 2.0 * (s.e3 - s.e4); }
+        case 2u: { return s.e1 + s.e2 + 4.0 * (s.e3 + s.e4); }
+        default: { return s.e1 - s.e2 + 8.0 * (s.e3 - s.e4) + s.e5; }
     }
-    column(0u, h0.e0, h1.e0, h2.e0, h3.e0, h2.e0, h3.e0, h4.e0, h5.e0);
-    column(1u, h0.e1, h1.e1, h2.e1, h3.e1, h2.e1, h3.e1, h4.e1, h5.e1);
-    column(2u, h0.e2, h1.e2, h2.e2, h3.e2, h2.e2, h3.e2, h4.e2, h5.e2);
-    column(3u, h0.e3, h1.e3, h2.e3, h3.e3, h2.e3, h3.e3, h4.e3, h5.e3);
 }
 
-fn m(r: u32, k: u32, t: u32, cv: u32) -> vec4<f32> {
-    return acc[((r * 16u + k) * 4u + t) * CV + cv];
+// Column b of M for tile t and channel vec4 cv (literals).
+fn m_col(b: u32, t: u32, cv: u32) -> Six {
+    return Six(m(b, t, cv), m(6u + b, t, cv), m(12u + b, t, cv), m(18u + b, t, cv), m(24u + b, t, cv), m(30u + b, t, cv));
 }
 
-// Aᵀ M A for tile t of tile row r and channel vec4 cv (literals): the tile's 2×2 outputs go to
-// `outv`, output rows 2r and 2r + 1 of the block.
-fn untransform(r: u32, t: u32, cv: u32) {
-    // Aᵀ = [[1, 1, 1, 0], [0, 1, -1, -1]], first down the columns...
-    let s00 = m(r, 0u, t, cv) + m(r, 4u, t, cv) + m(r, 8u, t, cv);
-    let s01 = m(r, 1u, t, cv) + m(r, 5u, t, cv) + m(r, 9u, t, cv);
-    let s02 = m(r, 2u, t, cv) + m(r, 6u, t, cv) + m(r, 10u, t, cv);
-    let s03 = m(r, 3u, t, cv) + m(r, 7u, t, cv) + m(r, 11u, t, cv);
-    let s10 = m(r, 4u, t, cv) - m(r, 8u, t, cv) - m(r, 12u, t, cv);
-    let s11 = m(r, 5u, t, cv) - m(r, 9u, t, cv) - m(r, 13u, t, cv);
-    let s12 = m(r, 6u, t, cv) - m(r, 10u, t, cv) - m(r, 14u, t, cv);
-    let s13 = m(r, 7u, t, cv) - m(r, 11u, t, cv) - m(r, 15u, t, cv);
-    // ...then along the rows. Tile t covers pixels 2t + dx: group t / 2, slots 2(t % 2) + dx.
-    let g = t / 2u;
-    let i = 2u * (t % 2u);
-    let top = 4u * r + g;
-    outv[(top * CV + cv) * 4u + i] = s00 + s01 + s02;
-    outv[(top * CV + cv) * 4u + i + 1u] = s01 - s02 - s03;
-    outv[((top + 2u) * CV + cv) * 4u + i] = s10 + s11 + s12;
-    outv[((top + 2u) * CV + cv) * 4u + i + 1u] = s11 - s12 - s13;
+// Output row y of Aᵀ M A (a literal), from the columns c0..c5 of M, into `outv` at o.
+fn untransform_row(y: u32, o: u32, c0: Six, c1: Six, c2: Six, c3: Six, c4: Six, c5: Six) {
+    let s = Six(at_row(y, c0), at_row(y, c1), at_row(y, c2), at_row(y, c3), at_row(y, c4), at_row(y, c5));
+    outv[o] = at_row(0u, s);
+    outv[o + 1u] = at_row(1u, s);
+    outv[o + 2u] = at_row(2u, s);
+    outv[o + 3u] = at_row(3u, s);
+}
+
+// Aᵀ M A for tile t and channel vec4 cv (literals), reading each accumulator once.
+fn untransform(t: u32, cv: u32) {
+    let c0 = m_col(0u, t, cv);
+    let c1 = m_col(1u, t, cv);
+    let c2 = m_col(2u, t, cv);
+    let c3 = m_col(3u, t, cv);
+    let c4 = m_col(4u, t, cv);
+    let c5 = m_col(5u, t, cv);
+    untransform_row(0u, ((0u * TW + t) * CV + cv) * 4u, c0, c1, c2, c3, c4, c5);
+    untransform_row(1u, ((1u * TW + t) * CV + cv) * 4u, c0, c1, c2, c3, c4, c5);
+    untransform_row(2u, ((2u * TW + t) * CV + cv) * 4u, c0, c1, c2, c3, c4, c5);
+    untransform_row(3u, ((3u * TW + t) * CV + cv) * 4u, c0, c1, c2, c3, c4, c5);
 }
 
 fn untransform_tiles(cv: u32) {
-    untransform(0u, 0u, cv);
-    untransform(0u, 1u, cv);
-    untransform(0u, 2u, cv);
-    untransform(0u, 3u, cv);
-    if TR > 1u {
-        untransform(1u, 0u, cv);
-        untransform(1u, 1u, cv);
-        untransform(1u, 2u, cv);
-        untransform(1u, 3u, cv);
+    untransform(0u, cv);
+    untransform(1u, cv);
+    if TW > 2u {
+        untransform(2u, cv);
+        untransform(3u, cv);
     }
 }
 
-// Writes output channel co for pixels 4g..4g+3 of output row at_oy + dy.
-fn store4(dy: u32, co: u32, g: u32, v: vec4<f32>, scale: f32, shift: f32) {
-    let oy = at_oy + dy;
-    let ox = at_ox + 4u * g;
+// Writes output channel co for pixels 4t..4t+3 of output row at_oy + y.
+fn store4(y: u32, co: u32, t: u32, v: vec4<f32>, scale: f32, shift: f32) {
+    let oy = at_oy + y;
+    let ox = at_ox + 4u * t;
     if live && co < p.cout && oy < p.oh && ox < p.ow {
         let o = (((at_n * p.cout + co) * p.oh + oy) * p.ow + ox) / 4u;
         write_out(o, v, scale, shift);
     }
 }
 
-// The output transform, then the epilogue: for each output row dy, pixel group g and channel
-// vec4 cv, transposes the 4×4 block (pixels × channels) into one vec4 of pixels per channel.
+// The output transform, then the epilogue: for each output row y, tile t and channel vec4 cv,
+// transposes the 4×4 block (pixels × channels) into one vec4 of pixels per channel.
 fn finish(cb: u32) {
     untransform_tiles(0u);
     untransform_tiles(1u);
     untransform_tiles(2u);
     untransform_tiles(3u);
-    for (var j = 0u; j < 4u * CV * TR; j++) {
+    for (var j = 0u; j < 4u * TW * CV; j++) {
         let cv = j % CV;
-        let g = (j / CV) % 2u;
-        let dy = j / (2u * CV);
+        let t = (j / CV) % TW;
+        let y = j / (TW * CV);
         let a = outv[j * 4u];
         let b = outv[j * 4u + 1u];
         let c = outv[j * 4u + 2u];
@@ -291,15 +344,16 @@ fn finish(cb: u32) {
         let scale = epi[cb * CV + cv];
         let shift = epi[p.shift_at + cb * CV + cv];
         let co = cb * COB + cv * 4u;
-        store4(dy, co, g, vec4<f32>(a.x, b.x, c.x, d.x), scale.x, shift.x);
-        store4(dy, co + 1u, g, vec4<f32>(a.y, b.y, c.y, d.y), scale.y, shift.y);
-        store4(dy, co + 2u, g, vec4<f32>(a.z, b.z, c.z, d.z), scale.z, shift.z);
-        store4(dy, co + 3u, g, vec4<f32>(a.w, b.w, c.w, d.w), scale.w, shift.w);
+        store4(y, co, t, vec4<f32>(a.x, b.x, c.x, d.x), scale.x, shift.x);
+        store4(y, co + 1u, t, vec4<f32>(a.y, b.y, c.y, d.y), scale.y, shift.y);
+        store4(y, co + 2u, t, vec4<f32>(a.z, b.z, c.z, d.z), scale.z, shift.z);
+        store4(y, co + 3u, t, vec4<f32>(a.w, b.w, c.w, d.w), scale.w, shift.w);
     }
 }
 
-// Position of the invocation: output-channel block and pixel group. p.groups is padded to a
-// multiple of 8; the pixel groups beyond the real ones take the last real one's position.
+// Position of the invocation: output-channel block and pixel group (4·TW columns × 4 rows).
+// p.groups is padded to a multiple of 8; the groups beyond the real ones take the last real
+// one's position.
 fn start(id: u32, l: u32) -> u32 {
     lane = l;
     let per_image = p.blocks * p.cols;
@@ -308,8 +362,8 @@ fn start(id: u32, l: u32) -> u32 {
     let g = min(id % p.groups, real - 1u);
     let rem = g % per_image;
     at_n = g / per_image;
-    at_oy = (rem / p.cols) * 2u * TR;
-    at_ox = (rem % p.cols) * 8u;
+    at_oy = (rem / p.cols) * 4u;
+    at_ox = (rem % p.cols) * 4u * TW;
     at_col = i32(at_ox / 4u) - 1;
     return id / p.groups;
 }
@@ -323,15 +377,13 @@ fn conv(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(subgroup_invocat
         return;
     }
     let cb = start(id, l);
-    let per_channel = 16u * CV;
+    let per_channel = 9u * CV;
     let wi = cb * p.cin * per_channel;
     if CAT == 0u {
         for (var ci = 0u; ci < p.cin; ci++) {
             channel(0u, p.c0, ci, wi + ci * per_channel);
         }
     } else {
-        // One loop per tensor, each with its tensor fixed (seg a literal): choosing the tensor
-        // per channel at run time cost 20–40% (measured).
         for (var ci = 0u; ci < p.c0; ci++) {
             channel(0u, p.c0, ci, wi + ci * per_channel);
         }

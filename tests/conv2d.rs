@@ -297,61 +297,6 @@ fn every_register_block() {
     .is_err());
 }
 
-/// The Winograd kernel against the reference, whatever the adapter would choose: output heights
-/// that end inside a tile, widths that end in half a run of 8 columns, pixel groups that do not
-/// fill the last subgroup (padding lanes), channel counts that do not fill the 16-channel
-/// block, batch 2, a three-way concatenation, the residual and every activation. (Two
-/// pipelines: one input, and the concatenation.)
-#[test]
-fn winograd_matches_the_reference() {
-    let mut r = rng(21);
-    // (cout, input channels per tensor, H×W, activation, residual)
-    type Case<'a> = (usize, &'a [usize], (usize, usize), Activation, bool);
-    // Every case fills whole subgroups, so that the Winograd kernel runs (asserted): at batch 2,
-    // 2·⌈H/4⌉·⌈W/8⌉ pixel groups of two rows of tiles.
-    let cases: [Case; 6] = [
-        // The last block ends inside its second row of tiles; W ends in half a run of 8.
-        (16, &[7], (15, 12), Activation::Relu, false),
-        // 60 groups: 4 padding lanes.
-        (16, &[7], (18, 44), Activation::Sigmoid, true),
-        // H = 6: the second block's second row of tiles lies wholly outside.
-        (12, &[5], (6, 28), Activation::None, true),
-        (8, &[3, 6, 4], (7, 32), Activation::Sigmoid, false),
-        (3, &[9], (13, 4), Activation::Relu, false),
-        (20, &[16, 4], (16, 16), Activation::Relu, true),
-    ];
-    for (cout, split, hw, act, residual) in cases {
-        let d = desc(split.iter().sum(), cout, 3, 1);
-        let p = folded(d, act, &mut r);
-        // Of an explicit tile only the workgroup size counts (its block is fixed).
-        let tile = if cout == 3 {
-            Tile {
-                cv: 1,
-                units: 3,
-                wg: 32,
-            }
-        } else {
-            WINOGRAD_TILE
-        };
-        let layer = Conv2d::with_method(ctx(), &p, tile, Method::Winograd).unwrap();
-        assert_eq!(layer.method(), Method::Winograd);
-        assert_eq!(layer.tile(), WINOGRAD_TILE);
-        let x = Shape::new(2, split[0], hw.0, hw.1);
-        assert_eq!(layer.launch_method(x), Method::Winograd, "{d:?} {hw:?}");
-        let what = format!("winograd {d:?} {act:?} residual {residual} {split:?} {hw:?}");
-        compare(&what, &layer, &p, input(2, split, hw), residual, &mut r);
-    }
-    // Only 3×3, stride 1, padding 1.
-    for d in [desc(4, 8, 5, 1), desc(4, 8, 3, 2)] {
-        let p = folded(d, Activation::None, &mut r);
-        let tile = Tile::for_method(i2uv::gpu::KernelProfile::Cpu, &d, Method::Winograd);
-        let err = Conv2d::with_method(ctx(), &p, tile, Method::Winograd)
-            .err()
-            .expect("winograd accepted a shape it cannot do");
-        assert!(err.to_string().contains("Winograd"), "{err}");
-    }
-}
-
 /// The pointwise kernel against the reference: both channel blocks (32 and 64 channels), output
 /// channels that end inside a block or a vec4, input channels that end inside a chunk of 8,
 /// stride 2, batch 2 with quads per image odd (the two quads of a group in different images),
@@ -442,7 +387,7 @@ fn pointwise_matches_the_reference() {
 fn method_choice() {
     use i2uv::gpu::KernelProfile::{Cpu, Gpu};
     let lateral = desc(512, 256, 3, 1);
-    // lavapipe (subgroups of 8): Winograd for wide 3×3 stride-1 layers only.
+    // lavapipe (subgroups of 8): Winograd's F(4×4, 3×3) for wide 3×3 stride-1 layers only.
     assert_eq!(Method::preferred(Cpu, Some(8), &lateral), Method::Winograd);
     for d in [
         desc(64, 3, 3, 1),
@@ -493,6 +438,63 @@ fn method_choice() {
         (Shape::new(1, 32, 64, 36), Method::Winograd),
     ] {
         assert_eq!(layer.launch_method(input), method, "{input}");
+    }
+}
+
+/// The Winograd kernel, F(4×4, 3×3), against the reference, whatever the adapter would choose:
+/// heights that end inside a tile, widths that end inside a run of 8 columns (a whole tile
+/// outside), padding lanes, channel counts that do not fill the 16-channel block, 300 input
+/// channels (the transforms' rounding accumulates), batch 2, a three-way concatenation, the
+/// residual and every activation; the direct fallback on the same weights. (Two pipelines: one
+/// input, and the concatenation.)
+#[test]
+fn winograd_matches_the_reference() {
+    let mut r = rng(24);
+    // (cout, input channels per tensor, H×W, activation, residual)
+    type Case<'a> = (usize, &'a [usize], (usize, usize), Activation, bool);
+    // Every case fills whole subgroups, so that the kernel runs (asserted): at batch 2,
+    // 2·⌈H/4⌉·⌈W/8⌉ pixel groups of 4 rows × 8 columns.
+    let cases: [Case; 5] = [
+        // 32 groups; the last tile row is three rows, the last run of 8 columns one tile.
+        (16, &[7], (15, 28), Activation::Relu, false),
+        // 36 groups: 4 padding lanes; the second channel block has 4 channels.
+        (20, &[9], (22, 20), Activation::Sigmoid, true),
+        (8, &[3, 6, 4], (8, 32), Activation::None, true),
+        (3, &[5], (16, 16), Activation::Relu, false),
+        (16, &[300], (8, 16), Activation::None, false),
+    ];
+    for (cout, split, hw, act, residual) in cases {
+        let d = desc(split.iter().sum(), cout, 3, 1);
+        let p = folded(d, act, &mut r);
+        let layer = Conv2d::with_method(ctx(), &p, WINOGRAD_TILE, Method::Winograd).unwrap();
+        assert_eq!(layer.method(), Method::Winograd);
+        let x = Shape::new(2, split[0], hw.0, hw.1);
+        assert_eq!(layer.launch_method(x), Method::Winograd, "{d:?} {hw:?}");
+        let what = format!("winograd {d:?} {act:?} residual {residual} {split:?} {hw:?}");
+        compare(&what, &layer, &p, input(2, split, hw), residual, &mut r);
+    }
+    // Maps whose pixel groups do not fill subgroups take the direct kernel.
+    let d = desc(32, 32, 3, 1);
+    let p = folded(d, Activation::Relu, &mut rng(6));
+    let layer = Conv2d::with_method(ctx(), &p, WINOGRAD_TILE, Method::Winograd).unwrap();
+    let x = Shape::new(1, 32, 8, 8);
+    assert_eq!(layer.launch_method(x), Method::Direct);
+    compare(
+        "winograd layer on an 8×8 map",
+        &layer,
+        &p,
+        input(1, &[32], (8, 8)),
+        false,
+        &mut r,
+    );
+    // Only 3×3, stride 1, padding 1.
+    for d in [desc(4, 8, 5, 1), desc(4, 8, 3, 2)] {
+        let p = folded(d, Activation::None, &mut r);
+        let tile = Tile::for_method(i2uv::gpu::KernelProfile::Cpu, &d, Method::Winograd);
+        let err = Conv2d::with_method(ctx(), &p, tile, Method::Winograd)
+            .err()
+            .expect("winograd accepted a shape it cannot do");
+        assert!(err.to_string().contains("Winograd"), "{err}");
     }
 }
 

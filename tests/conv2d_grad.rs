@@ -293,8 +293,8 @@ fn weight_gradient_every_chunking() {
 
 /// The forward as created and after re-packing new weights, and the input gradient, against
 /// the references: 3 output channels (direct kernels), and 16 channels each way on 16×16 maps,
-/// where lavapipe takes the Winograd kernel for the forward and for the input gradient (whose
-/// transformed weights `record_pack` writes on the GPU).
+/// where lavapipe takes the Winograd kernel for the forward and for the input gradient (both
+/// read the direct packing that `record_pack` writes on the GPU).
 #[test]
 fn forward_activations_and_repack() {
     let mut r = rng(603);

@@ -11,10 +11,10 @@
 //! creation, so that the output channels of a block are contiguous vec4s. Inputs or outputs whose
 //! width is not a multiple of 4 go to a simpler kernel (`shaders/conv2d_generic.wgsl`).
 //!
-//! On lavapipe, 3×3 stride-1 layers of 16 or more output channels take Winograd's F(2×2, 3×3)
-//! instead (`shaders/conv2d_winograd.wgsl`, [`Method`]): 16 multiply-adds per 2×2 outputs and
-//! input channel instead of 36, with the weights transformed once at creation. Benchmarks still
-//! count the direct conv's multiply-adds (effective GFLOP/s). 1×1 layers of 32 or more output
+//! On lavapipe, 3×3 stride-1 layers of 16 or more output channels take Winograd's minimal
+//! filtering F(4×4, 3×3) instead (`shaders/conv2d_winograd.wgsl`, [`Method`]): 36 multiply-adds
+//! per 4×4 outputs and input channel instead of 144, transforming the direct packing's weights
+//! as it goes. Benchmarks still count the direct conv's multiply-adds (effective GFLOP/s). 1×1 layers of 32 or more output
 //! channels take the pointwise kernel there (`shaders/conv2d_pointwise.wgsl`): 64 output
 //! channels × 8 pixels per invocation, reading the direct packing.
 
@@ -164,9 +164,10 @@ impl Conv2dParams {
 pub enum Method {
     /// `shaders/conv2d.wgsl`: every multiply-add of the definition.
     Direct,
-    /// `shaders/conv2d_winograd.wgsl`, for 3×3 stride-1 padding-1 layers: Winograd's F(2×2, 3×3),
-    /// 16 multiply-adds per 2×2 outputs and input channel instead of 36. The layer also keeps the
-    /// direct packing for inputs the vectorised kernels do not take.
+    /// `shaders/conv2d_winograd.wgsl`, for 3×3 stride-1 padding-1 layers: Winograd's
+    /// F(4×4, 3×3), 36 multiply-adds per 4×4 outputs and input channel instead of 144. It reads
+    /// the direct packing and transforms the weights as it goes, so inputs it does not take fall
+    /// back to the direct kernel on the same weights.
     Winograd,
     /// `shaders/conv2d_pointwise.wgsl`, for 1×1 layers without padding: every multiply-add, in
     /// a block of many output channels × 8 pixels whose weight loads the lanes of a subgroup
@@ -197,15 +198,18 @@ pub fn shares_weights_on(profile: KernelProfile, subgroup_size: Option<u32>) -> 
     profile == KernelProfile::Cpu && subgroup_size == Some(WINOGRAD_SUBGROUP)
 }
 
-/// The Winograd kernel's fixed block: 16 channels × 8 columns × 4 rows (two rows of four 2×2
-/// tiles, `TR` = units / 2 in the shader), 2048 accumulators. Two rows of tiles share two of
-/// their six input rows, which made the kernel 1.1–1.24× faster than one row (measured). lavapipe
-/// takes about a minute to compile it, so it has no variants but the workgroup size.
+/// The Winograd kernel's fixed block: 16 channels × 8 columns × 4 rows, two 4×4 tiles side by
+/// side (`TW` = 2 in the shader), 1152 accumulators. Four tiles (16 columns) ran a further 1.1×
+/// faster on maps of 32×32 and more, but lavapipe took 206 s to compile that pipeline against
+/// 47 s (measured), so the kernel has one block and no variants but the workgroup size.
 pub const WINOGRAD_TILE: Tile = Tile {
     cv: 4,
     units: 4,
     wg: 32,
 };
+
+/// Tiles of 4×4 outputs side by side per invocation of the Winograd kernel ([`WINOGRAD_TILE`]).
+const WINOGRAD_TILES: usize = 2;
 
 impl Method {
     /// The method for `desc` on the context's adapter ([`Method::preferred`]).
@@ -399,8 +403,6 @@ pub struct Conv2d {
     weight: Tensor,
     /// cblocks·cob scales, then as many shifts.
     epilogue: Tensor,
-    /// With [`Method::Winograd`]: the transformed weights G g Gᵀ, [cout / cob][cin][16][cob].
-    winograd: Option<Tensor>,
     /// Whether the direct kernel may share weight loads across subgroups
     /// ([`shares_weights_on`]); [`Conv2d::shares_weights`] decides per input.
     share: bool,
@@ -443,33 +445,9 @@ impl Conv2d {
         if method == Method::Pointwise {
             Self::check_pointwise(ctx, &params.desc, tile)?;
         }
-        let winograd = match method {
-            Method::Direct | Method::Pointwise => None,
-            Method::Winograd => {
-                if !Method::Winograd.applies(&params.desc) {
-                    return Err(Error::InvalidArgument(format!(
-                        "conv2d {:?}: the Winograd method needs a 3×3 kernel, stride 1 and padding 1",
-                        params.desc
-                    )));
-                }
-                if ctx.subgroup_size() != Some(WINOGRAD_SUBGROUP) {
-                    return Err(Error::InvalidArgument(format!(
-                        "conv2d {:?}: the Winograd kernel needs subgroups of {WINOGRAD_SUBGROUP}; \
-                         the adapter has {}",
-                        params.desc,
-                        ctx.subgroup_size()
-                            .map_or_else(|| "none of a fixed size".to_string(), |n| n.to_string())
-                    )));
-                }
-                let u = pack_winograd(params, cob);
-                Some(Tensor::from_data(
-                    ctx,
-                    Shape::flat(u.len()),
-                    &u,
-                    "conv2d winograd weight",
-                )?)
-            }
-        };
+        if method == Method::Winograd {
+            Self::check_winograd(ctx, &params.desc)?;
+        }
         let (packed, epi) = pack(params, cob);
         let weight = Tensor::from_data(ctx, Shape::flat(packed.len()), &packed, "conv2d weight")?;
         let epilogue = Tensor::from_data(ctx, Shape::flat(epi.len()), &epi, "conv2d epilogue")?;
@@ -481,9 +459,26 @@ impl Conv2d {
             adapt: false,
             weight,
             epilogue,
-            winograd,
             share: shares_weights_on(ctx.profile, ctx.subgroup_size()),
         })
+    }
+
+    /// The Winograd kernel needs a 3×3 stride-1 layer with padding 1 and subgroups of 8.
+    fn check_winograd(ctx: &GpuContext, desc: &Conv2dDesc) -> Result<()> {
+        if !Method::Winograd.applies(desc) {
+            return Err(Error::InvalidArgument(format!(
+                "conv2d {desc:?}: the Winograd method needs a 3×3 kernel, stride 1 and padding 1"
+            )));
+        }
+        if ctx.subgroup_size() != Some(WINOGRAD_SUBGROUP) {
+            return Err(Error::InvalidArgument(format!(
+                "conv2d {desc:?}: the Winograd kernel needs subgroups of {WINOGRAD_SUBGROUP}; \
+                 the adapter has {}",
+                ctx.subgroup_size()
+                    .map_or_else(|| "none of a fixed size".to_string(), |n| n.to_string())
+            )));
+        }
+        Ok(())
     }
 
     /// The pointwise kernel needs subgroups of 8, a layer it applies to and the direct packing it
@@ -566,8 +561,8 @@ impl Conv2d {
     }
 
     /// A layer with zero weights (scale 1, shift 0) whose packed buffers are then written on
-    /// the GPU: training re-packs its weights every step (`ops::conv2d_grad::TrainConv`), into
-    /// the direct layout and, for a Winograd layer, the transformed one too.
+    /// the GPU: training re-packs its weights every step (`ops::conv2d_grad::TrainConv`) into
+    /// the direct layout, which every method reads.
     pub fn zeroed(ctx: &GpuContext, desc: Conv2dDesc, activation: Activation) -> Result<Self> {
         desc.validate()?;
         let weight = vec![0.0; desc.cout * desc.cin * desc.kernel * desc.kernel];
@@ -577,12 +572,6 @@ impl Conv2d {
         let mut layer = Self::with_method(ctx, &params, tile, method)?;
         layer.adapt = true;
         Ok(layer)
-    }
-
-    /// With [`Method::Winograd`], the transformed weights, `[cout / cob][cin][16][cob]` with
-    /// cob = [`Conv2d::packed_block`], zero-padded in cout.
-    pub fn packed_winograd(&self) -> Option<&Tensor> {
-        self.winograd.as_ref()
     }
 
     /// The packed weights, `[cout / cob][cin][k][k][cob]` with cob = [`Conv2d::packed_block`],
@@ -691,12 +680,15 @@ impl Conv2d {
     /// whole subgroups, and for a concatenation of inputs ([`Conv2d::record`]).
     pub fn launch_method(&self, input: Shape) -> Method {
         let (oh, ow) = self.desc.output_hw(input.h, input.w);
+        if !self.is_fast_path(input) {
+            return Method::Direct;
+        }
         let groups = match self.method {
             Method::Direct => return Method::Direct,
             Method::Winograd => input.n * oh.div_ceil(WINOGRAD_TILE.units) * ow.div_ceil(8),
             Method::Pointwise => (input.n * oh * ow).div_ceil(8),
         };
-        if self.is_fast_path(input) && fills_subgroups(groups) {
+        if fills_subgroups(groups) {
             self.method
         } else {
             Method::Direct
@@ -775,29 +767,30 @@ impl Conv2d {
             res: residual.is_some() as u32,
             _pad: [0; 2],
         };
-        let winograd = self
-            .winograd
-            .as_ref()
-            .filter(|_| self.launch_method(input) == Method::Winograd);
-        if let Some(weight) = winograd {
-            // Whole subgroups of 8 per output-channel block: the kernel shares the weights
-            // across a subgroup.
-            let cols = expected.w.div_ceil(8);
-            let blocks = expected.h.div_ceil(t.units);
+        if self.launch_method(input) == Method::Winograd {
+            // 4·TW columns × 4 rows per pixel group, whole subgroups of 8 per output-channel
+            // block (the lanes share the weight transform).
+            let tw = WINOGRAD_TILES;
+            let cols = expected.w.div_ceil(4 * tw);
+            let blocks = expected.h.div_ceil(4);
             let groups = (expected.n * blocks * cols).next_multiple_of(8);
             let invocations = groups * cblocks;
             if invocations > u32::MAX as usize / 2 {
                 return Err(too_large());
             }
             let grid = grid_1d(invocations, t.wg);
-            let params = fast_params(groups, invocations, grid[0] * t.wg);
+            let params = Params {
+                cols: cols as u32,
+                blocks: blocks as u32,
+                ..fast_params(groups, invocations, grid[0] * t.wg)
+            };
             // Two pipelines in all (one input, or a concatenation): the epilogue is a run-time
             // parameter.
             let spec = ShaderSpec::new(WINOGRAD, "conv", &access)
                 .with_constant("WG", t.wg)
-                .with_constant("CAT", (inputs.len() > 1) as u32)
-                .with_constant("TR", (t.units / 2) as u32);
-            let buffers = [weight, &self.epilogue, x0, x1, x2, res, out];
+                .with_constant("TW", tw as u32)
+                .with_constant("CAT", (inputs.len() > 1) as u32);
+            let buffers = [&self.weight, &self.epilogue, x0, x1, x2, res, out];
             return rec.dispatch(&spec, &params, &buffers, grid);
         }
         let vecs = pointwise_vecs(d.cout).unwrap_or(4);
@@ -909,38 +902,6 @@ fn pack(params: &Conv2dParams, cob: usize) -> (Vec<f32>, Vec<f32>) {
     epi[..d.cout].copy_from_slice(&params.scale);
     epi[padded..padded + d.cout].copy_from_slice(&params.shift);
     (packed, epi)
-}
-
-/// Transforms OIHW 3×3 weights into Winograd's F(2×2, 3×3) domain, U = G g Gᵀ (in f64, rounded
-/// once), packed as [cout/cob][cin][16][cob] (position k = 4·row + column), zero-padded in cout.
-fn pack_winograd(params: &Conv2dParams, cob: usize) -> Vec<f32> {
-    const G: [[f64; 3]; 4] = [
-        [1.0, 0.0, 0.0],
-        [0.5, 0.5, 0.5],
-        [0.5, -0.5, 0.5],
-        [0.0, 0.0, 1.0],
-    ];
-    let d = &params.desc;
-    let cblocks = d.cout.div_ceil(cob);
-    let mut packed = vec![0.0f32; cblocks * d.cin * 16 * cob];
-    for co in 0..d.cout {
-        let (cb, j) = (co / cob, co % cob);
-        for ci in 0..d.cin {
-            let g = &params.weight[(co * d.cin + ci) * 9..][..9];
-            for a in 0..4 {
-                for b in 0..4 {
-                    let mut u = 0.0f64;
-                    for (ky, gy) in G[a].iter().enumerate() {
-                        for (kx, gx) in G[b].iter().enumerate() {
-                            u += gy * gx * g[ky * 3 + kx] as f64;
-                        }
-                    }
-                    packed[((cb * d.cin + ci) * 16 + a * 4 + b) * cob + j] = u as f32;
-                }
-            }
-        }
-    }
-    packed
 }
 
 /// CPU reference, f64 accumulation, same semantics (zero padding).

@@ -316,21 +316,6 @@ impl TrainConv {
             let spec = ShaderSpec::new(UTIL, "pack", &[Access::Read, Access::ReadWrite])
                 .with_constant("WG", UTIL_WG);
             rec.dispatch(&spec, &params, &[&self.weight, packed], grid)?;
-            // A Winograd layer also reads the transformed weights G g Gᵀ, 16 per 3×3 kernel.
-            if let Some(transformed) = layer.packed_winograd() {
-                // One invocation per (output channel, input channel) of the padded blocks.
-                let len = transformed.shape().len() / 16;
-                let grid = grid_1d(len, UTIL_WG);
-                let params = PackParams {
-                    len: len as u32,
-                    row: grid[0] * UTIL_WG,
-                    ..params
-                };
-                let spec =
-                    ShaderSpec::new(UTIL, "pack_winograd", &[Access::Read, Access::ReadWrite])
-                        .with_constant("WG", UTIL_WG);
-                rec.dispatch(&spec, &params, &[&self.weight, transformed], grid)?;
-            }
         }
         if let Some(bias) = &self.bias {
             let epi = self.forward.packed_epilogue();
