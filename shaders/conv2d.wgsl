@@ -189,81 +189,32 @@ var<private> r3: Win;
 
 // #include include/conv2d_rows.wgsl
 
-// Vec4 e (a literal) of a window: a single value where the window uses only one of its
-// positions (the first vec4 with PRE = 3, the last with TAIL = 1), since every load costs a
-// loop over the lanes per component (3×3 convs 1.05× faster, measured).
-fn part0(r: Row, k: i32, e: u32) -> vec4<f32> {
+// Vec4 e (a literal) of a window of input tensor seg (a literal): a single value where the
+// window uses only one of its positions (the first vec4 with PRE = 3, the last with TAIL = 1),
+// since every load costs a loop over the lanes per component (3×3 convs 1.05× faster, measured).
+fn part(seg: u32, r: Row, k: i32, e: u32) -> vec4<f32> {
     if e == 0u && PRE == 3u {
-        return vec4<f32>(0.0, 0.0, 0.0, ls0(r, k, 3u));
+        return vec4<f32>(0.0, 0.0, 0.0, ls(seg, r, k, 3u));
     }
     if e == QV - 1u && TAIL == 1u {
-        return vec4<f32>(ls0(r, k + i32(e), 0u), 0.0, 0.0, 0.0);
+        return vec4<f32>(ls(seg, r, k + i32(e), 0u), 0.0, 0.0, 0.0);
     }
-    return ld0(r, k + i32(e));
+    return ld(seg, r, k + i32(e));
 }
 
-// The window of input row iy of channel ci of x0 (x1, x2).
-fn win0(c: u32, ci: u32, iy: i32) -> Win {
+// The window of input row iy of channel ci of input tensor seg (c channels; seg a literal at
+// every call site of `channel`, so the branches fold away).
+fn fetch(seg: u32, c: u32, ci: u32, iy: i32) -> Win {
     let r = row_at(c, ci, iy);
     let k = at_col;
     var q: Win;
-    q[0] = part0(r, k, 0u);
-    q[1] = part0(r, k, 1u);
-    if QV > 2u { q[2] = part0(r, k, 2u); }
-    if QV > 3u { q[3] = part0(r, k, 3u); }
-    if QV > 4u { q[4] = part0(r, k, 4u); }
-    if QV > 5u { q[5] = part0(r, k, 5u); }
-    if QV > 6u { q[6] = part0(r, k, 6u); }
-    return q;
-}
-
-// part0 for x1.
-fn part1(r: Row, k: i32, e: u32) -> vec4<f32> {
-    if e == 0u && PRE == 3u {
-        return vec4<f32>(0.0, 0.0, 0.0, ls1(r, k, 3u));
-    }
-    if e == QV - 1u && TAIL == 1u {
-        return vec4<f32>(ls1(r, k + i32(e), 0u), 0.0, 0.0, 0.0);
-    }
-    return ld1(r, k + i32(e));
-}
-
-fn win1(c: u32, ci: u32, iy: i32) -> Win {
-    let r = row_at(c, ci, iy);
-    let k = at_col;
-    var q: Win;
-    q[0] = part1(r, k, 0u);
-    q[1] = part1(r, k, 1u);
-    if QV > 2u { q[2] = part1(r, k, 2u); }
-    if QV > 3u { q[3] = part1(r, k, 3u); }
-    if QV > 4u { q[4] = part1(r, k, 4u); }
-    if QV > 5u { q[5] = part1(r, k, 5u); }
-    if QV > 6u { q[6] = part1(r, k, 6u); }
-    return q;
-}
-
-// part0 for x2.
-fn part2(r: Row, k: i32, e: u32) -> vec4<f32> {
-    if e == 0u && PRE == 3u {
-        return vec4<f32>(0.0, 0.0, 0.0, ls2(r, k, 3u));
-    }
-    if e == QV - 1u && TAIL == 1u {
-        return vec4<f32>(ls2(r, k + i32(e), 0u), 0.0, 0.0, 0.0);
-    }
-    return ld2(r, k + i32(e));
-}
-
-fn win2(c: u32, ci: u32, iy: i32) -> Win {
-    let r = row_at(c, ci, iy);
-    let k = at_col;
-    var q: Win;
-    q[0] = part2(r, k, 0u);
-    q[1] = part2(r, k, 1u);
-    if QV > 2u { q[2] = part2(r, k, 2u); }
-    if QV > 3u { q[3] = part2(r, k, 3u); }
-    if QV > 4u { q[4] = part2(r, k, 4u); }
-    if QV > 5u { q[5] = part2(r, k, 5u); }
-    if QV > 6u { q[6] = part2(r, k, 6u); }
+    q[0] = part(seg, r, k, 0u);
+    q[1] = part(seg, r, k, 1u);
+    if QV > 2u { q[2] = part(seg, r, k, 2u); }
+    if QV > 3u { q[3] = part(seg, r, k, 3u); }
+    if QV > 4u { q[4] = part(seg, r, k, 4u); }
+    if QV > 5u { q[5] = part(seg, r, k, 5u); }
+    if QV > 6u { q[6] = part(seg, r, k, 6u); }
     return q;
 }
 
@@ -328,18 +279,6 @@ fn rotate(fresh: Win) {
         r2 = r3;
         r3 = fresh;
     }
-}
-
-// The window of input row iy of channel ci of input tensor seg (c channels). seg is a literal
-// at every call site of `channel`, so the branches fold away.
-fn fetch(seg: u32, c: u32, ci: u32, iy: i32) -> Win {
-    if seg == 0u {
-        return win0(c, ci, iy);
-    }
-    if seg == 1u {
-        return win1(c, ci, iy);
-    }
-    return win2(c, ci, iy);
 }
 
 // All kernel rows of channel ci of input tensor seg (c channels, seg a literal); the weights of

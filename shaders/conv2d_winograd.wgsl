@@ -88,50 +88,17 @@ var<private> outv: array<vec4<f32>, 64 * TW>;
 
 // #include include/conv2d_rows.wgsl
 
-fn win0(c: u32, ci: u32, iy: i32) -> Win {
-    let r = row_at(c, ci, iy);
-    let k = at_col;
-    let first = vec4<f32>(0.0, 0.0, 0.0, ls0(r, k, 3u));
-    if TW == 2u {
-        let end = vec4<f32>(ls0(r, k + 3, 0u), 0.0, 0.0, 0.0);
-        return Win(first, ld0(r, k + 1), ld0(r, k + 2), end, vec4<f32>(0.0), vec4<f32>(0.0));
-    }
-    let last = vec4<f32>(ls0(r, k + 5, 0u), 0.0, 0.0, 0.0);
-    return Win(first, ld0(r, k + 1), ld0(r, k + 2), ld0(r, k + 3), ld0(r, k + 4), last);
-}
-
-fn win1(c: u32, ci: u32, iy: i32) -> Win {
-    let r = row_at(c, ci, iy);
-    let k = at_col;
-    let first = vec4<f32>(0.0, 0.0, 0.0, ls1(r, k, 3u));
-    if TW == 2u {
-        let end = vec4<f32>(ls1(r, k + 3, 0u), 0.0, 0.0, 0.0);
-        return Win(first, ld1(r, k + 1), ld1(r, k + 2), end, vec4<f32>(0.0), vec4<f32>(0.0));
-    }
-    let last = vec4<f32>(ls1(r, k + 5, 0u), 0.0, 0.0, 0.0);
-    return Win(first, ld1(r, k + 1), ld1(r, k + 2), ld1(r, k + 3), ld1(r, k + 4), last);
-}
-
-fn win2(c: u32, ci: u32, iy: i32) -> Win {
-    let r = row_at(c, ci, iy);
-    let k = at_col;
-    let first = vec4<f32>(0.0, 0.0, 0.0, ls2(r, k, 3u));
-    if TW == 2u {
-        let end = vec4<f32>(ls2(r, k + 3, 0u), 0.0, 0.0, 0.0);
-        return Win(first, ld2(r, k + 1), ld2(r, k + 2), end, vec4<f32>(0.0), vec4<f32>(0.0));
-    }
-    let last = vec4<f32>(ls2(r, k + 5, 0u), 0.0, 0.0, 0.0);
-    return Win(first, ld2(r, k + 1), ld2(r, k + 2), ld2(r, k + 3), ld2(r, k + 4), last);
-}
-
+// The window of input row iy of channel ci of input tensor seg (c channels; seg a literal).
 fn fetch(seg: u32, c: u32, ci: u32, iy: i32) -> Win {
-    if seg == 0u {
-        return win0(c, ci, iy);
+    let r = row_at(c, ci, iy);
+    let k = at_col;
+    let first = vec4<f32>(0.0, 0.0, 0.0, ls(seg, r, k, 3u));
+    if TW == 2u {
+        let end = vec4<f32>(ls(seg, r, k + 3, 0u), 0.0, 0.0, 0.0);
+        return Win(first, ld(seg, r, k + 1), ld(seg, r, k + 2), end, vec4<f32>(0.0), vec4<f32>(0.0));
     }
-    if seg == 1u {
-        return win1(c, ci, iy);
-    }
-    return win2(c, ci, iy);
+    let last = vec4<f32>(ls(seg, r, k + 5, 0u), 0.0, 0.0, 0.0);
+    return Win(first, ld(seg, r, k + 1), ld(seg, r, k + 2), ld(seg, r, k + 3), ld(seg, r, k + 4), last);
 }
 
 // Bᵀ applied to six values d0..d5 (the interpolation points 0, ±1, ±2 and ∞).

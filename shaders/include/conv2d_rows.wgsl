@@ -54,3 +54,26 @@ fn ls2(r: Row, j: i32, c: u32) -> f32 {
     let v = x2[u32(r.base + clamp(j, 0, w4 - 1))][c];
     return select(0.0, v, r.ok && j >= 0 && j < w4);
 }
+
+// Vec4 j of row r of input tensor seg (a literal at every call, so the branches fold): ld0, ld1
+// or ld2.
+fn ld(seg: u32, r: Row, j: i32) -> vec4<f32> {
+    if seg == 0u {
+        return ld0(r, j);
+    }
+    if seg == 1u {
+        return ld1(r, j);
+    }
+    return ld2(r, j);
+}
+
+// Component c of vec4 j of row r of input tensor seg (both literals): ls0, ls1 or ls2.
+fn ls(seg: u32, r: Row, j: i32, c: u32) -> f32 {
+    if seg == 0u {
+        return ls0(r, j, c);
+    }
+    if seg == 1u {
+        return ls1(r, j, c);
+    }
+    return ls2(r, j, c);
+}
