@@ -14,9 +14,10 @@
 //! On lavapipe, 3×3 stride-1 layers of 16 or more output channels take Winograd's minimal
 //! filtering F(4×4, 3×3) instead (`shaders/conv2d_winograd.wgsl`, [`Method`]): 36 multiply-adds
 //! per 4×4 outputs and input channel instead of 144, transforming the direct packing's weights
-//! as it goes. Benchmarks still count the direct conv's multiply-adds (effective GFLOP/s). 1×1 layers of 32 or more output
-//! channels take the pointwise kernel there (`shaders/conv2d_pointwise.wgsl`): 64 output
-//! channels × 8 pixels per invocation, reading the direct packing.
+//! as it goes. Benchmarks still count the direct conv's multiply-adds (effective GFLOP/s). 1×1
+//! layers of 32 or more output channels take the pointwise kernel there
+//! (`shaders/conv2d_pointwise.wgsl`): 64 output channels × 8 pixels per invocation, reading the
+//! direct packing.
 
 use crate::cpu::HostTensor;
 use crate::error::{Error, Result};
@@ -685,7 +686,9 @@ impl Conv2d {
         }
         let groups = match self.method {
             Method::Direct => return Method::Direct,
-            Method::Winograd => input.n * oh.div_ceil(WINOGRAD_TILE.units) * ow.div_ceil(8),
+            Method::Winograd => {
+                input.n * oh.div_ceil(WINOGRAD_TILE.units) * ow.div_ceil(4 * WINOGRAD_TILES)
+            }
             Method::Pointwise => (input.n * oh * ow).div_ceil(8),
         };
         if fills_subgroups(groups) {
