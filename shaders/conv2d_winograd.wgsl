@@ -29,6 +29,13 @@
 // pixel groups of 8 columns × 4 rows that F(2×2, 3×3) had): TW = 4 ran 1.1× faster still on
 // maps of 32×32 and more, but lavapipe took 206 s to compile it against 47 s.
 //
+// Small maps. Where the pixel groups cannot fill subgroups (the 8×8 maps at batch 1 have two
+// per channel block), the host sets OWN = 1: no lane shares anything, each computes G g for all
+// 16 channels (36 loads and 216 multiply-adds in registers per input channel) and each U value
+// from it where it is used, and the groups are not padded. That is more work per lane than the
+// shared transform, but on `lateral.5` and `encoder.layer4.1.conv2` it still ran 1.2–1.45×
+// faster than the direct kernel (measured).
+//
 // lavapipe's compile time is why the activation and the residual are run-time parameters
 // (uniform branches, cheap) rather than constants, so that two pipelines serve every layer.
 // Only the concatenation is a constant (CAT): with it the kernel has three copies of the
@@ -41,6 +48,8 @@ const TW: u32 = 2u;
 // 1: the input channels are those of x0, x1 and x2 (p.c1 or p.c2 may be 0); 0: only x0.
 const CAT: u32 = 0u;
 
+// 1: each lane transforms all of its weights itself (see "Small maps" above).
+const OWN: u32 = 0u;
 // Output-channel vec4s per invocation, and channels.
 const CV: u32 = 4u;
 const COB: u32 = CV * 4u;
@@ -179,6 +188,47 @@ fn transform_weights(wi: u32) {
 
 // #include include/from_lane.wgsl
 
+// With OWN = 1: G g of the channel for every channel vec4, [(a * 3 + kx) * 4 + cv] holding row a
+// of G times kernel column kx (literal indices only).
+var<private> gg: array<vec4<f32>, 72>;
+
+fn dot3(r: vec3<f32>, a: vec4<f32>, b: vec4<f32>, c: vec4<f32>) -> vec4<f32> {
+    return r.x * a + r.y * b + r.z * c;
+}
+
+// Kernel column kx of channel vec4 cv (literals) through G, from the direct packing at wi.
+fn gg_column(cv: u32, kx: u32, wi: u32) {
+    let g0 = wt[wi + kx * CV + cv];
+    let g1 = wt[wi + (3u + kx) * CV + cv];
+    let g2 = wt[wi + (6u + kx) * CV + cv];
+    gg[kx * 4u + cv] = dot3(g_row(0u), g0, g1, g2);
+    gg[(3u + kx) * 4u + cv] = dot3(g_row(1u), g0, g1, g2);
+    gg[(6u + kx) * 4u + cv] = dot3(g_row(2u), g0, g1, g2);
+    gg[(9u + kx) * 4u + cv] = dot3(g_row(3u), g0, g1, g2);
+    gg[(12u + kx) * 4u + cv] = dot3(g_row(4u), g0, g1, g2);
+    gg[(15u + kx) * 4u + cv] = dot3(g_row(5u), g0, g1, g2);
+}
+
+fn gg_all(wi: u32) {
+    gg_column(0u, 0u, wi);
+    gg_column(0u, 1u, wi);
+    gg_column(0u, 2u, wi);
+    gg_column(1u, 0u, wi);
+    gg_column(1u, 1u, wi);
+    gg_column(1u, 2u, wi);
+    gg_column(2u, 0u, wi);
+    gg_column(2u, 1u, wi);
+    gg_column(2u, 2u, wi);
+    gg_column(3u, 0u, wi);
+    gg_column(3u, 1u, wi);
+    gg_column(3u, 2u, wi);
+}
+
+// U[a][b] of channel vec4 cv (literals) from G g: row a of G g times row b of G.
+fn own_u(a: u32, b: u32, cv: u32) -> vec4<f32> {
+    return dot3(g_row(b), gg[(a * 3u) * 4u + cv], gg[(a * 3u + 1u) * 4u + cv], gg[(a * 3u + 2u) * 4u + cv]);
+}
+
 // acc[(k * TW + t) * CV + cv] += v[t] * w for the TW tiles (k, cv literals).
 fn mac4(k: u32, cv: u32, v: vec4<f32>, w: vec4<f32>) {
     let i = k * TW * CV + cv;
@@ -197,6 +247,13 @@ fn position(a: u32, b: u32, col: Six) {
     let v = down(a, col);
     let slot = (a % 3u) * 6u + b;
     let first = 4u * (a / 3u);
+    if OWN == 1u {
+        mac4(k, 0u, v, own_u(a, b, 0u));
+        mac4(k, 1u, v, own_u(a, b, 1u));
+        mac4(k, 2u, v, own_u(a, b, 2u));
+        mac4(k, 3u, v, own_u(a, b, 3u));
+        return;
+    }
     mac4(k, 0u, v, from_lane(own[slot], first));
     mac4(k, 1u, v, from_lane(own[slot], first + 1u));
     mac4(k, 2u, v, from_lane(own[slot], first + 2u));
@@ -216,7 +273,11 @@ fn column(b: u32, col: Six) {
 // and the 36 products of each tile. Called from as few places as possible (once without CAT,
 // three times with it), since every call is inlined. The channel's direct weights start at wi.
 fn channel(seg: u32, c: u32, ci: u32, wi: u32) {
-    transform_weights(wi);
+    if OWN == 1u {
+        gg_all(wi);
+    } else {
+        transform_weights(wi);
+    }
     let iy = i32(at_oy) - 1;
     let h0 = hrow(fetch(seg, c, ci, iy));
     let h1 = hrow(fetch(seg, c, ci, iy + 1));

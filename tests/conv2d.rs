@@ -424,14 +424,17 @@ fn method_choice() {
         Tile::for_method(Cpu, &lateral, Method::Winograd),
         WINOGRAD_TILE
     );
-    // A Winograd layer takes the direct kernels where its subgroups would be mostly padding
-    // (8×8 at batch 2: 4 pixel groups of 4 rows × 8 columns) or the input is not vectorisable.
+    // A Winograd layer takes the direct kernels where the input is not vectorisable, or where its
+    // pixel groups (4 rows × 8 columns) are too few to fill subgroups and the output narrower
+    // than 8 columns; with 8 or more it runs without shared weights (8×8 at batch 1 or 2).
     let d = desc(32, 32, 3, 1);
     let p = folded(d, Activation::Relu, &mut rng(5));
     let layer = Conv2d::with_method(ctx(), &p, WINOGRAD_TILE, Method::Winograd).unwrap();
     for (input, method) in [
-        (Shape::new(1, 32, 8, 8), Method::Direct),
-        (Shape::new(2, 32, 8, 8), Method::Direct),
+        (Shape::new(1, 32, 4, 4), Method::Direct),
+        (Shape::new(8, 32, 4, 4), Method::Winograd),
+        (Shape::new(1, 32, 8, 8), Method::Winograd),
+        (Shape::new(2, 32, 8, 8), Method::Winograd),
         (Shape::new(4, 32, 8, 8), Method::Winograd),
         (Shape::new(1, 32, 16, 16), Method::Winograd),
         (Shape::new(1, 32, 13, 13), Method::Direct),
@@ -445,8 +448,8 @@ fn method_choice() {
 /// heights that end inside a tile, widths that end inside a run of 8 columns (a whole tile
 /// outside), padding lanes, channel counts that do not fill the 16-channel block, 300 input
 /// channels (the transforms' rounding accumulates), batch 2, a three-way concatenation, the
-/// residual and every activation; the direct fallback on the same weights. (Two pipelines: one
-/// input, and the concatenation.)
+/// residual and every activation; small maps without shared weights, and the direct fallback on
+/// the same weights. (Three pipelines: one input, the concatenation, and small maps.)
 #[test]
 fn winograd_matches_the_reference() {
     let mut r = rng(24);
@@ -473,17 +476,32 @@ fn winograd_matches_the_reference() {
         let what = format!("winograd {d:?} {act:?} residual {residual} {split:?} {hw:?}");
         compare(&what, &layer, &p, input(2, split, hw), residual, &mut r);
     }
-    // Maps whose pixel groups do not fill subgroups take the direct kernel.
+    // Maps whose pixel groups do not fill subgroups: without shared weights (OWN) where the
+    // output is at least 8 columns wide (two channel blocks on 8×8; 3 × 3 groups on 12×20, the
+    // last column of groups half outside, a block of 4 channels, the residual), else direct.
+    let own_cases: [Case; 2] = [
+        (32, &[24], (8, 8), Activation::Relu, false),
+        (20, &[9], (12, 20), Activation::Sigmoid, true),
+    ];
+    for (cout, split, hw, act, residual) in own_cases {
+        let d = desc(split.iter().sum(), cout, 3, 1);
+        let p = folded(d, act, &mut r);
+        let layer = Conv2d::with_method(ctx(), &p, WINOGRAD_TILE, Method::Winograd).unwrap();
+        let x = Shape::new(1, split[0], hw.0, hw.1);
+        assert_eq!(layer.launch_method(x), Method::Winograd, "{d:?} {hw:?}");
+        let what = format!("winograd, own weights, {d:?} {act:?} residual {residual} {hw:?}");
+        compare(&what, &layer, &p, input(1, split, hw), residual, &mut r);
+    }
     let d = desc(32, 32, 3, 1);
     let p = folded(d, Activation::Relu, &mut rng(6));
     let layer = Conv2d::with_method(ctx(), &p, WINOGRAD_TILE, Method::Winograd).unwrap();
-    let x = Shape::new(1, 32, 8, 8);
+    let x = Shape::new(1, 32, 4, 4);
     assert_eq!(layer.launch_method(x), Method::Direct);
     compare(
-        "winograd layer on an 8×8 map",
+        "winograd layer on a 4×4 map",
         &layer,
         &p,
-        input(1, &[32], (8, 8)),
+        input(1, &[32], (4, 4)),
         false,
         &mut r,
     );
@@ -710,24 +728,22 @@ fn shared_weight_loads_match_the_reference() {
     let p = folded(desc(16, 3, 3, 1), Activation::None, &mut r);
     let layer = Conv2d::new(ctx(), &p).unwrap();
     assert!(!layer.shares_weights(Shape::new(1, 16, 32, 32)));
-    // An 8×8 map at batch 1 has 4 pixel groups of 2 rows: the layer takes rows of one (8 groups)
-    // to share, whether it is a direct layer or a Winograd one falling back to the direct kernel.
-    for k in [3, 5] {
-        let p = folded(desc(24, 512, k, 1), Activation::Relu, &mut r);
-        let layer = Conv2d::new(ctx(), &p).unwrap();
-        let x = Shape::new(1, 24, 8, 8);
-        assert_eq!(layer.launch_method(x), Method::Direct);
-        assert!(layer.shares_weights(x), "{k}×{k}");
-        assert_eq!(layer.launch_tile(x).units, 1, "{k}×{k}");
-        compare(
-            &format!("8×8, {k}×{k}"),
-            &layer,
-            &p,
-            input(1, &[24], (8, 8)),
-            false,
-            &mut r,
-        );
-    }
+    // An 8×8 map at batch 1 has 4 pixel groups of 2 rows: a direct layer takes rows of one (8
+    // groups) to share. (A 3×3 layer there takes the Winograd kernel without shared weights.)
+    let p = folded(desc(24, 512, 5, 1), Activation::Relu, &mut r);
+    let layer = Conv2d::new(ctx(), &p).unwrap();
+    let x = Shape::new(1, 24, 8, 8);
+    assert_eq!(layer.launch_method(x), Method::Direct);
+    assert!(layer.shares_weights(x));
+    assert_eq!(layer.launch_tile(x).units, 1);
+    compare(
+        "8×8, 5×5",
+        &layer,
+        &p,
+        input(1, &[24], (8, 8)),
+        false,
+        &mut r,
+    );
     // Strided sharing layers take one row per invocation.
     let p = folded(desc(16, 64, 3, 2), Activation::Relu, &mut r);
     let layer = Conv2d::new(ctx(), &p).unwrap();

@@ -212,6 +212,12 @@ pub const WINOGRAD_TILE: Tile = Tile {
 /// Tiles of 4×4 outputs side by side per invocation of the Winograd kernel ([`WINOGRAD_TILE`]).
 const WINOGRAD_TILES: usize = 2;
 
+/// The Winograd kernel's pixel groups (4 rows × 4·[`WINOGRAD_TILES`] columns) of an n × oh × ow
+/// output.
+fn winograd_groups(n: usize, oh: usize, ow: usize) -> usize {
+    n * oh.div_ceil(WINOGRAD_TILE.units) * ow.div_ceil(4 * WINOGRAD_TILES)
+}
+
 impl Method {
     /// The method for `desc` on the context's adapter ([`Method::preferred`]).
     pub fn choose(ctx: &GpuContext, desc: &Conv2dDesc) -> Method {
@@ -673,9 +679,11 @@ impl Conv2d {
     }
 
     /// The method [`Conv2d::record`] uses for `input`: a Winograd layer takes the direct kernels
-    /// for inputs the vectorised kernels do not take, and for outputs with too few 4-row × 8-column
-    /// pixel groups to fill whole subgroups of 8 (padding lanes would be over a fifth of the
-    /// work; the 8×8 maps of the last ResNet stage at batch 1 have 2).
+    /// for inputs the vectorised kernels do not take. Where its 4-row × 8-column pixel groups
+    /// are too few to fill whole subgroups of 8 (padding lanes would be over a fifth of the
+    /// work; the 8×8 maps of the last ResNet stage at batch 1 have 2), it runs without shared
+    /// weights (`OWN` in the shader: 1.2–1.45× faster than the direct kernel there, measured) if
+    /// the output is at least 8 columns wide, and takes the direct kernel if not.
     ///
     /// A pointwise layer likewise takes the direct kernel where its 8-pixel groups do not fill
     /// whole subgroups, and for a concatenation of inputs ([`Conv2d::record`]).
@@ -686,9 +694,10 @@ impl Conv2d {
         }
         let groups = match self.method {
             Method::Direct => return Method::Direct,
-            Method::Winograd => {
-                input.n * oh.div_ceil(WINOGRAD_TILE.units) * ow.div_ceil(4 * WINOGRAD_TILES)
-            }
+            // Maps too small to fill subgroups take the kernel without shared weights where
+            // its groups are whole runs of 8 columns (the 8×8 maps at batch 1).
+            Method::Winograd if ow >= 4 * WINOGRAD_TILES => return Method::Winograd,
+            Method::Winograd => winograd_groups(input.n, oh, ow),
             Method::Pointwise => (input.n * oh * ow).div_ceil(8),
         };
         if fills_subgroups(groups) {
@@ -776,21 +785,30 @@ impl Conv2d {
             let tw = WINOGRAD_TILES;
             let cols = expected.w.div_ceil(4 * tw);
             let blocks = expected.h.div_ceil(4);
-            let groups = (expected.n * blocks * cols).next_multiple_of(8);
+            let real = winograd_groups(expected.n, expected.h, expected.w);
+            // Too few groups to fill subgroups: every lane transforms its own weights (OWN),
+            // nothing is padded, and small workgroups spread the few invocations over the cores.
+            let own = !fills_subgroups(real);
+            let (groups, wg) = if own {
+                (real, 8)
+            } else {
+                (real.next_multiple_of(8), t.wg)
+            };
             let invocations = groups * cblocks;
             if invocations > u32::MAX as usize / 2 {
                 return Err(too_large());
             }
-            let grid = grid_1d(invocations, t.wg);
+            let grid = grid_1d(invocations, wg);
             let params = Params {
                 cols: cols as u32,
                 blocks: blocks as u32,
-                ..fast_params(groups, invocations, grid[0] * t.wg)
+                ..fast_params(groups, invocations, grid[0] * wg)
             };
             // Two pipelines in all (one input, or a concatenation): the epilogue is a run-time
             // parameter.
             let spec = ShaderSpec::new(WINOGRAD, "conv", &access)
-                .with_constant("WG", t.wg)
+                .with_constant("WG", wg)
+                .with_constant("OWN", own as u32)
                 .with_constant("TW", tw as u32)
                 .with_constant("CAT", (inputs.len() > 1) as u32);
             let buffers = [&self.weight, &self.epilogue, x0, x1, x2, res, out];
