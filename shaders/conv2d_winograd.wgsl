@@ -209,19 +209,18 @@ fn gg_column(cv: u32, kx: u32, wi: u32) {
     gg[(15u + kx) * 4u + cv] = dot3(g_row(5u), g0, g1, g2);
 }
 
+// The three kernel columns of channel vec4 cv (a literal).
+fn gg_vec(cv: u32, wi: u32) {
+    gg_column(cv, 0u, wi);
+    gg_column(cv, 1u, wi);
+    gg_column(cv, 2u, wi);
+}
+
 fn gg_all(wi: u32) {
-    gg_column(0u, 0u, wi);
-    gg_column(0u, 1u, wi);
-    gg_column(0u, 2u, wi);
-    gg_column(1u, 0u, wi);
-    gg_column(1u, 1u, wi);
-    gg_column(1u, 2u, wi);
-    gg_column(2u, 0u, wi);
-    gg_column(2u, 1u, wi);
-    gg_column(2u, 2u, wi);
-    gg_column(3u, 0u, wi);
-    gg_column(3u, 1u, wi);
-    gg_column(3u, 2u, wi);
+    gg_vec(0u, wi);
+    gg_vec(1u, wi);
+    gg_vec(2u, wi);
+    gg_vec(3u, wi);
 }
 
 // U[a][b] of channel vec4 cv (literals) from G g: row a of G g times row b of G.
@@ -245,19 +244,19 @@ fn mac4(k: u32, cv: u32, v: vec4<f32>, w: vec4<f32>) {
 fn position(a: u32, b: u32, col: Six) {
     let k = 6u * a + b;
     let v = down(a, col);
-    let slot = (a % 3u) * 6u + b;
-    let first = 4u * (a / 3u);
+    mac4(k, 0u, v, u_at(a, b, 0u));
+    mac4(k, 1u, v, u_at(a, b, 1u));
+    mac4(k, 2u, v, u_at(a, b, 2u));
+    mac4(k, 3u, v, u_at(a, b, 3u));
+}
+
+// U[a][b] of channel vec4 cv (literals): computed here with OWN = 1, else from the lane that
+// transformed it (cv + 4 (a / 3), slot (a % 3) * 6 + b).
+fn u_at(a: u32, b: u32, cv: u32) -> vec4<f32> {
     if OWN == 1u {
-        mac4(k, 0u, v, own_u(a, b, 0u));
-        mac4(k, 1u, v, own_u(a, b, 1u));
-        mac4(k, 2u, v, own_u(a, b, 2u));
-        mac4(k, 3u, v, own_u(a, b, 3u));
-        return;
+        return own_u(a, b, cv);
     }
-    mac4(k, 0u, v, from_lane(own[slot], first));
-    mac4(k, 1u, v, from_lane(own[slot], first + 1u));
-    mac4(k, 2u, v, from_lane(own[slot], first + 2u));
-    mac4(k, 3u, v, from_lane(own[slot], first + 3u));
+    return from_lane(own[(a % 3u) * 6u + b], 4u * (a / 3u) + cv);
 }
 
 fn column(b: u32, col: Six) {
