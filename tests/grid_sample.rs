@@ -2,26 +2,17 @@ mod common;
 
 use common::*;
 use i2uv::cpu::{HostTensor, Rng};
-use i2uv::ops::grid_sample::{
-    grid_sample_uv, grid_sample_uv_ref, grid_sample_uv_up2x, grid_sample_uv_up2x_ref,
-};
-use i2uv::ops::upsample::upsample_bilinear2x;
+use i2uv::ops::grid_sample::{grid_sample_uv, grid_sample_uv_ref};
 use i2uv::{Recorder, Shape};
 
-fn out_shape(f: Shape, g: Shape, up: bool) -> Shape {
-    let k = if up { 2 } else { 1 };
-    Shape::new(f.n, f.c, k * g.h, k * g.w)
+fn out_shape(f: Shape, g: Shape) -> Shape {
+    Shape::new(f.n, f.c, g.h, g.w)
 }
 
-fn run(features: &HostTensor, uv: &HostTensor, up: bool) -> Vec<f32> {
-    let out = poisoned(out_shape(features.shape, uv.shape, up));
+fn run(features: &HostTensor, uv: &HostTensor) -> Vec<f32> {
+    let out = poisoned(out_shape(features.shape, uv.shape));
     let mut rec = Recorder::new(ctx());
-    let (f, g) = (upload(features), upload(uv));
-    if up {
-        grid_sample_uv_up2x(&mut rec, &f, &g, &out).unwrap();
-    } else {
-        grid_sample_uv(&mut rec, &f, &g, &out).unwrap();
-    }
+    grid_sample_uv(&mut rec, &upload(features), &upload(uv), &out).unwrap();
     rec.run().unwrap();
     out.download(ctx()).unwrap()
 }
@@ -56,47 +47,11 @@ fn grid_sample_matches_reference() {
     for (fs, gs) in CASES {
         let features = random(fs, &mut r);
         let uv = uv_map(gs, &mut r);
-        let got = run(&features, &uv, false);
+        let got = run(&features, &uv);
         let want = grid_sample_uv_ref(&features, &uv);
-        assert_eq!(want.shape, out_shape(fs, gs, false));
+        assert_eq!(want.shape, out_shape(fs, gs));
         assert_close(&format!("grid_sample {fs} at {gs}"), &got, &want.data, 1e-4);
     }
-}
-
-#[test]
-fn fused_upsampling_matches_reference() {
-    let mut r = rng(42);
-    for (fs, gs) in CASES {
-        let features = random(fs, &mut r);
-        let uv = uv_map(gs, &mut r);
-        let got = run(&features, &uv, true);
-        let want = grid_sample_uv_up2x_ref(&features, &uv);
-        assert_eq!(want.shape, out_shape(fs, gs, true));
-        assert_close(
-            &format!("grid_sample_up2x {fs} at {gs}"),
-            &got,
-            &want.data,
-            1e-4,
-        );
-    }
-}
-
-#[test]
-fn fused_equals_the_two_kernels() {
-    let mut r = rng(43);
-    let (fs, gs) = (Shape::new(2, 9, 12, 10), Shape::new(2, 3, 7, 9));
-    let features = upload(&random(fs, &mut r));
-    let uv = upload(&uv_map(gs, &mut r));
-    let mid = poisoned(out_shape(fs, gs, false));
-    let two = poisoned(out_shape(fs, gs, true));
-    let fused = poisoned(out_shape(fs, gs, true));
-    let mut rec = Recorder::new(ctx());
-    grid_sample_uv(&mut rec, &features, &uv, &mid).unwrap();
-    upsample_bilinear2x(&mut rec, &mid, &two).unwrap();
-    grid_sample_uv_up2x(&mut rec, &features, &uv, &fused).unwrap();
-    rec.run().unwrap();
-    let (two, fused) = (two.download(ctx()).unwrap(), fused.download(ctx()).unwrap());
-    assert_close("fused vs composed", &fused, &two, 1e-5);
 }
 
 #[test]
@@ -108,7 +63,7 @@ fn far_outside_is_zero() {
     uv.data[1] = 1e9;
     uv.data[16] = 2.0;
     uv.data[17] = -2.0;
-    let got = run(&features, &uv, false);
+    let got = run(&features, &uv);
     let want = grid_sample_uv_ref(&features, &uv);
     for (i, (g, w)) in got.iter().zip(&want.data).enumerate() {
         assert!((g - w).abs() <= 1e-5, "#{i}: got {g}, expected {w}");
@@ -161,7 +116,7 @@ fn hand_checked() {
             0.5 * at(c, 2.0, 3.0),
         ]);
     }
-    let got = run(&features, &uv, false);
+    let got = run(&features, &uv);
     assert_close("hand-checked gpu", &got, &want, 1e-6);
     assert_close(
         "hand-checked ref",
@@ -173,24 +128,6 @@ fn hand_checked() {
     for c in 0..2 {
         assert_eq!(got[8 * c], features.at(0, c, 0, 0));
         assert_eq!(got[8 * c + 1], features.at(0, c, 2, 3));
-    }
-}
-
-#[test]
-fn hand_checked_fused_constant_uv() {
-    // A constant UV map samples one position everywhere; upsampling a constant keeps it.
-    let mut r = rng(45);
-    let features = random(Shape::new(1, 3, 5, 5), &mut r);
-    let gs = Shape::new(1, 2, 3, 3);
-    let mut uv = HostTensor::new(gs, vec![0.25; gs.len()]);
-    uv.data[9..].fill(0.75); // y
-    let got = run(&features, &uv, true);
-    for c in 0..3 {
-        // x 1, y 3: a pixel centre.
-        let want = features.at(0, c, 3, 1);
-        for v in &got[c * 36..(c + 1) * 36] {
-            assert!((v - want).abs() < 1e-6, "channel {c}: {v} vs {want}");
-        }
     }
 }
 
@@ -212,16 +149,6 @@ fn shape_mismatch_is_an_error() {
         e.contains("grid_sample_uv") && e.contains("[2, 4, 5, 7]"),
         "{e}"
     );
-    let e = msg(grid_sample_uv_up2x(
-        &mut rec,
-        &f,
-        &uv,
-        &poisoned(Shape::new(2, 4, 5, 7)),
-    ));
-    assert!(
-        e.contains("grid_sample_uv_up2x") && e.contains("[2, 4, 10, 14]"),
-        "{e}"
-    );
 
     let uv1 = upload(&random(Shape::new(2, 1, 5, 7), &mut r));
     let e = msg(grid_sample_uv(
@@ -233,11 +160,11 @@ fn shape_mismatch_is_an_error() {
     assert!(e.contains("2 channels"), "{e}");
 
     let uv_batch = upload(&random(Shape::new(1, 3, 5, 7), &mut r));
-    let e = msg(grid_sample_uv_up2x(
+    let e = msg(grid_sample_uv(
         &mut rec,
         &f,
         &uv_batch,
-        &poisoned(Shape::new(2, 4, 10, 14)),
+        &poisoned(Shape::new(2, 4, 5, 7)),
     ));
     assert!(e.contains("batch"), "{e}");
     assert_eq!(rec.dispatch_count(), 0);

@@ -24,7 +24,11 @@ fn upsample_matches_reference() {
         Shape::new(2, 4, 1, 1),
         Shape::new(1, 2, 1, 6),
         Shape::new(1, 3, 5, 1),
+        // Output widths that are whole runs of 8 (stored as vec4s): one run, several, batch 2.
+        Shape::new(1, 3, 9, 4),
+        Shape::new(2, 3, 5, 12),
         Shape::new(1, 8, 16, 16),
+        // 130 columns: 16 whole runs and one of 2.
         Shape::new(2, 16, 64, 65),
     ] {
         let x = random(shape, &mut r);

@@ -13,7 +13,7 @@ use crate::model::config::ModelConfig;
 use crate::model::layers::conv;
 use crate::model::weights::Weights;
 use crate::ops::conv2d::{Activation, Conv2d};
-use crate::ops::grid_sample::grid_sample_uv_up2x;
+use crate::ops::grid_sample::grid_sample_uv;
 use crate::ops::pool::{max_pool2d, max_pool2d_output};
 use crate::ops::upsample::upsample_bilinear2x;
 
@@ -345,11 +345,13 @@ impl HandNet {
             let prev = uv.last().expect("coarser level first").clone();
             // The affine connection: sample E^{i+1} where I^{i+1} puts the surface, then Up.
             let sh = prev.shape();
-            let a = p
+            let sampled = p
                 .pool
-                .take(Shape::new(batch, e[i].shape().c, 2 * sh.h, 2 * sh.w), "A")?;
+                .take(Shape::new(batch, e[i].shape().c, sh.h, sh.w), "A")?;
             p.rec.label(&format!("affine A{i}"));
-            grid_sample_uv_up2x(&mut p.rec, &e[i], &prev, &a)?;
+            grid_sample_uv(&mut p.rec, &e[i], &prev, &sampled)?;
+            let a = p.upsample(&sampled)?;
+            p.pool.give(sampled);
             let ud = p.upsample(&d_prime)?;
             p.pool.give(d_prime);
             let d = p.conv(&dec.up[i], &[&ud], None, "D")?;

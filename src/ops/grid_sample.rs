@@ -7,13 +7,15 @@
 //! `(⌊ix⌋ + {0,1}, ⌊iy⌋ + {0,1})` contributes `feature · weight` where it lies inside the map and
 //! nothing where it does not, so positions partly or wholly outside fade to zero.
 //!
-//! [`grid_sample_uv_up2x`] fuses the bilinear ×2 upsampling (align_corners=True) that follows the
-//! sampling in the decoder, so the sampled map at grid resolution is never stored.
+//! The decoder upsamples the sampled map ×2 next (`ops::upsample`). A kernel that fused the two
+//! (one invocation per grid cell, 16 feature loads per channel, its 1–3 × 1–3 outputs stored as
+//! scalars) was slower on lavapipe than the two kernels in turn once the upsampling wrote runs of
+//! 8 outputs (`paper`'s four affine connections at batch 1: 60 against 79 ms, 2026-12-14), and
+//! was removed.
 
 use crate::cpu::HostTensor;
 use crate::error::{Error, Result};
 use crate::gpu::{grid_1d, Access, KernelProfile, Recorder, ShaderSpec, Shape, Tensor};
-use crate::ops::upsample::{upsample_bilinear2x_output, upsample_bilinear2x_ref};
 
 const SHADER: &str = "grid_sample.wgsl";
 const WORKGROUP: u32 = 256;
@@ -68,13 +70,7 @@ fn check(
     Ok(())
 }
 
-fn record(
-    rec: &mut Recorder,
-    entry: &'static str,
-    features: &Tensor,
-    uv: &Tensor,
-    out: &Tensor,
-) -> Result<()> {
+fn record(rec: &mut Recorder, features: &Tensor, uv: &Tensor, out: &Tensor) -> Result<()> {
     let (f, g, o) = (features.shape(), uv.shape(), out.shape());
     // Large channel runs amortise the weights on a CPU driver; a GPU wants more invocations.
     let per = match rec.ctx().profile {
@@ -101,7 +97,7 @@ fn record(
     };
     let spec = ShaderSpec::new(
         SHADER,
-        entry,
+        "grid_sample_uv",
         &[Access::Read, Access::Read, Access::ReadWrite],
     );
     rec.dispatch(&spec, &params, &[features, uv, out], groups)
@@ -123,26 +119,7 @@ pub fn grid_sample_uv(
         out.shape(),
         (g.h, g.w),
     )?;
-    record(rec, "grid_sample_uv", features, uv, out)
-}
-
-/// Records `out = upsample_bilinear2x(grid_sample_uv(features, uv))` in one kernel.
-/// `out` is `[N, C, 2·Hg, 2·Wg]`.
-pub fn grid_sample_uv_up2x(
-    rec: &mut Recorder,
-    features: &Tensor,
-    uv: &Tensor,
-    out: &Tensor,
-) -> Result<()> {
-    let g = uv.shape();
-    check(
-        "grid_sample_uv_up2x",
-        features.shape(),
-        g,
-        out.shape(),
-        (2 * g.h, 2 * g.w),
-    )?;
-    record(rec, "grid_sample_uv_up2x", features, uv, out)
+    record(rec, features, uv, out)
 }
 
 /// CPU reference in f64.
@@ -185,19 +162,4 @@ pub fn grid_sample_uv_ref(features: &HostTensor, uv: &HostTensor) -> HostTensor 
         }
     }
     out
-}
-
-/// CPU reference: the two references composed.
-pub fn grid_sample_uv_up2x_ref(features: &HostTensor, uv: &HostTensor) -> HostTensor {
-    let up = upsample_bilinear2x_ref(&grid_sample_uv_ref(features, uv));
-    debug_assert_eq!(
-        up.shape,
-        upsample_bilinear2x_output(Shape::new(
-            features.shape.n,
-            features.shape.c,
-            uv.shape.h,
-            uv.shape.w
-        ))
-    );
-    up
 }

@@ -3,20 +3,24 @@
 //!
 //! Output pixel `d` of an axis of `in` → `out = 2·in` samples source coordinate
 //! `d·(in − 1)/(out − 1)` (0 when `out == 1`), blending the two neighbouring input pixels. The
-//! shader runs one invocation per input cell and writes the 1–3 × 1–3 outputs that fall in it,
-//! with the taps split into integer part and fraction exactly, in integers.
+//! shader runs one invocation per run of 8 outputs of a row, with the taps split into integer
+//! part and fraction exactly, in integers.
+//!
+//! Measured (lavapipe, `paper`'s upsampling shapes at batch 1, alternating builds): the run
+//! layout against the earlier one invocation per input cell, which wrote its 1–3 × 1–3 outputs
+//! as scalars and paid four integer divisions per cell: see the README.
 
 use crate::cpu::HostTensor;
 use crate::error::{Error, Result};
 use crate::gpu::{grid_1d, Access, Recorder, ShaderSpec, Shape, Tensor};
 
 const SHADER: &str = "upsample.wgsl";
-const WORKGROUP: u32 = 256;
+const WORKGROUP: u32 = 64;
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 struct Params {
-    /// Invocations: input elements (one per input cell).
+    /// Invocations: runs of 8 outputs, ⌈out_w / 8⌉ per output row.
     len: u32,
     /// Invocations per row of the dispatch grid.
     row: u32,
@@ -24,7 +28,8 @@ struct Params {
     in_w: u32,
     out_h: u32,
     out_w: u32,
-    _pad: [u32; 2],
+    runs: u32,
+    _pad: u32,
 }
 
 /// The shape [`upsample_bilinear2x`] writes for input `shape`.
@@ -42,7 +47,14 @@ pub fn upsample_bilinear2x(rec: &mut Recorder, x: &Tensor, out: &Tensor) -> Resu
             format!("output {o} should be {expected} for input {s}"),
         ));
     }
-    let len = s.len();
+    let runs = o.w.div_ceil(8);
+    let len = o.n * o.c * o.h * runs;
+    if len > u32::MAX as usize / 2 {
+        return Err(Error::shape(
+            "upsample_bilinear2x",
+            format!("output {o} is too large"),
+        ));
+    }
     let groups = grid_1d(len, WORKGROUP);
     let params = Params {
         len: len as u32,
@@ -51,13 +63,16 @@ pub fn upsample_bilinear2x(rec: &mut Recorder, x: &Tensor, out: &Tensor) -> Resu
         in_w: s.w as u32,
         out_h: o.h as u32,
         out_w: o.w as u32,
-        _pad: [0; 2],
+        runs: runs as u32,
+        _pad: 0,
     };
+    // Whole runs of 8 in every row: stored as vec4s.
     let spec = ShaderSpec::new(
         SHADER,
         "upsample_bilinear2x",
         &[Access::Read, Access::ReadWrite],
-    );
+    )
+    .with_constant("VEC", (o.w % 8 == 0) as u32);
     rec.dispatch(&spec, &params, &[x, out], groups)
 }
 
