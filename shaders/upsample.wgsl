@@ -11,7 +11,7 @@
 // columns of two rows: 12 loads, blended vertically first (as PyTorch does), then picked per
 // output by selects. On lavapipe every storage access is a loop over the SIMD lanes and integer
 // division is scalarised, so this is about half the cost of one invocation per input cell with
-// 1–3 × 1–3 scalar stores and its divisions (measured in the ops/upsample.rs note).
+// 1–3 × 1–3 scalar stores and its divisions (`cargo bench --bench sampling`, README).
 //
 // VEC = 1 (the output width a multiple of 8): the run is stored as two vec4s; VEC = 0: as
 // scalars, the run clipped at the row's end.

@@ -6,9 +6,9 @@
 //! shader runs one invocation per run of 8 outputs of a row, with the taps split into integer
 //! part and fraction exactly, in integers.
 //!
-//! Measured (lavapipe, `paper`'s upsampling shapes at batch 1, alternating builds): the run
-//! layout against the earlier one invocation per input cell, which wrote its 1–3 × 1–3 outputs
-//! as scalars and paid four integer divisions per cell: see the README.
+//! On lavapipe this is 1.3–1.8× faster than one invocation per input cell, which wrote its
+//! 1–3 × 1–3 outputs as scalars and paid four integer divisions per cell (`cargo bench --bench
+//! sampling`, README).
 
 use crate::cpu::HostTensor;
 use crate::error::{Error, Result};
