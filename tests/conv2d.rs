@@ -466,31 +466,31 @@ fn winograd_matches_the_reference() {
         (3, &[5], (16, 16), Activation::Relu, false),
         (16, &[300], (8, 16), Activation::None, false),
     ];
-    for (cout, split, hw, act, residual) in cases {
-        let d = desc(split.iter().sum(), cout, 3, 1);
-        let p = folded(d, act, &mut r);
-        let layer = Conv2d::with_method(ctx(), &p, WINOGRAD_TILE, Method::Winograd).unwrap();
-        assert_eq!(layer.method(), Method::Winograd);
-        let x = Shape::new(2, split[0], hw.0, hw.1);
-        assert_eq!(layer.launch_method(x), Method::Winograd, "{d:?} {hw:?}");
-        let what = format!("winograd {d:?} {act:?} residual {residual} {split:?} {hw:?}");
-        compare(&what, &layer, &p, input(2, split, hw), residual, &mut r);
-    }
-    // Maps whose pixel groups do not fill subgroups: without shared weights (OWN) where the
-    // output is at least 8 columns wide (two channel blocks on 8×8; 3 × 3 groups on 12×20, the
-    // last column of groups half outside, a block of 4 channels, the residual), else direct.
+    // Maps whose pixel groups do not fill subgroups, at batch 1: without shared weights (OWN)
+    // where the output is at least 8 columns wide (two channel blocks on 8×8; 3 × 3 groups on
+    // 12×20, the last column of groups half outside, a block of 4 channels, the residual), else
+    // direct (below).
     let own_cases: [Case; 2] = [
         (32, &[24], (8, 8), Activation::Relu, false),
         (20, &[9], (12, 20), Activation::Sigmoid, true),
     ];
-    for (cout, split, hw, act, residual) in own_cases {
-        let d = desc(split.iter().sum(), cout, 3, 1);
-        let p = folded(d, act, &mut r);
-        let layer = Conv2d::with_method(ctx(), &p, WINOGRAD_TILE, Method::Winograd).unwrap();
-        let x = Shape::new(1, split[0], hw.0, hw.1);
-        assert_eq!(layer.launch_method(x), Method::Winograd, "{d:?} {hw:?}");
-        let what = format!("winograd, own weights, {d:?} {act:?} residual {residual} {hw:?}");
-        compare(&what, &layer, &p, input(1, split, hw), residual, &mut r);
+    let runs = [
+        (2, "shared weights", &cases[..]),
+        (1, "own weights", &own_cases[..]),
+    ];
+    for (n, form, cases) in runs {
+        for &(cout, split, hw, act, residual) in cases {
+            let d = desc(split.iter().sum(), cout, 3, 1);
+            let p = folded(d, act, &mut r);
+            let layer = Conv2d::with_method(ctx(), &p, WINOGRAD_TILE, Method::Winograd).unwrap();
+            assert_eq!(layer.method(), Method::Winograd);
+            let x = Shape::new(n, split[0], hw.0, hw.1);
+            assert_eq!(layer.launch_method(x), Method::Winograd, "{d:?} {hw:?}");
+            let what = format!(
+                "winograd, {form}, {d:?} {act:?} residual {residual} {split:?} n {n} {hw:?}"
+            );
+            compare(&what, &layer, &p, input(n, split, hw), residual, &mut r);
+        }
     }
     let d = desc(32, 32, 3, 1);
     let p = folded(d, Activation::Relu, &mut rng(6));
