@@ -728,34 +728,19 @@ fn shared_weight_loads_match_the_reference() {
     let p = folded(desc(16, 3, 3, 1), Activation::None, &mut r);
     let layer = Conv2d::new(ctx(), &p).unwrap();
     assert!(!layer.shares_weights(Shape::new(1, 16, 32, 32)));
-    // An 8×8 map at batch 1 has 4 pixel groups of 2 rows: a direct layer takes rows of one (8
-    // groups) to share. (A 3×3 layer there takes the Winograd kernel without shared weights.)
-    let p = folded(desc(24, 512, 5, 1), Activation::Relu, &mut r);
-    let layer = Conv2d::new(ctx(), &p).unwrap();
-    let x = Shape::new(1, 24, 8, 8);
-    assert_eq!(layer.launch_method(x), Method::Direct);
-    assert!(layer.shares_weights(x));
-    assert_eq!(layer.launch_tile(x).units, 1);
-    compare(
-        "8×8, 5×5",
-        &layer,
-        &p,
-        input(1, &[24], (8, 8)),
-        false,
-        &mut r,
-    );
-    // Strided sharing layers take one row per invocation.
-    let p = folded(desc(16, 64, 3, 2), Activation::Relu, &mut r);
-    let layer = Conv2d::new(ctx(), &p).unwrap();
-    let x = Shape::new(1, 16, 64, 64);
-    assert!(layer.shares_weights(x));
-    assert_eq!(layer.launch_tile(x).units, 1);
-    compare(
-        "stride 2, one row",
-        &layer,
-        &p,
-        input(1, &[16], (64, 64)),
-        false,
-        &mut r,
-    );
+    // Layers that share with one row per invocation: an 8×8 map at batch 1 has 4 pixel groups
+    // of 2 rows, so a direct layer takes rows of one (8 groups) to share (a 3×3 layer there
+    // takes the Winograd kernel); strided sharing layers always take one row.
+    for (what, d, hw) in [
+        ("8×8, 5×5", desc(24, 512, 5, 1), (8, 8)),
+        ("stride 2, one row", desc(16, 64, 3, 2), (64, 64)),
+    ] {
+        let p = folded(d, Activation::Relu, &mut r);
+        let layer = Conv2d::new(ctx(), &p).unwrap();
+        let x = Shape::new(1, d.cin, hw.0, hw.1);
+        assert_eq!(layer.launch_method(x), Method::Direct, "{what}");
+        assert!(layer.shares_weights(x), "{what}");
+        assert_eq!(layer.launch_tile(x).units, 1, "{what}");
+        compare(what, &layer, &p, input(1, &[d.cin], hw), false, &mut r);
+    }
 }
