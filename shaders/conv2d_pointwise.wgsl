@@ -12,6 +12,11 @@
 // and 4·NV/8 weights, then takes the others' weights with subgroupBroadcast. With NV = 16
 // (64 output channels) that is 16 values for 512 multiply-adds.
 //
+// The 512 accumulators do not fit in registers: lavapipe keeps them in its spill area, so the
+// channels go in pairs and each accumulator visit does the multiply-adds of both (1.10–1.17×
+// faster than one channel per visit on the network's 1×1 convs, measured; four per visit ran
+// no faster than two).
+//
 // Register block. An invocation owns 8 output pixels, as two quads (4 consecutive pixels of one
 // output row; ow is a multiple of 4, so a quad never straddles rows, while the two quads may
 // lie in different rows or images), times COB = 4·NV output channels. Accumulator [px * NV + v]
@@ -115,16 +120,17 @@ fn load_chunk(cb: u32, c8: u32) {
     }
 }
 
-// acc[px * NV + v] += x * w for the 8 pixels (v a literal).
-fn mac(v: u32, a: vec4<f32>, b: vec4<f32>, w: vec4<f32>) {
-    acc[v] = fma(vec4<f32>(a.x), w, acc[v]);
-    acc[NV + v] = fma(vec4<f32>(a.y), w, acc[NV + v]);
-    acc[2u * NV + v] = fma(vec4<f32>(a.z), w, acc[2u * NV + v]);
-    acc[3u * NV + v] = fma(vec4<f32>(a.w), w, acc[3u * NV + v]);
-    acc[4u * NV + v] = fma(vec4<f32>(b.x), w, acc[4u * NV + v]);
-    acc[5u * NV + v] = fma(vec4<f32>(b.y), w, acc[5u * NV + v]);
-    acc[6u * NV + v] = fma(vec4<f32>(b.z), w, acc[6u * NV + v]);
-    acc[7u * NV + v] = fma(vec4<f32>(b.w), w, acc[7u * NV + v]);
+// acc[px * NV + v] += x * w + y * u for the 8 pixels of two input channels (v a literal): the
+// accumulators live in the spill area, so each visit does two multiply-adds.
+fn mac(v: u32, a: vec4<f32>, b: vec4<f32>, w: vec4<f32>, c: vec4<f32>, d: vec4<f32>, u: vec4<f32>) {
+    acc[v] = fma(vec4<f32>(c.x), u, fma(vec4<f32>(a.x), w, acc[v]));
+    acc[NV + v] = fma(vec4<f32>(c.y), u, fma(vec4<f32>(a.y), w, acc[NV + v]));
+    acc[2u * NV + v] = fma(vec4<f32>(c.z), u, fma(vec4<f32>(a.z), w, acc[2u * NV + v]));
+    acc[3u * NV + v] = fma(vec4<f32>(c.w), u, fma(vec4<f32>(a.w), w, acc[3u * NV + v]));
+    acc[4u * NV + v] = fma(vec4<f32>(d.x), u, fma(vec4<f32>(b.x), w, acc[4u * NV + v]));
+    acc[5u * NV + v] = fma(vec4<f32>(d.y), u, fma(vec4<f32>(b.y), w, acc[5u * NV + v]));
+    acc[6u * NV + v] = fma(vec4<f32>(d.z), u, fma(vec4<f32>(b.z), w, acc[6u * NV + v]));
+    acc[7u * NV + v] = fma(vec4<f32>(d.w), u, fma(vec4<f32>(b.w), w, acc[7u * NV + v]));
 }
 
 // Output vec4 v (a literal) of chunk channel k (a literal), from the lane that loaded it.
@@ -132,27 +138,29 @@ fn weight(k: u32, v: u32) -> vec4<f32> {
     return from_lane(own[k * NV / 8u + v / 8u], v % 8u);
 }
 
-// Chunk channel k (a literal): input channel ci.
-fn channel(k: u32, ci: u32) {
+// Chunk channels k and k + 1 (k a literal): input channels ci and ci + 1.
+fn channels(k: u32, ci: u32) {
     let a = quad(in0, ci);
     let b = quad(in1, ci);
-    mac(0u, a, b, weight(k, 0u));
-    mac(1u, a, b, weight(k, 1u));
-    mac(2u, a, b, weight(k, 2u));
-    mac(3u, a, b, weight(k, 3u));
-    mac(4u, a, b, weight(k, 4u));
-    mac(5u, a, b, weight(k, 5u));
-    mac(6u, a, b, weight(k, 6u));
-    mac(7u, a, b, weight(k, 7u));
+    let c = quad(in0, ci + 1u);
+    let d = quad(in1, ci + 1u);
+    mac(0u, a, b, weight(k, 0u), c, d, weight(k + 1u, 0u));
+    mac(1u, a, b, weight(k, 1u), c, d, weight(k + 1u, 1u));
+    mac(2u, a, b, weight(k, 2u), c, d, weight(k + 1u, 2u));
+    mac(3u, a, b, weight(k, 3u), c, d, weight(k + 1u, 3u));
+    mac(4u, a, b, weight(k, 4u), c, d, weight(k + 1u, 4u));
+    mac(5u, a, b, weight(k, 5u), c, d, weight(k + 1u, 5u));
+    mac(6u, a, b, weight(k, 6u), c, d, weight(k + 1u, 6u));
+    mac(7u, a, b, weight(k, 7u), c, d, weight(k + 1u, 7u));
     if NV > 8u {
-        mac(8u, a, b, weight(k, 8u));
-        mac(9u, a, b, weight(k, 9u));
-        mac(10u, a, b, weight(k, 10u));
-        mac(11u, a, b, weight(k, 11u));
-        mac(12u, a, b, weight(k, 12u));
-        mac(13u, a, b, weight(k, 13u));
-        mac(14u, a, b, weight(k, 14u));
-        mac(15u, a, b, weight(k, 15u));
+        mac(8u, a, b, weight(k, 8u), c, d, weight(k + 1u, 8u));
+        mac(9u, a, b, weight(k, 9u), c, d, weight(k + 1u, 9u));
+        mac(10u, a, b, weight(k, 10u), c, d, weight(k + 1u, 10u));
+        mac(11u, a, b, weight(k, 11u), c, d, weight(k + 1u, 11u));
+        mac(12u, a, b, weight(k, 12u), c, d, weight(k + 1u, 12u));
+        mac(13u, a, b, weight(k, 13u), c, d, weight(k + 1u, 13u));
+        mac(14u, a, b, weight(k, 14u), c, d, weight(k + 1u, 14u));
+        mac(15u, a, b, weight(k, 15u), c, d, weight(k + 1u, 15u));
     }
 }
 
@@ -229,14 +237,10 @@ fn conv(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(subgroup_invocat
     ok1 = place(2u * g + 1u, &in1, &out1);
     for (var c8 = 0u; c8 < p.cin; c8 += 8u) {
         load_chunk(cb, c8);
-        channel(0u, c8);
-        channel(1u, c8 + 1u);
-        channel(2u, c8 + 2u);
-        channel(3u, c8 + 3u);
-        channel(4u, c8 + 4u);
-        channel(5u, c8 + 5u);
-        channel(6u, c8 + 6u);
-        channel(7u, c8 + 7u);
+        channels(0u, c8);
+        channels(2u, c8 + 2u);
+        channels(4u, c8 + 4u);
+        channels(6u, c8 + 6u);
     }
     finish(cb);
 }
