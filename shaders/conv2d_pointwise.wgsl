@@ -13,9 +13,9 @@
 // (64 output channels) that is 16 values for 512 multiply-adds.
 //
 // The 512 accumulators do not fit in registers: lavapipe keeps them in its spill area, so the
-// channels go in pairs and each accumulator visit does the multiply-adds of both (1.10–1.17×
-// faster than one channel per visit on the network's 1×1 convs, measured; four per visit ran
-// no faster than two).
+// channels go in pairs and each accumulator visit does the multiply-adds of both: about 1.1×
+// faster than one channel per visit on the network's 1×1 convs (paired runs of
+// benches/ab-pairs.sh); four per visit ran no faster than two.
 //
 // Register block. An invocation owns 8 output pixels, as two quads (4 consecutive pixels of one
 // output row; ow is a multiple of 4, so a quad never straddles rows, while the two quads may
