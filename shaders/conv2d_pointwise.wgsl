@@ -138,29 +138,28 @@ fn weight(k: u32, v: u32) -> vec4<f32> {
     return from_lane(own[k * NV / 8u + v / 8u], v % 8u);
 }
 
+// Output vec4s v0 .. v0 + 7 (v0 a literal) of chunk channels k and k + 1, whose inputs are a, b
+// (channel k) and c, d (channel k + 1).
+fn mac8(k: u32, v0: u32, a: vec4<f32>, b: vec4<f32>, c: vec4<f32>, d: vec4<f32>) {
+    mac(v0, a, b, weight(k, v0), c, d, weight(k + 1u, v0));
+    mac(v0 + 1u, a, b, weight(k, v0 + 1u), c, d, weight(k + 1u, v0 + 1u));
+    mac(v0 + 2u, a, b, weight(k, v0 + 2u), c, d, weight(k + 1u, v0 + 2u));
+    mac(v0 + 3u, a, b, weight(k, v0 + 3u), c, d, weight(k + 1u, v0 + 3u));
+    mac(v0 + 4u, a, b, weight(k, v0 + 4u), c, d, weight(k + 1u, v0 + 4u));
+    mac(v0 + 5u, a, b, weight(k, v0 + 5u), c, d, weight(k + 1u, v0 + 5u));
+    mac(v0 + 6u, a, b, weight(k, v0 + 6u), c, d, weight(k + 1u, v0 + 6u));
+    mac(v0 + 7u, a, b, weight(k, v0 + 7u), c, d, weight(k + 1u, v0 + 7u));
+}
+
 // Chunk channels k and k + 1 (k a literal): input channels ci and ci + 1.
 fn channels(k: u32, ci: u32) {
     let a = quad(in0, ci);
     let b = quad(in1, ci);
     let c = quad(in0, ci + 1u);
     let d = quad(in1, ci + 1u);
-    mac(0u, a, b, weight(k, 0u), c, d, weight(k + 1u, 0u));
-    mac(1u, a, b, weight(k, 1u), c, d, weight(k + 1u, 1u));
-    mac(2u, a, b, weight(k, 2u), c, d, weight(k + 1u, 2u));
-    mac(3u, a, b, weight(k, 3u), c, d, weight(k + 1u, 3u));
-    mac(4u, a, b, weight(k, 4u), c, d, weight(k + 1u, 4u));
-    mac(5u, a, b, weight(k, 5u), c, d, weight(k + 1u, 5u));
-    mac(6u, a, b, weight(k, 6u), c, d, weight(k + 1u, 6u));
-    mac(7u, a, b, weight(k, 7u), c, d, weight(k + 1u, 7u));
+    mac8(k, 0u, a, b, c, d);
     if NV > 8u {
-        mac(8u, a, b, weight(k, 8u), c, d, weight(k + 1u, 8u));
-        mac(9u, a, b, weight(k, 9u), c, d, weight(k + 1u, 9u));
-        mac(10u, a, b, weight(k, 10u), c, d, weight(k + 1u, 10u));
-        mac(11u, a, b, weight(k, 11u), c, d, weight(k + 1u, 11u));
-        mac(12u, a, b, weight(k, 12u), c, d, weight(k + 1u, 12u));
-        mac(13u, a, b, weight(k, 13u), c, d, weight(k + 1u, 13u));
-        mac(14u, a, b, weight(k, 14u), c, d, weight(k + 1u, 14u));
-        mac(15u, a, b, weight(k, 15u), c, d, weight(k + 1u, 15u));
+        mac8(k, 8u, a, b, c, d);
     }
 }
 
