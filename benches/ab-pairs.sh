@@ -9,10 +9,10 @@
 # within a pair favours neither side; it prints both times (ms: the counted total of
 # `bench kernels`, or ms per frame of `bench model`) and their ratio A/B, then the median ratio.
 # On this project's 2-core VM the speed moves by 2–3× within minutes, so medians of unpaired
-# runs can mislead, while the ratio inside a pair is stable to about ±10%.
+# runs can mislead, while the ratio inside a pair is stable to about ±10–20%.
 set -euo pipefail
 if [ $# -lt 4 ]; then
-    sed -n '2,12p' "$0" >&2
+    sed -n '2,12p' "$0" | sed 's/^# \{0,1\}//' >&2
     exit 2
 fi
 n=$1 a=$2 b=$3
