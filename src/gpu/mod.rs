@@ -5,11 +5,13 @@ pub mod pipeline;
 pub mod recorder;
 pub mod shaders;
 pub mod tensor;
+pub mod uniform;
 
 pub use context::{GpuContext, KernelProfile};
 pub use pipeline::{Access, ShaderSpec};
 pub use recorder::{submit_all, DispatchTime, Recorder, Recording};
 pub use tensor::{download_many, Shape, Tensor};
+pub use uniform::UniformLayout;
 
 /// Workgroup counts for `len` invocations of `per_group` threads, split over x and y so that no
 /// dimension exceeds the 65535 that every adapter allows. Kernels index with

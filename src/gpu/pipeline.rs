@@ -13,12 +13,14 @@
 //! `shaders/include/` and a line `// #include include/FILE.wgsl` stands for the file's text.
 //! [`prepare_source`] does all three steps.
 
+use std::any::TypeId;
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
 use crate::error::{Error, Result};
 use crate::gpu::context::GpuContext;
 use crate::gpu::shaders;
+use crate::gpu::uniform::{self, UniformLayout, WgslUniform};
 
 /// How one binding of a kernel is used. Binding 0 is always the uniform parameter block; the
 /// storage buffers follow in order from binding 1.
@@ -58,6 +60,38 @@ pub struct Pipeline {
     pub spec: ShaderSpec,
     pub pipeline: wgpu::ComputePipeline,
     pub layout: wgpu::BindGroupLayout,
+    /// The struct the entry point reads at binding 0, reflected from the prepared source.
+    pub uniform: Option<WgslUniform>,
+    /// The Rust parameter types already checked against `uniform`.
+    checked: Mutex<Vec<TypeId>>,
+}
+
+impl Pipeline {
+    /// Checks the Rust parameter type `P` against the kernel's binding-0 struct, the first time
+    /// this pipeline is used with `P`; later calls only look the type up.
+    pub fn check_uniform<P: UniformLayout>(&self) -> Result<()> {
+        let mut checked = self.checked.lock().map_err(|_| Error::Gpu {
+            context: "uniform layout check".into(),
+            message: "lock poisoned".into(),
+        })?;
+        let id = TypeId::of::<P>();
+        if checked.contains(&id) {
+            return Ok(());
+        }
+        let Some(wgsl) = &self.uniform else {
+            return Err(Error::Shader {
+                file: self.spec.file.to_string(),
+                message: format!(
+                    "entry point `{}` reads no uniform at binding 0, but is given `{}`",
+                    self.spec.entry,
+                    std::any::type_name::<P>()
+                ),
+            });
+        };
+        uniform::check::<P>(self.spec.file, self.spec.entry, wgsl)?;
+        checked.push(id);
+        Ok(())
+    }
 }
 
 #[derive(Default)]
@@ -189,11 +223,19 @@ pub fn prepare_source(file: &str, source: &str, constants: &[(&str, u32)]) -> Re
 
 /// Parses and validates WGSL with naga, returning naga's own readable message on failure.
 pub fn validate_wgsl(file: &str, source: &str) -> Result<naga::Module> {
+    Ok(validate_wgsl_info(file, source)?.0)
+}
+
+/// [`validate_wgsl`], also returning naga's analysis (which globals each entry point uses).
+pub fn validate_wgsl_info(
+    file: &str,
+    source: &str,
+) -> Result<(naga::Module, naga::valid::ModuleInfo)> {
     let module = naga::front::wgsl::parse_str(source).map_err(|e| Error::Shader {
         file: file.to_string(),
         message: e.emit_to_string_with_path(source, file),
     })?;
-    naga::valid::Validator::new(
+    let info = naga::valid::Validator::new(
         naga::valid::ValidationFlags::all(),
         naga::valid::Capabilities::all(),
     )
@@ -202,7 +244,7 @@ pub fn validate_wgsl(file: &str, source: &str) -> Result<naga::Module> {
         file: file.to_string(),
         message: e.emit_to_string_with_path(source, file),
     })?;
-    Ok(module)
+    Ok((module, info))
 }
 
 impl GpuContext {
@@ -229,7 +271,14 @@ impl GpuContext {
         let base = edited.as_deref().unwrap_or(base);
         let source = prepare_source(spec.file, base, &spec.constants)?;
         // Validate with naga first: its messages point at the WGSL line.
-        validate_wgsl(spec.file, &source)?;
+        let (naga_module, info) = validate_wgsl_info(spec.file, &source)?;
+        let uniform =
+            uniform::reflect(&naga_module, &info, Some(spec.entry), 0, 0).map_err(|message| {
+                Error::Shader {
+                    file: spec.file.to_string(),
+                    message: format!("entry point `{}`: {message}", spec.entry),
+                }
+            })?;
         let context = format!("building {}::{}", spec.file, spec.entry);
         self.scoped(&context, || {
             let module = self
@@ -293,6 +342,8 @@ impl GpuContext {
                 spec: spec.clone(),
                 pipeline,
                 layout,
+                uniform,
+                checked: Mutex::new(Vec::new()),
             })
         })
     }

@@ -12,6 +12,7 @@ use crate::error::{Error, Result};
 use crate::gpu::context::GpuContext;
 use crate::gpu::pipeline::{Access, Pipeline, ShaderSpec};
 use crate::gpu::tensor::Tensor;
+use crate::gpu::uniform::UniformLayout;
 
 struct PendingDispatch {
     pipeline: Arc<Pipeline>,
@@ -71,7 +72,9 @@ impl<'a> Recorder<'a> {
     }
 
     /// Appends one dispatch of `spec` with `params` at binding 0 and `buffers` at bindings 1...
-    pub fn dispatch<P: bytemuck::Pod>(
+    /// `params` is checked against the kernel's WGSL struct the first time the pipeline meets
+    /// its type ([`crate::gpu::uniform`]).
+    pub fn dispatch<P: UniformLayout>(
         &mut self,
         spec: &ShaderSpec,
         params: &P,
@@ -112,6 +115,7 @@ impl<'a> Recorder<'a> {
             return Ok(());
         }
         let pipeline = self.ctx.pipeline(spec)?;
+        pipeline.check_uniform::<P>()?;
         let align = self.ctx.limits.min_uniform_buffer_offset_alignment.max(16) as usize;
         let start = self.uniforms.len().div_ceil(align) * align;
         self.uniforms.resize(start, 0);

@@ -396,24 +396,24 @@ const MESH_TO_UV: &str = "uv_mesh_to_uv.wgsl";
 const UV_TO_MESH: &str = "uv_to_mesh.wgsl";
 const WORKGROUP: u32 = 256;
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct MeshToUvParams {
-    /// N · R².
-    len: u32,
-    row: u32,
-    plane: u32,
-    vertices: u32,
+crate::uniform_struct! {
+    struct MeshToUvParams {
+        /// N · R².
+        len: u32,
+        row: u32,
+        plane: u32,
+        vertices: u32,
+    }
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct UvToMeshParams {
-    /// N · V (forward) or N · R² (backward).
-    len: u32,
-    row: u32,
-    res: u32,
-    vertices: u32,
+crate::uniform_struct! {
+    struct UvToMeshParams {
+        /// N · V (forward) or N · R² (backward).
+        len: u32,
+        row: u32,
+        res: u32,
+        vertices: u32,
+    }
 }
 
 /// `mesh_to_uv` on the GPU: the layout's table uploaded once, recorded for any batch.

@@ -119,21 +119,21 @@ pub fn pack_rgba(img: &RgbaImage) -> Vec<f32> {
         .collect()
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
-    len: u32,
-    row: u32,
-    width: u32,
-    height: u32,
-    size: u32,
-    mirror: u32,
-    item: u32,
-    _pad: u32,
-    x0: f32,
-    y0: f32,
-    step: f32,
-    _pad2: f32,
+crate::uniform_struct! {
+    struct Params {
+        len: u32,
+        row: u32,
+        width: u32,
+        height: u32,
+        size: u32,
+        mirror: u32,
+        item: u32,
+        _pad: u32,
+        x0: f32,
+        y0: f32,
+        step: f32,
+        _pad2: f32,
+    }
 }
 
 /// Records the pre-processing of batch item `item`: `image` (packed RGBA, `width × height`) →

@@ -14,20 +14,20 @@ use crate::train::gradcheck::{dot, finite_differences, GradCheckRow};
 const SHADER: &str = "activation_grad.wgsl";
 const WORKGROUP: u32 = 256;
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
-    len: u32,
-    /// Invocations per row of the dispatch grid.
-    row: u32,
-    /// Invocations in all; invocation i handles elements i, i + count, ...
-    count: u32,
-    /// Elements per invocation.
-    per: u32,
-    act: u32,
-    accumulate: u32,
-    value: f32,
-    _pad: u32,
+crate::uniform_struct! {
+    struct Params {
+        len: u32,
+        /// Invocations per row of the dispatch grid.
+        row: u32,
+        /// Invocations in all; invocation i handles elements i, i + count, ...
+        count: u32,
+        /// Elements per invocation.
+        per: u32,
+        act: u32,
+        accumulate: u32,
+        value: f32,
+        _pad: u32,
+    }
 }
 
 /// The shader's code for an activation.

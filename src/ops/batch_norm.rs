@@ -8,21 +8,21 @@ use crate::gpu::{grid_1d, Access, GpuContext, KernelProfile, Recorder, ShaderSpe
 const SHADER: &str = "batch_norm.wgsl";
 const WORKGROUP: u32 = 256;
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
-    /// Invocations: N · C · segs.
-    len: u32,
-    /// Invocations per row of the dispatch grid (grid_1d splits large tensors over y).
-    row: u32,
-    /// H·W: elements of one channel plane.
-    plane: u32,
-    channels: u32,
-    /// Invocations per plane; invocation s of a plane handles elements s, s + segs, ...
-    segs: u32,
-    /// Elements per invocation: ceil(plane / segs).
-    per: u32,
-    _pad: [u32; 2],
+crate::uniform_struct! {
+    struct Params {
+        /// Invocations: N · C · segs.
+        len: u32,
+        /// Invocations per row of the dispatch grid (grid_1d splits large tensors over y).
+        row: u32,
+        /// H·W: elements of one channel plane.
+        plane: u32,
+        channels: u32,
+        /// Invocations per plane; invocation s of a plane handles elements s, s + segs, ...
+        segs: u32,
+        /// Elements per invocation: ceil(plane / segs).
+        per: u32,
+        _pad: [u32; 2],
+    }
 }
 
 /// Elements one invocation handles: a CPU driver pays for every index computation and

@@ -37,28 +37,28 @@ pub enum BnMode {
     Frozen,
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
-    batch: u32,
-    channels: u32,
-    plane: u32,
-    segs: u32,
-    seg_len: u32,
-    segs_e: u32,
-    per_e: u32,
-    len_e: u32,
-    row: u32,
-    frozen: u32,
-    accumulate_x: u32,
-    accumulate_res: u32,
-    eps: f32,
-    momentum: f32,
-    count: f32,
-    unbias: f32,
-    len_r: u32,
-    row_r: u32,
-    _pad: [u32; 2],
+crate::uniform_struct! {
+    struct Params {
+        batch: u32,
+        channels: u32,
+        plane: u32,
+        segs: u32,
+        seg_len: u32,
+        segs_e: u32,
+        per_e: u32,
+        len_e: u32,
+        row: u32,
+        frozen: u32,
+        accumulate_x: u32,
+        accumulate_res: u32,
+        eps: f32,
+        momentum: f32,
+        count: f32,
+        unbias: f32,
+        len_r: u32,
+        row_r: u32,
+        _pad: [u32; 2],
+    }
 }
 
 /// Reduction workgroup size and the segment length one invocation sums, per adapter kind.

@@ -351,51 +351,51 @@ impl Tile {
     }
 }
 
-/// The vectorised kernels' parameters: `Params` in `shaders/include/conv2d_io.wgsl`.
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
-    h: u32,
-    w: u32,
-    oh: u32,
-    ow: u32,
-    cin: u32,
-    cout: u32,
-    n: u32,
-    c0: u32,
-    c1: u32,
-    c2: u32,
-    cols: u32,
-    blocks: u32,
-    groups: u32,
-    invocations: u32,
-    row: u32,
-    shift_at: u32,
-    /// The epilogue at run time, which the Winograd and pointwise kernels read (the direct one
-    /// compiles it in).
-    act: u32,
-    res: u32,
-    _pad: [u32; 2],
+crate::uniform_struct! {
+    /// The vectorised kernels' parameters: `Params` in `shaders/include/conv2d_io.wgsl`.
+    struct Params {
+        h: u32,
+        w: u32,
+        oh: u32,
+        ow: u32,
+        cin: u32,
+        cout: u32,
+        n: u32,
+        c0: u32,
+        c1: u32,
+        c2: u32,
+        cols: u32,
+        blocks: u32,
+        groups: u32,
+        invocations: u32,
+        row: u32,
+        shift_at: u32,
+        /// The epilogue at run time, which the Winograd and pointwise kernels read (the direct one
+        /// compiles it in).
+        act: u32,
+        res: u32,
+        _pad: [u32; 2],
+    }
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct GenericParams {
-    h: u32,
-    w: u32,
-    oh: u32,
-    ow: u32,
-    cin: u32,
-    cout: u32,
-    n: u32,
-    c0: u32,
-    c1: u32,
-    c2: u32,
-    pixels: u32,
-    invocations: u32,
-    row: u32,
-    shift_at: u32,
-    _pad: [u32; 2],
+crate::uniform_struct! {
+    struct GenericParams {
+        h: u32,
+        w: u32,
+        oh: u32,
+        ow: u32,
+        cin: u32,
+        cout: u32,
+        n: u32,
+        c0: u32,
+        c1: u32,
+        c2: u32,
+        pixels: u32,
+        invocations: u32,
+        row: u32,
+        shift_at: u32,
+        _pad: [u32; 2],
+    }
 }
 
 /// The GPU layer: weights packed once at creation in whatever layout the kernel wants.

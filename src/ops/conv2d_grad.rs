@@ -30,97 +30,97 @@ const UTIL: &str = "conv2d_grad_util.wgsl";
 const UTIL_WG: u32 = 64;
 const OP: &str = "conv2d_grad";
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct PackParams {
-    len: u32,
-    row: u32,
-    cout: u32,
-    cin: u32,
-    kk: u32,
-    cob: u32,
-    transpose: u32,
-    _pad: u32,
+crate::uniform_struct! {
+    struct PackParams {
+        len: u32,
+        row: u32,
+        cout: u32,
+        cin: u32,
+        kk: u32,
+        cob: u32,
+        transpose: u32,
+        _pad: u32,
+    }
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct BiasParams {
-    len: u32,
-    row: u32,
-    at: u32,
-    _pad: u32,
+crate::uniform_struct! {
+    struct BiasParams {
+        len: u32,
+        row: u32,
+        at: u32,
+        _pad: u32,
+    }
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct DilateParams {
-    len: u32,
-    row: u32,
-    oh: u32,
-    ow: u32,
-    zh: u32,
-    zw: u32,
-    stride: u32,
-    accumulate: u32,
+crate::uniform_struct! {
+    struct DilateParams {
+        len: u32,
+        row: u32,
+        oh: u32,
+        ow: u32,
+        zh: u32,
+        zw: u32,
+        stride: u32,
+        accumulate: u32,
+    }
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct SplitParams {
-    len: u32,
-    row: u32,
-    plane: u32,
-    c_src: u32,
-    c_out: u32,
-    off: u32,
-    accumulate: u32,
-    _pad: u32,
+crate::uniform_struct! {
+    struct SplitParams {
+        len: u32,
+        row: u32,
+        plane: u32,
+        c_src: u32,
+        c_out: u32,
+        off: u32,
+        accumulate: u32,
+        _pad: u32,
+    }
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct RedParams {
-    h: u32,
-    w: u32,
-    oh: u32,
-    ow: u32,
-    cin: u32,
-    cout: u32,
-    c0: u32,
-    c1: u32,
-    c2: u32,
-    rows: u32,
-    rpc: u32,
-    chunks: u32,
-    total: u32,
-    invocations: u32,
-    row: u32,
-    _pad: u32,
+crate::uniform_struct! {
+    struct RedParams {
+        h: u32,
+        w: u32,
+        oh: u32,
+        ow: u32,
+        cin: u32,
+        cout: u32,
+        c0: u32,
+        c1: u32,
+        c2: u32,
+        rows: u32,
+        rpc: u32,
+        chunks: u32,
+        total: u32,
+        invocations: u32,
+        row: u32,
+        _pad: u32,
+    }
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct DwParams {
-    h: u32,
-    w: u32,
-    oh: u32,
-    ow: u32,
-    cin: u32,
-    cout: u32,
-    c0: u32,
-    c1: u32,
-    c2: u32,
-    rows: u32,
-    rpc: u32,
-    chunks: u32,
-    cols: u32,
-    cob_blocks: u32,
-    cib_blocks: u32,
-    total: u32,
-    invocations: u32,
-    row: u32,
-    _pad: [u32; 2],
+crate::uniform_struct! {
+    struct DwParams {
+        h: u32,
+        w: u32,
+        oh: u32,
+        ow: u32,
+        cin: u32,
+        cout: u32,
+        c0: u32,
+        c1: u32,
+        c2: u32,
+        rows: u32,
+        rpc: u32,
+        chunks: u32,
+        cols: u32,
+        cob_blocks: u32,
+        cib_blocks: u32,
+        total: u32,
+        invocations: u32,
+        row: u32,
+        _pad: [u32; 2],
+    }
 }
 
 /// The register block of the weight-gradient kernel: `co` output channels × `ci` input

@@ -19,13 +19,13 @@ pub enum Binary {
     AddRelu,
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
-    len: u32,
-    /// Invocations per row of the dispatch grid (grid_1d splits large tensors over y).
-    row: u32,
-    _pad: [u32; 2],
+crate::uniform_struct! {
+    struct Params {
+        len: u32,
+        /// Invocations per row of the dispatch grid (grid_1d splits large tensors over y).
+        row: u32,
+        _pad: [u32; 2],
+    }
 }
 
 fn params(len: usize, groups: [u32; 3]) -> Params {

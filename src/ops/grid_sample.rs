@@ -20,25 +20,25 @@ use crate::gpu::{grid_1d, Access, KernelProfile, Recorder, ShaderSpec, Shape, Te
 const SHADER: &str = "grid_sample.wgsl";
 const WORKGROUP: u32 = 256;
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
-    /// Invocations: N · chunks · grid_h · grid_w.
-    len: u32,
-    /// Invocations per row of the dispatch grid.
-    row: u32,
-    channels: u32,
-    /// Channels one invocation handles (the bilinear weights are computed once for them).
-    chunk: u32,
-    /// ceil(channels / chunk).
-    chunks: u32,
-    feat_h: u32,
-    feat_w: u32,
-    uv_c: u32,
-    grid_h: u32,
-    grid_w: u32,
-    out_h: u32,
-    out_w: u32,
+crate::uniform_struct! {
+    struct Params {
+        /// Invocations: N · chunks · grid_h · grid_w.
+        len: u32,
+        /// Invocations per row of the dispatch grid.
+        row: u32,
+        channels: u32,
+        /// Channels one invocation handles (the bilinear weights are computed once for them).
+        chunk: u32,
+        /// ceil(channels / chunk).
+        chunks: u32,
+        feat_h: u32,
+        feat_w: u32,
+        uv_c: u32,
+        grid_h: u32,
+        grid_w: u32,
+        out_h: u32,
+        out_w: u32,
+    }
 }
 
 fn check(

@@ -21,22 +21,22 @@ const SHADER: &str = "grid_sample_grad.wgsl";
 const WORKGROUP_FEATURES: u32 = 16;
 const WORKGROUP_UV: u32 = 64;
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
-    /// Invocations: N·C feature planes, or N·Hg·Wg grid pixels.
-    len: u32,
-    /// Invocations per row of the dispatch grid.
-    row: u32,
-    channels: u32,
-    feat_h: u32,
-    feat_w: u32,
-    uv_c: u32,
-    grid_h: u32,
-    grid_w: u32,
-    /// 1: add to the output gradient; 0: overwrite it.
-    accumulate: u32,
-    _pad: [u32; 3],
+crate::uniform_struct! {
+    struct Params {
+        /// Invocations: N·C feature planes, or N·Hg·Wg grid pixels.
+        len: u32,
+        /// Invocations per row of the dispatch grid.
+        row: u32,
+        channels: u32,
+        feat_h: u32,
+        feat_w: u32,
+        uv_c: u32,
+        grid_h: u32,
+        grid_w: u32,
+        /// 1: add to the output gradient; 0: overwrite it.
+        accumulate: u32,
+        _pad: [u32; 3],
+    }
 }
 
 const OP: &str = "grid_sample_uv_backward";

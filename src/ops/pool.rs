@@ -8,21 +8,21 @@ use crate::gpu::{grid_1d, Access, Recorder, ShaderSpec, Shape, Tensor};
 const SHADER: &str = "pool.wgsl";
 const WORKGROUP: u32 = 256;
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
-    /// Output elements.
-    len: u32,
-    /// Invocations per row of the dispatch grid.
-    row: u32,
-    in_h: u32,
-    in_w: u32,
-    out_h: u32,
-    out_w: u32,
-    kernel: u32,
-    stride: u32,
-    pad: u32,
-    _pad: [u32; 3],
+crate::uniform_struct! {
+    struct Params {
+        /// Output elements.
+        len: u32,
+        /// Invocations per row of the dispatch grid.
+        row: u32,
+        in_h: u32,
+        in_w: u32,
+        out_h: u32,
+        out_w: u32,
+        kernel: u32,
+        stride: u32,
+        pad: u32,
+        _pad: [u32; 3],
+    }
 }
 
 /// The output extent along one axis: `floor((size + 2·pad − kernel) / stride) + 1`, or 0 where

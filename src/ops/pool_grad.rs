@@ -19,21 +19,21 @@ const WORKGROUP: u32 = 256;
 const ROW_GROUP: u32 = 64;
 const OP: &str = "max_pool2d_backward";
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
-    /// Invocations: output windows (argmax pass) or input rows (gather pass).
-    len: u32,
-    row: u32,
-    in_h: u32,
-    in_w: u32,
-    out_h: u32,
-    out_w: u32,
-    kernel: u32,
-    stride: u32,
-    pad: u32,
-    accumulate: u32,
-    _pad: [u32; 2],
+crate::uniform_struct! {
+    struct Params {
+        /// Invocations: output windows (argmax pass) or input rows (gather pass).
+        len: u32,
+        row: u32,
+        in_h: u32,
+        in_w: u32,
+        out_h: u32,
+        out_w: u32,
+        kernel: u32,
+        stride: u32,
+        pad: u32,
+        accumulate: u32,
+        _pad: [u32; 2],
+    }
 }
 
 fn check(x: Shape, dy: Shape, dx: Shape, kernel: usize, stride: usize, pad: usize) -> Result<()> {

@@ -17,19 +17,19 @@ use crate::gpu::{grid_1d, Access, Recorder, ShaderSpec, Shape, Tensor};
 const SHADER: &str = "upsample.wgsl";
 const WORKGROUP: u32 = 64;
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
-    /// Invocations: runs of 8 outputs, ⌈out_w / 8⌉ per output row.
-    len: u32,
-    /// Invocations per row of the dispatch grid.
-    row: u32,
-    in_h: u32,
-    in_w: u32,
-    out_h: u32,
-    out_w: u32,
-    runs: u32,
-    _pad: u32,
+crate::uniform_struct! {
+    struct Params {
+        /// Invocations: runs of 8 outputs, ⌈out_w / 8⌉ per output row.
+        len: u32,
+        /// Invocations per row of the dispatch grid.
+        row: u32,
+        in_h: u32,
+        in_w: u32,
+        out_h: u32,
+        out_w: u32,
+        runs: u32,
+        _pad: u32,
+    }
 }
 
 /// The shape [`upsample_bilinear2x`] writes for input `shape`.

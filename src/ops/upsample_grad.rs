@@ -18,21 +18,21 @@ const WORKGROUP: u32 = 64;
 /// Input pixels of a row per invocation (the shader's `vec4` accumulator).
 const BLOCK_W: usize = 4;
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
-    /// Invocations: N · C · H · ceil(W / 4).
-    len: u32,
-    /// Invocations per row of the dispatch grid.
-    row: u32,
-    in_h: u32,
-    in_w: u32,
-    out_h: u32,
-    out_w: u32,
-    /// ceil(in_w / 4).
-    blocks_w: u32,
-    /// 1: add to `grad_x`; 0: overwrite it.
-    accumulate: u32,
+crate::uniform_struct! {
+    struct Params {
+        /// Invocations: N · C · H · ceil(W / 4).
+        len: u32,
+        /// Invocations per row of the dispatch grid.
+        row: u32,
+        in_h: u32,
+        in_w: u32,
+        out_h: u32,
+        out_w: u32,
+        /// ceil(in_w / 4).
+        blocks_w: u32,
+        /// 1: add to `grad_x`; 0: overwrite it.
+        accumulate: u32,
+    }
 }
 
 /// Records `grad_x (+)= Up×2ᵀ(grad_y)`: `grad_y` is `[N, C, 2H, 2W]`, `grad_x` `[N, C, H, W]`.

@@ -621,15 +621,15 @@ fn decode(
     })
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct NormalizeParams {
-    len: u32,
-    row: u32,
-    plane: u32,
-    pad: u32,
-    mean: [f32; 4],
-    inv_std: [f32; 4],
+crate::uniform_struct! {
+    struct NormalizeParams {
+        len: u32,
+        row: u32,
+        plane: u32,
+        pad: u32,
+        mean: [f32; 4],
+        inv_std: [f32; 4],
+    }
 }
 
 /// Serves batches of a [`Dataset`] on the GPU, decoding the next batch on a worker thread while

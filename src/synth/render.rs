@@ -39,37 +39,39 @@ const OUTPUT_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
 const LABEL_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rg32Float;
 const DEPTH_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
 
-/// Mirrors `struct Scene` of the three shaders.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-struct SceneUniform {
-    cam: [f32; 4],
-    frame: [f32; 4],
-    tile: [f32; 4],
-    ambient_up: [f32; 4],
-    ambient_down: [f32; 4],
-    light_dir: [[f32; 4]; 3],
-    light_col: [[f32; 4]; 3],
-    bg: [f32; 4],
-    bg_params: [f32; 4],
-    palette: [[f32; 4]; 4],
-    grade: [[f32; 4]; 3],
-    tone: [f32; 4],
-    post: [f32; 4],
-    seeds: [u32; 4],
-    items: [[f32; 4]; 3 * MAX_ITEMS],
+crate::uniform_struct! {
+    /// Mirrors `struct Scene` of the three shaders.
+    #[derive(Debug)]
+    struct SceneUniform {
+        cam: [f32; 4],
+        frame: [f32; 4],
+        tile: [f32; 4],
+        ambient_up: [f32; 4],
+        ambient_down: [f32; 4],
+        light_dir: [[f32; 4]; 3],
+        light_col: [[f32; 4]; 3],
+        bg: [f32; 4],
+        bg_params: [f32; 4],
+        palette: [[f32; 4]; 4],
+        grade: [[f32; 4]; 3],
+        tone: [f32; 4],
+        post: [f32; 4],
+        seeds: [u32; 4],
+        items: [[f32; 4]; 3 * MAX_ITEMS],
+    }
 }
 
-/// Mirrors `struct Object` of `shaders/synth_scene.wgsl`.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
-struct ObjectUniform {
-    model: [[f32; 4]; 4],
-    normal: [[f32; 4]; 4],
-    albedo: [f32; 4],
-    albedo2: [f32; 4],
-    extra: [f32; 4],
-    material: [f32; 4],
+crate::uniform_struct! {
+    /// Mirrors `struct Object` of `shaders/synth_scene.wgsl`.
+    #[derive(Debug, Default)]
+    struct ObjectUniform {
+        model: [[f32; 4]; 4],
+        normal_matrix: [[f32; 4]; 4],
+        albedo: [f32; 4],
+        albedo2: [f32; 4],
+        extra: [f32; 4],
+        material: [f32; 4],
+    }
 }
 
 const IDENTITY: [[f32; 4]; 4] = [
@@ -159,7 +161,12 @@ fn module(ctx: &GpuContext, file: &'static str) -> Result<wgpu::ShaderModule> {
         file: file.to_string(),
         message: "not in the embedded shader list (src/gpu/shaders.rs)".into(),
     })?;
-    crate::gpu::pipeline::validate_wgsl(file, source)?;
+    let (naga, info) = crate::gpu::pipeline::validate_wgsl_info(file, source)?;
+    // The uniform blocks each shader reads, against the Rust structs that fill them.
+    crate::gpu::uniform::check_module::<SceneUniform>(file, &naga, &info, 0, 0)?;
+    if file == SCENE_SHADER {
+        crate::gpu::uniform::check_module::<ObjectUniform>(file, &naga, &info, 1, 0)?;
+    }
     Ok(ctx
         .device
         .create_shader_module(wgpu::ShaderModuleDescriptor {
@@ -668,7 +675,7 @@ impl Renderer {
         let skin = &l.skin;
         let hand = ObjectUniform {
             model: IDENTITY,
-            normal: IDENTITY,
+            normal_matrix: IDENTITY,
             albedo: v4(skin.albedo, 0.0),
             albedo2: v4(skin.palm, 0.0),
             extra: v4(skin.nail, 0.0),
@@ -676,7 +683,7 @@ impl Renderer {
         };
         let material = |m: &crate::synth::scene::Material, model, normal| ObjectUniform {
             model,
-            normal,
+            normal_matrix: normal,
             albedo: v4(m.albedo, 0.0),
             albedo2: v4(m.albedo2, m.pattern_scale),
             extra: [0.0, 0.0, 0.0, m.pattern as f32],

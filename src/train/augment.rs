@@ -225,30 +225,30 @@ pub fn black(c: usize) -> f64 {
     -(IMAGENET_MEAN[c] as f64) / IMAGENET_STD[c] as f64
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct WarpParams {
-    len: u32,
-    row: u32,
-    h: u32,
-    w: u32,
-    channels: u32,
-    stride: u32,
-    permute: u32,
-    _pad: u32,
-    fill: [f32; 4],
+crate::uniform_struct! {
+    struct WarpParams {
+        len: u32,
+        row: u32,
+        h: u32,
+        w: u32,
+        channels: u32,
+        stride: u32,
+        permute: u32,
+        _pad: u32,
+        fill: [f32; 4],
+    }
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct PosParams {
-    len: u32,
-    row: u32,
-    points: u32,
-    comp_stride: u32,
-    point_stride: u32,
-    stride: u32,
-    _pad: [u32; 2],
+crate::uniform_struct! {
+    struct PosParams {
+        len: u32,
+        row: u32,
+        points: u32,
+        comp_stride: u32,
+        point_stride: u32,
+        stride: u32,
+        _pad: [u32; 2],
+    }
 }
 
 /// Applies one drawn augmentation per sample to a batch's image, masks and positions.

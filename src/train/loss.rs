@@ -65,25 +65,26 @@ impl LossWeights {
     };
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
-    len: u32,
-    row: u32,
-    batch: u32,
-    res: u32,
-    vertices: u32,
-    accumulate: u32,
-    slot: u32,
-    _pad0: u32,
-    inv_uv: f32,
-    inv_u: f32,
-    inv_v: f32,
-    inv_verts: f32,
-    w_uv: f32,
-    w_grad: f32,
-    w_verts: f32,
-    _pad1: f32,
+crate::uniform_struct! {
+    #[derive(Default)]
+    struct Params {
+        len: u32,
+        row: u32,
+        batch: u32,
+        res: u32,
+        vertices: u32,
+        accumulate: u32,
+        slot: u32,
+        _pad0: u32,
+        inv_uv: f32,
+        inv_u: f32,
+        inv_v: f32,
+        inv_verts: f32,
+        w_uv: f32,
+        w_grad: f32,
+        w_verts: f32,
+        _pad1: f32,
+    }
 }
 
 /// The counts behind the means: ΣM, Σ pair weights along u and v.

@@ -78,16 +78,16 @@ impl AdamConfig {
     }
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
-    len: u32,
-    row: u32,
-    beta1: f32,
-    beta2: f32,
-    eps: f32,
-    weight_decay: f32,
-    _pad: [u32; 2],
+crate::uniform_struct! {
+    struct Params {
+        len: u32,
+        row: u32,
+        beta1: f32,
+        beta2: f32,
+        eps: f32,
+        weight_decay: f32,
+        _pad: [u32; 2],
+    }
 }
 
 struct Slot {
