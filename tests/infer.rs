@@ -386,6 +386,87 @@ fn infer_command_writes_every_output_for_a_folder_in_batches() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+#[test]
+fn infer_command_reports_bad_images_and_goes_on() {
+    let exe = env!("CARGO_BIN_EXE_i2uv");
+    let dir = std::env::temp_dir().join(format!("i2uv-infer-mixed-{}", std::process::id()));
+    let photos = dir.join("photos");
+    std::fs::create_dir_all(&photos).unwrap();
+    let w = dir.join("w.safetensors");
+    Weights::init(&tiny(), 0).unwrap().save(&w, false).unwrap();
+    photo(40, 56, 3).save(photos.join("a.png")).unwrap();
+    // Random bytes behind a PNG name, and a JPEG cut off inside its entropy-coded data.
+    let mut state = 0x9e37_79b9u32;
+    let noise: Vec<u8> = (0..3000)
+        .map(|_| {
+            state ^= state << 13;
+            state ^= state >> 17;
+            state ^= state << 5;
+            (state >> 24) as u8
+        })
+        .collect();
+    std::fs::write(photos.join("b.png"), &noise).unwrap();
+    let mut jpeg = Vec::new();
+    image::DynamicImage::ImageRgba8(photo(64, 48, 4))
+        .to_rgb8()
+        .write_to(
+            &mut std::io::Cursor::new(&mut jpeg),
+            image::ImageFormat::Jpeg,
+        )
+        .unwrap();
+    std::fs::write(photos.join("c.jpg"), &jpeg[..jpeg.len() / 3]).unwrap();
+    photo(50, 50, 5).save(photos.join("d.png")).unwrap();
+    let out = dir.join("out");
+    let o = Command::new(exe)
+        .args(["infer", photos.to_str().unwrap(), "--weights"])
+        .args([
+            w.to_str().unwrap(),
+            "--batch",
+            "2",
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    for bad in ["b.png", "c.jpg"] {
+        let path = photos.join(bad).display().to_string();
+        let line = err
+            .lines()
+            .find(|l| l.starts_with(&format!("{path}: ")))
+            .unwrap_or_else(|| panic!("no line for {path} in: {err}"));
+        assert!(line.len() > path.len() + 4, "no reason given: {line}");
+    }
+    assert!(
+        err.contains(&format!(
+            "2 of 4 images failed: {}, {}",
+            photos.join("b.png").display(),
+            photos.join("c.jpg").display()
+        )),
+        "{err}"
+    );
+    // The good images were reconstructed, the bad ones left nothing behind.
+    for stem in ["a", "d"] {
+        for ext in ["coarse.obj", "fine.obj", "glb", "json", "overlay.png"] {
+            let p = out.join(format!("{stem}.{ext}"));
+            assert!(p.metadata().is_ok_and(|m| m.len() > 0), "{}", p.display());
+        }
+    }
+    let written: Vec<_> = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(written.len(), 10, "{written:?}");
+    assert!(
+        String::from_utf8_lossy(&o.stdout).contains("wrote 2 hand(s)"),
+        "{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 fn crc32(bytes: &[u8]) -> u32 {
     let mut c = 0xffff_ffffu32;
     for &b in bytes {

@@ -127,6 +127,14 @@ impl Progress {
         }
     }
 
+    /// Prints a line of its own, below the bar when one is showing.
+    pub fn note(&mut self, line: &str) {
+        if self.total >= 2 && self.done > 0 && self.done < self.total {
+            eprintln!();
+        }
+        eprintln!("{line}");
+    }
+
     pub fn step(&mut self, n: usize) {
         self.done += n;
         if self.total < 2 {
@@ -203,6 +211,72 @@ fn parse_k(s: &str) -> anyhow::Result<Intrinsics> {
     }
 }
 
+/// One image's outputs: meshes (OBJ, GLB), joints (JSON) and the overlay.
+fn write_outputs(
+    args: &InferArgs,
+    rec: &HandReconstructor,
+    path: &Path,
+    img: &image::RgbaImage,
+    hand: &crate::infer::Hand,
+    trained: bool,
+) -> anyhow::Result<()> {
+    let stem = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "hand".into());
+    let base = |ext: &str| args.out.join(format!("{stem}.{ext}"));
+    let note = vec![
+        format!("i2uv infer {}", path.display()),
+        export::units(hand).to_string(),
+    ];
+    let coarse = rec.model.mesh(hand.vertices.clone(), hand.side)?;
+    coarse.write_obj(&base("coarse.obj"), &note)?;
+    let fine = rec.fine.mesh_for(hand.vertices_fine.clone(), hand.side)?;
+    fine.write_obj(&base("fine.obj"), &note)?;
+    export::write_glb(
+        &base("glb"),
+        &[
+            GlbMesh {
+                name: "fine",
+                positions: &fine.positions,
+                faces: &fine.faces,
+            },
+            GlbMesh {
+                name: "coarse",
+                positions: &coarse.positions,
+                faces: &coarse.faces,
+            },
+        ],
+    )?;
+    let json = HandJson {
+        image: path.display().to_string(),
+        side: hand.side,
+        bbox: args.bbox,
+        crop: hand.crop,
+        units: export::units(hand),
+        root_depth: hand.root_depth,
+        joints3d: &hand.joints3d,
+        joints2d: &hand.joints2d,
+        weights_trained: trained,
+    };
+    write_atomic(
+        &base("json"),
+        serde_json::to_string_pretty(&json)?.as_bytes(),
+    )?;
+    let ov = export::overlay(img, hand, &coarse.faces);
+    crate::hand::render::write_png(&base("overlay.png"), &ov)?;
+    Ok(())
+}
+
+/// Why `path` failed, without repeating the path where the message starts with it.
+fn reason(path: &Path, e: &anyhow::Error) -> String {
+    let text = format!("{e:#}");
+    let prefix = format!("{}: ", path.display());
+    text.strip_prefix(&prefix).unwrap_or(&text).to_string()
+}
+
+/// Reconstructs every image. One that cannot be read, framed, reconstructed or written is
+/// reported (path and reason) and the others go on; the run then fails with a summary.
 pub fn infer(args: &InferArgs) -> anyhow::Result<()> {
     let files = collect_inputs(&args.inputs)?;
     let weights = load_weights(&args.weights)?;
@@ -214,87 +288,78 @@ pub fn infer(args: &InferArgs) -> anyhow::Result<()> {
         .with_context(|| format!("creating {}", args.out.display()))?;
     let k_fixed = args.k.as_deref().map(parse_k).transpose()?;
     let mut bar = Progress::new(files.len(), "images");
+    let mut failed: Vec<PathBuf> = Vec::new();
+    let mut fail = |bar: &mut Progress, path: &Path, e: anyhow::Error| {
+        bar.note(&format!("{}: {}", path.display(), reason(path, &e)));
+        failed.push(path.to_path_buf());
+    };
     for chunk in files.chunks(args.batch.max(1)) {
-        let images = chunk
+        let mut loaded = Vec::with_capacity(chunk.len());
+        for p in chunk {
+            let framed = preprocess::load_image(p)
+                .map_err(anyhow::Error::from)
+                .and_then(|img| {
+                    let crop = preprocess::crop_for(img.width(), img.height(), args.bbox)?;
+                    Ok((img, crop))
+                });
+            match framed {
+                Ok((img, crop)) => loaded.push((p.as_path(), img, crop)),
+                Err(e) => fail(&mut bar, p, e),
+            }
+        }
+        let frames: Vec<Frame> = loaded
             .iter()
-            .map(|p| preprocess::load_image(p))
-            .collect::<Result<Vec<_>, _>>()?;
-        let frames = chunk
-            .iter()
-            .zip(&images)
-            .map(|(p, img)| {
-                let crop = preprocess::crop_for(img.width(), img.height(), args.bbox)
-                    .with_context(|| p.display().to_string())?;
+            .map(|(_, img, crop)| {
                 let intrinsics = k_fixed.or(args.focal.map(|f| Intrinsics {
                     fx: f,
                     fy: f,
                     cx: 0.5 * (img.width() as f64 - 1.0),
                     cy: 0.5 * (img.height() as f64 - 1.0),
                 }));
-                Ok(Frame {
+                Frame {
                     image: img,
-                    crop,
+                    crop: *crop,
                     side: args.side,
                     camera: intrinsics.map(|intrinsics| Camera {
                         intrinsics,
                         root_depth: None,
                     }),
-                })
+                }
             })
-            .collect::<anyhow::Result<Vec<_>>>()?;
-        let hands = rec.reconstruct(&frames)?;
-        for ((path, img), hand) in chunk.iter().zip(&images).zip(&hands) {
-            let stem = path
-                .file_stem()
-                .map(|s| s.to_string_lossy().into_owned())
-                .unwrap_or_else(|| "hand".into());
-            let base = |ext: &str| args.out.join(format!("{stem}.{ext}"));
-            let note = vec![
-                format!("i2uv infer {}", path.display()),
-                export::units(hand).to_string(),
-            ];
-            let coarse = rec.model.mesh(hand.vertices.clone(), hand.side)?;
-            coarse.write_obj(&base("coarse.obj"), &note)?;
-            let fine = rec.fine.mesh_for(hand.vertices_fine.clone(), hand.side)?;
-            fine.write_obj(&base("fine.obj"), &note)?;
-            export::write_glb(
-                &base("glb"),
-                &[
-                    GlbMesh {
-                        name: "fine",
-                        positions: &fine.positions,
-                        faces: &fine.faces,
-                    },
-                    GlbMesh {
-                        name: "coarse",
-                        positions: &coarse.positions,
-                        faces: &coarse.faces,
-                    },
-                ],
-            )?;
-            let json = HandJson {
-                image: path.display().to_string(),
-                side: hand.side,
-                bbox: args.bbox,
-                crop: hand.crop,
-                units: export::units(hand),
-                root_depth: hand.root_depth,
-                joints3d: &hand.joints3d,
-                joints2d: &hand.joints2d,
-                weights_trained: trained,
-            };
-            let jp = base("json");
-            write_atomic(&jp, serde_json::to_string_pretty(&json)?.as_bytes())?;
-            let ov = export::overlay(img, hand, &coarse.faces);
-            crate::hand::render::write_png(&base("overlay.png"), &ov)?;
+            .collect();
+        match rec.reconstruct(&frames) {
+            Ok(hands) => {
+                for ((path, img, _), hand) in loaded.iter().zip(&hands) {
+                    if let Err(e) = write_outputs(args, &rec, path, img, hand, trained) {
+                        fail(&mut bar, path, e);
+                    }
+                }
+            }
+            Err(e) => {
+                let e = anyhow::Error::from(e).context("reconstruction");
+                for (path, _, _) in &loaded {
+                    fail(&mut bar, path, anyhow::anyhow!("{e:#}"));
+                }
+            }
         }
         bar.step(chunk.len());
     }
-    println!(
-        "wrote {} hand(s) to {} (.coarse.obj, .fine.obj, .glb, .json, .overlay.png)",
-        files.len(),
-        args.out.display()
-    );
+    let written = files.len() - failed.len();
+    if written > 0 {
+        println!(
+            "wrote {written} hand(s) to {} (.coarse.obj, .fine.obj, .glb, .json, .overlay.png)",
+            args.out.display()
+        );
+    }
+    if !failed.is_empty() {
+        let list: Vec<String> = failed.iter().map(|p| p.display().to_string()).collect();
+        bail!(
+            "{} of {} images failed: {}",
+            failed.len(),
+            files.len(),
+            list.join(", ")
+        );
+    }
     Ok(())
 }
 
