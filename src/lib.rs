@@ -7,6 +7,7 @@
 pub mod bench;
 pub mod cli;
 pub mod cpu;
+pub mod data;
 pub mod error;
 pub mod eval;
 pub mod gpu;

@@ -2,7 +2,7 @@ mod common;
 
 use common::*;
 use i2uv::cpu::HostTensor;
-use i2uv::synth::reader::{IMAGENET_MEAN, IMAGENET_STD};
+use i2uv::data::{IMAGENET_MEAN, IMAGENET_STD};
 use i2uv::train::augment::{
     positions_ref, warp_ref, AugmentConfig, Augmenter, SampleParams, PERMUTATIONS,
 };

@@ -7,6 +7,7 @@ mod common;
 
 use std::path::Path;
 
+use i2uv::data::Dataset;
 use i2uv::eval::driver::{
     evaluate, evaluate_sr, locate, read_dataset, read_depth, DatasetLocation, FreihandSet, GtSample,
 };
@@ -16,7 +17,6 @@ use i2uv::eval::Report;
 use i2uv::hand::{HandModel, HandPose, HandShape, Intrinsics, Side};
 use i2uv::infer::HandReconstructor;
 use i2uv::model::Weights;
-use i2uv::synth::reader::Dataset;
 use image::{Rgb, RgbImage};
 
 type Points = Vec<[f32; 3]>;

@@ -7,14 +7,14 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, OnceLock};
 
 use common::ctx;
+use i2uv::data::format::partial_dir;
+use i2uv::data::{Dataset, Loader, LoaderOptions, IMAGENET_MEAN, IMAGENET_STD};
 use i2uv::hand::uv::{DEFAULT_PADDING, EMPTY};
 use i2uv::hand::{CropBox, HandModel, HandPose, UvFrame, UvLayout};
-use i2uv::synth::reader::{IMAGENET_MEAN, IMAGENET_STD};
 use i2uv::synth::scene::BackgroundKind;
-use i2uv::synth::writer::partial_dir;
 use i2uv::synth::{
-    shape_from_vector, write_dataset, Assets, Dataset, DatasetFormat, Generator, Loader,
-    LoaderOptions, PhotoLibrary, Sample, SynthConfig, WriteOptions, MASK_VISIBLE,
+    shape_from_vector, write_dataset, Assets, DatasetFormat, Generator, PhotoLibrary, Sample,
+    SynthConfig, WriteOptions, MASK_VISIBLE,
 };
 
 /// Samples shared by the label tests: 12 at S = 128 (both sides, occluders as usual).

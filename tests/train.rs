@@ -7,9 +7,9 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 use common::ctx;
+use i2uv::data::format::partial_dir;
 use i2uv::hand::HandModel;
 use i2uv::model::weights::read_tensor_file;
-use i2uv::synth::writer::partial_dir;
 use i2uv::synth::{write_dataset, DatasetFormat, Generator, SynthConfig, WriteOptions};
 use i2uv::train::augment::AugmentConfig;
 use i2uv::train::loss::LossWeights;

@@ -253,9 +253,9 @@ pub fn write_sheet(
     out: &Path,
 ) -> anyhow::Result<()> {
     let dataset = if freihand {
-        crate::synth::Dataset::open_freihand(dir, set)?
+        crate::data::Dataset::open_freihand(dir, set)?
     } else {
-        crate::synth::Dataset::open(dir)?
+        crate::data::Dataset::open(dir)?
     };
     let mesh: TemplateMesh = match template {
         Some(obj) => TemplateMesh::read_obj(obj)?,

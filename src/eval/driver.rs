@@ -1,7 +1,7 @@
 //! `i2uv eval`: run the reconstructor over a dataset on disk and score it with [`super::metrics`].
 //!
 //! Layouts read ([`locate`] resolves `--data DIR`):
-//! - i2uv (`i2uv synth`, issue 5): `meta.json` (with `count`, and `shards`), `images/%08d.png`
+//! - i2uv (`i2uv synth`): `meta.json` (with `count`, and `shards`), `images/%08d.png`
 //!   (the S × S crops), label shards `labels/%05d.safetensors` holding, per sample in order, `K`
 //!   [n, 3, 3] (the crop's intrinsics), `joints3d` [n, 21, 3], `vertices` [n, V, 3] (metres,
 //!   camera frame) and `side` [n] (0 right, 1 left; any int or float dtype);
@@ -19,10 +19,15 @@ use std::path::{Path, PathBuf};
 use serde::Serialize;
 
 use super::metrics::{to_f64, Evaluator, Report};
+use crate::data::format::{
+    depth_file, image_file, shard_file, FORMAT_FREIHAND, FORMAT_I2UV, META_FILE,
+};
+pub use crate::data::freihand::FreihandSet;
+use crate::data::freihand::{count_images, read_sides, FreihandLabels, FREIHAND_SETS};
+use crate::data::shards::ShardFile;
 use crate::error::{Error, Result};
 use crate::hand::{Intrinsics, Side};
 use crate::infer::{preprocess, Camera, Frame, HandReconstructor};
-use crate::synth::writer::{FORMAT_FREIHAND, FORMAT_I2UV, META_FILE};
 
 /// One GT sample.
 #[derive(Clone, Debug)]
@@ -32,56 +37,12 @@ pub struct GtSample {
     pub joints3d: Vec<[f32; 3]>,
     pub vertices: Vec<[f32; 3]>,
     pub side: Side,
-    /// The observed depth map (16-bit PNG, [`crate::synth::DEPTH_UNIT`] metres per step), if any.
+    /// The observed depth map (16-bit PNG, [`crate::data::format::DEPTH_UNIT`] metres per step), if any.
     pub depth: Option<PathBuf>,
 }
 
 fn read_json(path: &Path) -> Result<serde_json::Value> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-    serde_json::from_str(&text).map_err(|e| Error::format(path, e.to_string()))
-}
-
-fn tensor_f32(
-    path: &Path,
-    st: &safetensors::SafeTensors,
-    key: &str,
-) -> Result<(Vec<usize>, Vec<f32>)> {
-    use safetensors::Dtype;
-    let t = st
-        .tensor(key)
-        .map_err(|e| Error::format(path, format!("label '{key}': {e}")))?;
-    let b = t.data();
-    let data: Vec<f32> = match t.dtype() {
-        Dtype::F32 => b
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
-            .collect(),
-        Dtype::F64 => b
-            .chunks_exact(8)
-            .map(|c| f64::from_le_bytes(c.try_into().unwrap()) as f32)
-            .collect(),
-        Dtype::I32 => b
-            .chunks_exact(4)
-            .map(|c| i32::from_le_bytes(c.try_into().unwrap()) as f32)
-            .collect(),
-        Dtype::I64 => b
-            .chunks_exact(8)
-            .map(|c| i64::from_le_bytes(c.try_into().unwrap()) as f32)
-            .collect(),
-        Dtype::U8 => b.iter().map(|&x| x as f32).collect(),
-        Dtype::I8 => b.iter().map(|&x| x as i8 as f32).collect(),
-        other => {
-            return Err(Error::format(
-                path,
-                format!("label '{key}': dtype {other:?} not read"),
-            ))
-        }
-    };
-    Ok((t.shape().to_vec(), data))
-}
-
-fn points(d: &[f32]) -> Vec<[f32; 3]> {
-    d.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect()
+    crate::data::format::read_json(path)
 }
 
 /// Reads an i2uv-layout dataset.
@@ -99,7 +60,7 @@ pub fn read_i2uv(dir: &Path) -> Result<Vec<GtSample>> {
                 .collect()
         })
         .unwrap_or_default();
-    let mut out = Vec::with_capacity(count);
+    let mut out = Vec::with_capacity(count.min(1 << 20));
     let mut shard = 0;
     while out.len() < count {
         let path = match listed.get(shard) {
@@ -110,157 +71,26 @@ pub fn read_i2uv(dir: &Path) -> Result<Vec<GtSample>> {
                     format!("the shards hold {} samples, count is {count}", out.len()),
                 ))
             }
-            None => dir.join("labels").join(format!("{shard:05}.safetensors")),
+            None => dir.join(shard_file(shard)),
         };
-        let bytes = std::fs::read(&path).map_err(|e| Error::io(&path, e))?;
-        let st = safetensors::SafeTensors::deserialize(&bytes)
-            .map_err(|e| Error::format(&path, e.to_string()))?;
-        let (ks, k) = tensor_f32(&path, &st, "K")?;
-        let (_, j) = tensor_f32(&path, &st, "joints3d")?;
-        let (vs, v) = tensor_f32(&path, &st, "vertices")?;
-        let (_, side) = tensor_f32(&path, &st, "side")?;
-        let n = ks.first().copied().unwrap_or(0);
-        let nv = vs.get(1).copied().unwrap_or(0);
-        if n == 0 {
-            return Err(Error::format(&path, "an empty label shard"));
-        }
-        if k.len() != 9 * n || j.len() != 63 * n || v.len() != 3 * nv * n || side.len() != n {
-            return Err(Error::format(
-                &path,
-                "label shapes disagree with the sample count",
-            ));
-        }
-        for i in 0..n {
+        let file = ShardFile::open(&path)?;
+        for i in 0..file.len() {
             if out.len() == count {
                 break;
             }
             let idx = out.len();
-            let kk = &k[9 * i..9 * i + 9];
             out.push(GtSample {
-                image: dir.join("images").join(format!("{idx:08}.png")),
-                k: [
-                    [kk[0] as f64, kk[1] as f64, kk[2] as f64],
-                    [kk[3] as f64, kk[4] as f64, kk[5] as f64],
-                    [kk[6] as f64, kk[7] as f64, kk[8] as f64],
-                ],
-                joints3d: points(&j[63 * i..63 * (i + 1)]),
-                vertices: points(&v[3 * nv * i..3 * nv * (i + 1)]),
-                side: if side[i] >= 0.5 {
-                    Side::Left
-                } else {
-                    Side::Right
-                },
-                depth: Some(dir.join("depth").join(format!("{idx:08}.png"))).filter(|p| p.exists()),
+                image: dir.join(image_file(idx)),
+                k: file.k(i)?,
+                joints3d: file.points_row("joints3d", i, Some(21))?,
+                vertices: file.points_row("vertices", i, None)?,
+                side: file.side(i)?,
+                depth: Some(dir.join(depth_file(idx))).filter(|p| p.exists()),
             });
         }
         shard += 1;
     }
     Ok(out)
-}
-
-fn json_list(path: &Path) -> Result<Vec<serde_json::Value>> {
-    read_json(path)?
-        .as_array()
-        .cloned()
-        .ok_or_else(|| Error::format(path, "expected a list"))
-}
-
-fn json_points(path: &Path, v: &serde_json::Value) -> Result<Vec<[f32; 3]>> {
-    let bad = || Error::format(path, "expected lists of 3 numbers");
-    v.as_array()
-        .ok_or_else(bad)?
-        .iter()
-        .map(|p| {
-            let p = p.as_array().ok_or_else(bad)?;
-            if p.len() != 3 {
-                return Err(bad());
-            }
-            let f = |i: usize| p[i].as_f64().map(|x| x as f32).ok_or_else(bad);
-            Ok([f(0)?, f(1)?, f(2)?])
-        })
-        .collect()
-}
-
-/// The FreiHAND sets, in the order a dataset root is searched: the benchmark's evaluation set
-/// first (FreiHAND_pub_v2_eval's GT), then the training set.
-pub const FREIHAND_SETS: [&str; 2] = ["evaluation", "training"];
-/// The label files a FreiHAND set needs for scoring: `{set}_{name}.json`.
-pub const FREIHAND_LABELS: [&str; 3] = ["K", "xyz", "verts"];
-
-/// One set of a FreiHAND-layout dataset: `root/{set}_K.json`, `root/{set}_xyz.json`,
-/// `root/{set}_verts.json` beside `root/{set}/rgb/%08d.jpg` (FreiHAND_pub_v2's layout, and
-/// `i2uv synth --format freihand`'s with set `training`).
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct FreihandSet {
-    pub root: PathBuf,
-    pub set: String,
-}
-
-impl FreihandSet {
-    pub fn new(root: &Path, set: &str) -> Self {
-        Self {
-            root: root.to_path_buf(),
-            set: set.to_string(),
-        }
-    }
-
-    /// `root/{set}_{name}.json`.
-    pub fn label_file(&self, name: &str) -> PathBuf {
-        self.root.join(format!("{}_{name}.json", self.set))
-    }
-
-    /// `root/{set}/rgb`.
-    pub fn rgb_dir(&self) -> PathBuf {
-        self.root.join(&self.set).join("rgb")
-    }
-
-    /// What the set needs, with whether it is there.
-    fn needed(&self) -> Vec<(PathBuf, bool)> {
-        let mut v: Vec<PathBuf> = FREIHAND_LABELS.iter().map(|n| self.label_file(n)).collect();
-        v.push(self.rgb_dir());
-        v.into_iter()
-            .map(|p| {
-                let ok = if p.extension().is_some() {
-                    p.is_file()
-                } else {
-                    p.is_dir()
-                };
-                (p, ok)
-            })
-            .collect()
-    }
-
-    /// Whether any of the set's files is there.
-    fn any(&self) -> bool {
-        self.needed().iter().any(|(_, ok)| *ok)
-    }
-
-    /// An error naming what is missing, when something is.
-    fn check(&self) -> Result<()> {
-        let missing: Vec<String> = self
-            .needed()
-            .into_iter()
-            .filter(|(_, ok)| !ok)
-            .map(|(p, _)| p.display().to_string())
-            .collect();
-        if missing.is_empty() {
-            return Ok(());
-        }
-        let hint = if self.set == "evaluation" {
-            " (FreiHAND_pub_v2 has no GT for the evaluation set: evaluation_xyz.json and \
-             evaluation_verts.json come with FreiHAND_pub_v2_eval)"
-        } else {
-            ""
-        };
-        Err(Error::format(
-            &self.root,
-            format!(
-                "FreiHAND set '{}' is incomplete: missing {}{hint}",
-                self.set,
-                missing.join(", ")
-            ),
-        ))
-    }
 }
 
 /// What `i2uv eval --data DIR` names, once resolved.
@@ -389,61 +219,12 @@ pub fn locate(dir: &Path) -> Result<DatasetLocation> {
     )))
 }
 
-/// The sides recorded in an `i2uv synth` dataset's `scenes.jsonl` (one line a sample).
-fn read_sides(path: &Path) -> Result<Vec<Side>> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-    text.lines()
-        .filter(|l| !l.trim().is_empty())
-        .map(|l| {
-            let v: serde_json::Value =
-                serde_json::from_str(l).map_err(|e| Error::format(path, e.to_string()))?;
-            Ok(if v["side"] == "left" {
-                Side::Left
-            } else {
-                Side::Right
-            })
-        })
-        .collect()
-}
-
-/// The images of a FreiHAND `rgb` folder (`%08d.jpg`, or `.png`), counted.
-fn count_images(rgb: &Path) -> Result<usize> {
-    Ok(std::fs::read_dir(rgb)
-        .map_err(|e| Error::io(rgb, e))?
-        .filter_map(|e| e.ok())
-        .filter(|e| {
-            let n = e.file_name();
-            let n = n.to_string_lossy();
-            n.ends_with(".jpg") || n.ends_with(".png")
-        })
-        .count())
-}
-
-/// Reads a FreiHAND-layout set. As in [`crate::synth::reader::Dataset::open_freihand`], when
-/// `rgb/` holds a whole multiple of the labels (FreiHAND's training set has four versions of each
-/// image), every image is a sample, image i using label i mod n. Hands are right hands unless
-/// `sides_from` says otherwise.
+/// Reads a FreiHAND-layout set (see [`crate::data::freihand`], which the training loader reads
+/// through too). Hands are right hands unless `sides_from` says otherwise.
 pub fn read_freihand(set: &FreihandSet, sides_from: Option<&Path>) -> Result<Vec<GtSample>> {
     set.check()?;
-    let (kp, xp, vp) = (
-        set.label_file("K"),
-        set.label_file("xyz"),
-        set.label_file("verts"),
-    );
-    let (ks, xs, vs) = (json_list(&kp)?, json_list(&xp)?, json_list(&vp)?);
-    let n = ks.len();
-    if xs.len() != n || vs.len() != n || n == 0 {
-        return Err(Error::format(
-            &set.root,
-            format!(
-                "{}: {} K, {} xyz and {} verts entries (must be equal and non-zero)",
-                set.set,
-                n,
-                xs.len(),
-                vs.len()
-            ),
-        ));
-    }
+    let labels = FreihandLabels::read(set)?;
+    let n = labels.len();
     let sides = match sides_from {
         Some(p) => {
             let s = read_sides(p)?;
@@ -457,51 +238,15 @@ pub fn read_freihand(set: &FreihandSet, sides_from: Option<&Path>) -> Result<Vec
         }
         None => vec![Side::Right; n],
     };
-    let rgb = set.rgb_dir();
-    let images = count_images(&rgb)?;
-    if images < n {
-        return Err(Error::format(
-            &rgb,
-            format!("{images} images for {n} labels"),
-        ));
-    }
-    let len = if images % n == 0 { images } else { n };
-    let mut labels = Vec::with_capacity(n);
-    for i in 0..n {
-        let k = json_points(&kp, &ks[i])?;
-        if k.len() != 3 {
-            return Err(Error::format(&kp, format!("entry {i}: K must be 3×3")));
-        }
-        let joints3d = json_points(&xp, &xs[i])?;
-        if joints3d.len() != 21 {
-            return Err(Error::format(
-                &xp,
-                format!("entry {i}: {} joints, expected 21", joints3d.len()),
-            ));
-        }
-        labels.push((
-            [0, 1, 2].map(|r| [0, 1, 2].map(|c| k[r][c] as f64)),
-            joints3d,
-            json_points(&vp, &vs[i])?,
-        ));
-    }
+    let len = labels.sample_count(set, count_images(&set.rgb_dir())?)?;
     Ok((0..len)
-        .map(|i| {
-            let (k, joints3d, vertices) = &labels[i % n];
-            let jpg = rgb.join(format!("{i:08}.jpg"));
-            let image = if jpg.exists() {
-                jpg
-            } else {
-                rgb.join(format!("{i:08}.png"))
-            };
-            GtSample {
-                image,
-                k: *k,
-                joints3d: joints3d.clone(),
-                vertices: vertices.clone(),
-                side: sides[i % n],
-                depth: None,
-            }
+        .map(|i| GtSample {
+            image: set.image_file(i),
+            k: labels.k[i % n],
+            joints3d: labels.xyz[i % n].clone(),
+            vertices: labels.verts[i % n].clone(),
+            side: sides[i % n],
+            depth: None,
         })
         .collect())
 }
@@ -592,7 +337,7 @@ pub fn read_depth(path: &Path) -> Result<(usize, usize, Vec<f32>)> {
     let img = image::open(path)
         .map_err(|e| Error::format(path, format!("depth map: {e}")))?
         .to_luma16();
-    let unit = crate::synth::DEPTH_UNIT as f32;
+    let unit = crate::data::format::DEPTH_UNIT as f32;
     Ok((
         img.width() as usize,
         img.height() as usize,

@@ -17,8 +17,7 @@ const WORKGROUP: u32 = 256;
 /// The hand's larger side over the crop side (the synthetic data's framing).
 pub const CROP_RATIO: f64 = 0.75;
 
-pub const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
-pub const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
+pub use crate::data::{IMAGENET_MEAN, IMAGENET_STD};
 
 /// Reads an image file as 8-bit RGBA with its EXIF orientation applied. A missing or unreadable
 /// file is an error naming the path.

@@ -25,14 +25,12 @@
 //! On disk ([`writer`]): `meta.json`, `images/%08d.png`, `masks/%08d.png`, `depth/%08d.png`
 //! (16-bit, [`DEPTH_UNIT`] metres per step), label shards `labels/%05d.safetensors`, and
 //! `scenes.jsonl`; or FreiHAND's layout (`--format freihand`). A dataset is written into
-//! `DIR.partial` and renamed when complete, `meta.json` last, so a partial one is never read
-//! ([`reader`]). [`reader::Loader`] serves shuffled batches on the GPU with UV maps at the four
-//! training scales; [`preview`] draws contact sheets.
+//! `DIR.partial` and renamed when complete, `meta.json` last, so a partial one is never read.
+//! The formats and their readers are [`crate::data`]; [`preview`] draws contact sheets.
 
 pub mod assets;
 pub mod photos;
 pub mod preview;
-pub mod reader;
 pub mod render;
 pub mod sample;
 pub mod scene;
@@ -41,48 +39,20 @@ pub mod writer;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
-use crate::hand::{HandModel, HandShape, Side};
+use crate::hand::{HandModel, HandShape};
 
+pub use crate::data::format::{
+    side_code, side_from_code, SideChoice, DEPTH_UNIT, MASK_HIDDEN, MASK_VISIBLE,
+};
 pub use assets::Assets;
 pub use photos::PhotoLibrary;
-pub use reader::{Batch, Dataset, Loader, LoaderOptions};
 pub use render::Renderer;
 pub use sample::{Generator, Sample};
 pub use scene::Scene;
-pub use writer::{write_dataset, DatasetFormat, Meta, WriteOptions, WriteReport};
+pub use writer::{write_dataset, DatasetFormat, WriteOptions, WriteReport};
 
 /// Bumped whenever the same (seed, index) would give a different sample.
 pub const GENERATOR_VERSION: u32 = 1;
-
-/// Metres per step of the 16-bit depth PNGs (20 µm: 0 … 1.31 m).
-pub const DEPTH_UNIT: f64 = 2e-5;
-
-/// Mask values in `masks/*.png`.
-pub const MASK_VISIBLE: u8 = 255;
-pub const MASK_HIDDEN: u8 = 128;
-
-/// Which hands a dataset holds.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum SideChoice {
-    Right,
-    Left,
-    Both,
-}
-
-impl std::str::FromStr for SideChoice {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        match s {
-            "right" => Ok(Self::Right),
-            "left" => Ok(Self::Left),
-            "both" => Ok(Self::Both),
-            other => Err(Error::InvalidArgument(format!(
-                "side '{other}': right, left or both"
-            ))),
-        }
-    }
-}
 
 /// What a generator makes; everything else about a sample is drawn from (seed, index).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -160,23 +130,6 @@ pub fn shape_from_vector(v: &[f32]) -> Result<HandShape> {
     s.finger_length.copy_from_slice(&v[4..9]);
     s.finger_thickness.copy_from_slice(&v[9..14]);
     Ok(s)
-}
-
-pub fn side_code(side: Side) -> i32 {
-    match side {
-        Side::Right => 0,
-        Side::Left => 1,
-    }
-}
-
-pub fn side_from_code(code: i32) -> Result<Side> {
-    match code {
-        0 => Ok(Side::Right),
-        1 => Ok(Side::Left),
-        other => Err(Error::InvalidArgument(format!(
-            "side code {other}: 0 (right) or 1 (left)"
-        ))),
-    }
 }
 
 /// 64-bit FNV-1a, for content hashes that must not change between builds.

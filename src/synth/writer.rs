@@ -1,26 +1,6 @@
-//! Writing a dataset to disk, in i2uv's layout or FreiHAND's.
+//! Writing a dataset to disk, in i2uv's layout ([`crate::data::format`]) or FreiHAND's
+//! ([`crate::data::freihand`]).
 //!
-//! i2uv layout (`--format i2uv`):
-//! ```text
-//! DIR/meta.json                  what made it (see [`Meta`]); written last
-//! DIR/images/%08d.png            S × S RGB
-//! DIR/masks/%08d.png             S × S grey: 255 hand seen, 128 hand hidden by an occluder or the forearm, 0 other
-//! DIR/depth/%08d.png             S × S 16-bit grey: the hand's depth Z in units of DEPTH_UNIT (20 µm), 0 off the hand
-//! DIR/labels/%05d.safetensors    label shards of up to `shard_size` samples (tensors in [`LABEL_TENSORS`])
-//! DIR/scenes.jsonl               one line per sample: skin tone, lights, background, occluders, ...
-//! ```
-//! FreiHAND layout (`--format freihand`), readable by FreiHAND's own `fh_utils.py`:
-//! ```text
-//! DIR/training/rgb/%08d.jpg      S × S RGB (JPEG, quality 95)
-//! DIR/training/mask/%08d.jpg     S × S grey: 255 where the hand is seen
-//! DIR/training_K.json            [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] per sample
-//! DIR/training_xyz.json          21 × 3 joints per sample (camera frame, metres)
-//! DIR/training_verts.json        V × 3 vertices of the template's topology per sample
-//! DIR/training_scale.json        the length of the middle finger's proximal bone (joints 9–10)
-//! DIR/training_mano.json         [[pose (24), shape (14), translation (3)]]: i2uv's parameters
-//!                                in MANO's place (not MANO: its code reads the file, MANO would not)
-//! DIR/meta.json, DIR/scenes.jsonl
-//! ```
 //! Either is written into `DIR.partial` (with a marker file) and renamed to `DIR` once complete,
 //! `meta.json` written last: a partial dataset is never found at `DIR`, and a reader refuses a
 //! directory without `meta.json` unless told it is FreiHAND's own.
@@ -33,40 +13,24 @@ use std::sync::mpsc::sync_channel;
 
 use serde::{Deserialize, Serialize};
 
+use crate::data::format::{
+    depth_file, image_file, mask_file, partial_dir, shard_file, BackgroundsMeta, Meta, ShardMeta,
+    TemplateMeta, FORMAT_FREIHAND, FORMAT_I2UV, META_FILE, SCENES_FILE,
+};
+use crate::data::freihand::FreihandSet;
+use crate::data::shards::{ShardBuilder, LABEL_TENSORS};
 use crate::error::{Error, Result};
 use crate::gpu::GpuContext;
 use crate::io::write_atomic;
 use crate::synth::{
-    shape_vector, side_code, template_hash, Generator, Sample, SideChoice, DEPTH_UNIT,
-    GENERATOR_VERSION, MASK_HIDDEN, MASK_VISIBLE,
+    shape_vector, side_code, template_hash, Generator, Sample, DEPTH_UNIT, GENERATOR_VERSION,
+    MASK_HIDDEN, MASK_VISIBLE,
 };
 
-pub const META_FILE: &str = "meta.json";
-pub const FORMAT_I2UV: &str = "i2uv-synth";
-pub const FORMAT_FREIHAND: &str = "freihand";
 /// Marks a directory being written.
 const PARTIAL_MARKER: &str = ".i2uv-synth-incomplete";
 /// Samples per label shard unless asked otherwise.
 pub const DEFAULT_SHARD: usize = 1000;
-
-/// The tensors of a label shard (n = samples in the shard), all little-endian.
-pub const LABEL_TENSORS: [(&str, &str); 15] = [
-    ("index", "i64 [n]: the sample's index in the dataset"),
-    ("side", "i32 [n]: 0 right, 1 left"),
-    ("K", "f32 [n, 3, 3]: intrinsics of the S × S image (pixel centres at integers)"),
-    ("camera_K", "f32 [n, 3, 3]: the virtual full camera (640 × 480)"),
-    ("crop", "f32 [n, 3]: the crop in that camera's pixels: x0, y0, size (K = crop of camera_K resized to S)"),
-    ("joints3d", "f32 [n, 21, 3]: FreiHAND-order joints (the template's regressor on `vertices`), camera frame, metres"),
-    ("joints2d", "f32 [n, 21, 2]: their projection with K (pixels)"),
-    ("joints_visible", "u8 [n, 21]: 1 where the joint's pixel shows the hand (not an occluder or the forearm)"),
-    ("vertices", "f32 [n, V, 3]: the template's vertices, camera frame, metres"),
-    ("vertices_fine", "f32 [n, Vf, 3]: the fine topology with its surface detail (what is drawn)"),
-    ("pose", "f32 [n, 24]: global axis-angle + 21 joint angles (HandPose::to_vector)"),
-    ("shape", "f32 [n, 14]: scale, palm length, width, thickness, 5 finger lengths, 5 finger thicknesses"),
-    ("translation", "f32 [n, 3]: vertices = HandModel::pose(pose, shape, side).vertices + translation"),
-    ("visible_fraction", "f32 [n]: share of the hand's silhouette that is seen"),
-    ("hand_pixels", "i32 [n]: pixels of the hand's silhouette"),
-];
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -86,57 +50,6 @@ impl std::str::FromStr for DatasetFormat {
             ))),
         }
     }
-}
-
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct ShardMeta {
-    pub file: String,
-    pub start: u64,
-    pub count: u64,
-}
-
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct TemplateMeta {
-    pub name: String,
-    pub hash: String,
-    pub vertices: usize,
-    pub fine_vertices: usize,
-    pub faces: usize,
-}
-
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct BackgroundsMeta {
-    pub files: usize,
-    /// Hash of the file names and sizes.
-    pub fingerprint: String,
-}
-
-/// `meta.json`. Nothing in it depends on the machine or the time: the same command gives the
-/// same file.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Meta {
-    pub format: String,
-    pub generator: String,
-    pub generator_version: u32,
-    pub crate_version: String,
-    pub seed: u64,
-    pub count: u64,
-    pub size: usize,
-    pub side: SideChoice,
-    pub occluder_rate: f64,
-    pub photo_rate: f64,
-    pub backgrounds: Option<BackgroundsMeta>,
-    pub template: TemplateMeta,
-    pub render_batch: usize,
-    #[serde(default)]
-    pub shards: Vec<ShardMeta>,
-    pub depth_unit_m: f64,
-    pub mask_visible: u8,
-    pub mask_hidden: u8,
-    pub conventions: String,
-    pub files: BTreeMap<String, String>,
-    #[serde(default)]
-    pub tensors: BTreeMap<String, String>,
 }
 
 pub struct WriteOptions {
@@ -164,13 +77,6 @@ impl WriteReport {
 
 fn io<T>(path: &Path, r: std::io::Result<T>) -> Result<T> {
     r.map_err(|e| Error::io(path, e))
-}
-
-/// The sibling directory a dataset is written into before it is complete.
-pub fn partial_dir(out: &Path) -> PathBuf {
-    let mut name = out.file_name().unwrap_or_default().to_os_string();
-    name.push(".partial");
-    out.with_file_name(name)
 }
 
 fn is_dataset(dir: &Path) -> bool {
@@ -276,108 +182,47 @@ fn k_matrix(k: &crate::hand::Intrinsics) -> [[f64; 3]; 3] {
     [[k.fx, 0.0, k.cx], [0.0, k.fy, k.cy], [0.0, 0.0, 1.0]]
 }
 
-/// Label rows of one shard, accumulated as little-endian bytes.
-struct Shard {
-    start: u64,
-    count: u64,
-    columns: BTreeMap<&'static str, (safetensors::Dtype, Vec<usize>, Vec<u8>)>,
-}
-
-impl Shard {
-    fn new(start: u64) -> Self {
-        Self {
-            start,
-            count: 0,
-            columns: BTreeMap::new(),
-        }
-    }
-
-    fn push(
-        &mut self,
-        name: &'static str,
-        dtype: safetensors::Dtype,
-        dims: &[usize],
-        bytes: &[u8],
-    ) {
-        let e = self
-            .columns
-            .entry(name)
-            .or_insert_with(|| (dtype, dims.to_vec(), Vec::new()));
-        e.2.extend_from_slice(bytes);
-    }
-
-    fn f32s(&mut self, name: &'static str, dims: &[usize], values: impl Iterator<Item = f32>) {
-        let bytes: Vec<u8> = values.flat_map(f32::to_le_bytes).collect();
-        self.push(name, safetensors::Dtype::F32, dims, &bytes);
-    }
-
-    fn add(&mut self, s: &Sample) {
-        use safetensors::Dtype;
-        let sc = &s.scene;
-        self.push("index", Dtype::I64, &[], &(sc.index as i64).to_le_bytes());
-        self.push("side", Dtype::I32, &[], &side_code(sc.side).to_le_bytes());
-        let k = k_matrix(&sc.k);
-        self.f32s("K", &[3, 3], k.iter().flatten().map(|&x| x as f32));
-        let c = k_matrix(&sc.camera);
-        self.f32s("camera_K", &[3, 3], c.iter().flatten().map(|&x| x as f32));
-        self.f32s(
-            "crop",
-            &[3],
-            [sc.crop.x0, sc.crop.y0, sc.crop.size]
-                .into_iter()
-                .map(|x| x as f32),
-        );
-        self.f32s("joints3d", &[21, 3], sc.joints.iter().flatten().copied());
-        self.f32s("joints2d", &[21, 2], s.joints2d.iter().flatten().copied());
-        let vis: Vec<u8> = s.joints_visible.iter().map(|&v| v as u8).collect();
-        self.push("joints_visible", Dtype::U8, &[21], &vis);
-        let v = sc.vertices.len();
-        self.f32s("vertices", &[v, 3], sc.vertices.iter().flatten().copied());
-        let vf = sc.vertices_fine.len();
-        self.f32s(
-            "vertices_fine",
-            &[vf, 3],
-            sc.vertices_fine.iter().flatten().copied(),
-        );
-        self.f32s("pose", &[24], sc.pose.to_vector().into_iter());
-        self.f32s("shape", &[14], shape_vector(&sc.shape).into_iter());
-        self.f32s("translation", &[3], sc.translation.into_iter());
-        let (pixels, seen) = s.coverage();
-        self.f32s("visible_fraction", &[], std::iter::once(seen));
-        self.push(
-            "hand_pixels",
-            Dtype::I32,
-            &[],
-            &(pixels as i32).to_le_bytes(),
-        );
-        self.count += 1;
-    }
-
-    fn write(&self, path: &Path) -> Result<()> {
-        let n = self.count as usize;
-        let views = self
-            .columns
-            .iter()
-            .map(|(name, (dtype, dims, bytes))| {
-                let mut shape = vec![n];
-                shape.extend_from_slice(dims);
-                safetensors::tensor::TensorView::new(*dtype, shape, bytes)
-                    .map(|v| (name.to_string(), v))
-                    .map_err(|e| Error::format(path, format!("tensor '{name}': {e}")))
-            })
-            .collect::<Result<Vec<_>>>()?;
-        // One key: a HashMap's order is random, and the same seed must give the same bytes.
-        let meta = std::collections::HashMap::from([(
-            "i2uv".to_string(),
-            format!(
-                "{{\"format\": \"i2uv-synth-labels\", \"start\": {}, \"count\": {}}}",
-                self.start, self.count
-            ),
-        )]);
-        let bytes = safetensors::serialize(views, Some(meta))
-            .map_err(|e| Error::format(path, e.to_string()))?;
-        io(path, std::fs::write(path, bytes))
-    }
+/// Appends sample `s`'s row of every label tensor to `shard`.
+fn add_sample(shard: &mut ShardBuilder, s: &Sample) {
+    use safetensors::Dtype;
+    let sc = &s.scene;
+    shard.push("index", Dtype::I64, &[], &(sc.index as i64).to_le_bytes());
+    shard.push("side", Dtype::I32, &[], &side_code(sc.side).to_le_bytes());
+    let k = k_matrix(&sc.k);
+    shard.f32s("K", &[3, 3], k.iter().flatten().map(|&x| x as f32));
+    let c = k_matrix(&sc.camera);
+    shard.f32s("camera_K", &[3, 3], c.iter().flatten().map(|&x| x as f32));
+    shard.f32s(
+        "crop",
+        &[3],
+        [sc.crop.x0, sc.crop.y0, sc.crop.size]
+            .into_iter()
+            .map(|x| x as f32),
+    );
+    shard.f32s("joints3d", &[21, 3], sc.joints.iter().flatten().copied());
+    shard.f32s("joints2d", &[21, 2], s.joints2d.iter().flatten().copied());
+    let vis: Vec<u8> = s.joints_visible.iter().map(|&v| v as u8).collect();
+    shard.push("joints_visible", Dtype::U8, &[21], &vis);
+    let v = sc.vertices.len();
+    shard.f32s("vertices", &[v, 3], sc.vertices.iter().flatten().copied());
+    let vf = sc.vertices_fine.len();
+    shard.f32s(
+        "vertices_fine",
+        &[vf, 3],
+        sc.vertices_fine.iter().flatten().copied(),
+    );
+    shard.f32s("pose", &[24], sc.pose.to_vector().into_iter());
+    shard.f32s("shape", &[14], shape_vector(&sc.shape).into_iter());
+    shard.f32s("translation", &[3], sc.translation.into_iter());
+    let (pixels, seen) = s.coverage();
+    shard.f32s("visible_fraction", &[], std::iter::once(seen));
+    shard.push(
+        "hand_pixels",
+        Dtype::I32,
+        &[],
+        &(pixels as i32).to_le_bytes(),
+    );
+    shard.end_row();
 }
 
 /// A JSON array written one element at a time.
@@ -417,12 +262,12 @@ impl JsonArray {
 enum Sink {
     I2uv {
         dir: PathBuf,
-        shard: Shard,
+        shard: ShardBuilder,
         shard_size: usize,
         shards: Vec<ShardMeta>,
     },
     FreiHand {
-        dir: PathBuf,
+        set: FreihandSet,
         arrays: Box<[JsonArray; 5]>,
     },
 }
@@ -436,20 +281,19 @@ impl Sink {
                 }
                 Sink::I2uv {
                     dir: dir.to_path_buf(),
-                    shard: Shard::new(0),
+                    shard: ShardBuilder::new(0),
                     shard_size: shard_size.max(1),
                     shards: Vec::new(),
                 }
             }
             DatasetFormat::FreiHand => {
-                for sub in ["training/rgb", "training/mask"] {
-                    io(&dir.join(sub), std::fs::create_dir_all(dir.join(sub)))?;
+                let set = FreihandSet::new(dir, "training");
+                for sub in [set.rgb_dir(), set.mask_dir()] {
+                    io(&sub, std::fs::create_dir_all(&sub))?;
                 }
-                let a = |name: &str| JsonArray::create(dir.join(format!("training_{name}.json")));
-                Sink::FreiHand {
-                    dir: dir.to_path_buf(),
-                    arrays: Box::new([a("K")?, a("xyz")?, a("verts")?, a("scale")?, a("mano")?]),
-                }
+                let a = |name: &str| JsonArray::create(set.label_file(name));
+                let arrays = Box::new([a("K")?, a("xyz")?, a("verts")?, a("scale")?, a("mano")?]);
+                Sink::FreiHand { set, arrays }
             }
         })
     }
@@ -465,16 +309,10 @@ impl Sink {
                 shards,
             } => {
                 let files = [
+                    (dir.join(image_file(i as usize)), png_bytes(dir, &s.image)?),
+                    (dir.join(mask_file(i as usize)), png_bytes(dir, &s.mask)?),
                     (
-                        dir.join(format!("images/{i:08}.png")),
-                        png_bytes(dir, &s.image)?,
-                    ),
-                    (
-                        dir.join(format!("masks/{i:08}.png")),
-                        png_bytes(dir, &s.mask)?,
-                    ),
-                    (
-                        dir.join(format!("depth/{i:08}.png")),
+                        dir.join(depth_file(i as usize)),
                         png_bytes(dir, &depth_image(&s.depth, s.scene.size))?,
                     ),
                 ];
@@ -483,14 +321,14 @@ impl Sink {
                     io(path, std::fs::write(path, data))?;
                     bytes += data.len() as u64;
                 }
-                shard.add(s);
+                add_sample(shard, s);
                 if shard.count as usize >= *shard_size {
                     bytes += Self::flush_shard(dir, shard, shards)?;
                 }
                 Ok(bytes)
             }
-            Sink::FreiHand { dir, arrays } => {
-                let rgb = jpeg_bytes(dir, &s.image)?;
+            Sink::FreiHand { set, arrays } => {
+                let rgb = jpeg_bytes(&set.root, &s.image)?;
                 let seen = image::GrayImage::from_fn(s.mask.width(), s.mask.height(), |x, y| {
                     image::Luma([if s.mask.get_pixel(x, y)[0] == MASK_VISIBLE {
                         255
@@ -498,10 +336,10 @@ impl Sink {
                         0
                     }])
                 });
-                let mask = jpeg_bytes(dir, &seen)?;
-                let rgb_path = dir.join(format!("training/rgb/{i:08}.jpg"));
+                let mask = jpeg_bytes(&set.root, &seen)?;
+                let rgb_path = set.jpeg_file(i as usize);
                 io(&rgb_path, std::fs::write(&rgb_path, &rgb))?;
-                let mask_path = dir.join(format!("training/mask/{i:08}.jpg"));
+                let mask_path = set.mask_file(i as usize);
                 io(&mask_path, std::fs::write(&mask_path, &mask))?;
                 let sc = &s.scene;
                 let [k, xyz, verts, scale, mano] = &mut **arrays;
@@ -521,11 +359,15 @@ impl Sink {
         }
     }
 
-    fn flush_shard(dir: &Path, shard: &mut Shard, shards: &mut Vec<ShardMeta>) -> Result<u64> {
+    fn flush_shard(
+        dir: &Path,
+        shard: &mut ShardBuilder,
+        shards: &mut Vec<ShardMeta>,
+    ) -> Result<u64> {
         if shard.count == 0 {
             return Ok(0);
         }
-        let file = format!("labels/{:05}.safetensors", shards.len());
+        let file = shard_file(shards.len());
         let path = dir.join(&file);
         shard.write(&path)?;
         let bytes = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
@@ -534,7 +376,7 @@ impl Sink {
             start: shard.start,
             count: shard.count,
         });
-        *shard = Shard::new(shard.start + shard.count);
+        *shard = ShardBuilder::new(shard.start + shard.count);
         Ok(bytes)
     }
 
@@ -697,7 +539,7 @@ pub fn write_dataset(
         let shard_size = opts.shard_size;
         let writer = scope.spawn(move || -> Result<Vec<ShardMeta>> {
             let mut sink = Sink::new(&dir, format, shard_size)?;
-            let scenes_path = dir.join("scenes.jsonl");
+            let scenes_path = dir.join(SCENES_FILE);
             let mut scenes = BufWriter::new(io(&scenes_path, std::fs::File::create(&scenes_path))?);
             for (sample, line) in rx {
                 sink.write(&sample)?;

@@ -1,6 +1,6 @@
 //! The paper's training augmentation (§4: "the input image is augmented by scaling, rotation
-//! and, color channel permutation"), on the GPU, applied to a [`Batch`](crate::synth::reader::Batch)
-//! after the loader's crop (crop ratio 3/4, done in `synth::reader`).
+//! and, color channel permutation"), on the GPU, applied to a [`Batch`](crate::data::Batch)
+//! after the loader's crop (crop ratio 3/4, done in `data::loader`).
 //!
 //! Per sample a random similarity about the crop centre and a random permutation of the RGB
 //! channels are drawn ([`Augmenter::draw`]):
@@ -36,9 +36,9 @@
 //! common FreiHAND training pipelines; channel permutation on.
 
 use crate::cpu::Rng;
+use crate::data::{IMAGENET_MEAN, IMAGENET_STD};
 use crate::error::{Error, Result};
 use crate::gpu::{grid_1d, Access, GpuContext, Recorder, ShaderSpec, Shape, Tensor};
-use crate::synth::reader::{IMAGENET_MEAN, IMAGENET_STD};
 
 const SHADER: &str = "augment.wgsl";
 const WORKGROUP: u32 = 256;

@@ -17,6 +17,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use crate::cpu::{HostTensor, Rng};
+use crate::data::{Dataset, Loader, LoaderOptions, UploadPlan, UploadTargets};
 use crate::error::{Error, Result};
 use crate::gpu::recorder::DispatchTime;
 use crate::gpu::{submit_all, GpuContext, Recorder, Recording, Shape, Tensor};
@@ -26,7 +27,6 @@ use crate::model::weights::{read_tensor_file, write_tensor_file, Param, Weights}
 use crate::ops::activation_grad::copy;
 use crate::ops::batch_norm_train::BnMode;
 use crate::ops::conv2d::{Activation, Conv2d, Conv2dDesc, Conv2dParams};
-use crate::synth::reader::{Dataset, Loader, LoaderOptions, UploadPlan, UploadTargets};
 use crate::train::augment::{AugmentConfig, Augmenter};
 use crate::train::loss::{LossWeights, UvLoss};
 use crate::train::net::{Grads, Stage, Tape, TrainNet};

@@ -1,0 +1,24 @@
+//! Datasets on disk: their formats and the readers that training and evaluation share.
+//!
+//! - [`format`]: file names, `meta.json` ([`format::Meta`]), mask, depth and side values;
+//! - [`shards`]: label shards (`labels/%05d.safetensors`), built by the writer and read back;
+//! - [`freihand`]: FreiHAND's layout (its sets, label files, images);
+//! - [`Dataset`]: the samples of either layout, one at a time;
+//! - [`Loader`]: shuffled batches on the GPU, with UV maps at the four training scales.
+//!
+//! The writer (`crate::synth::writer`) takes its names and header structs from [`format`] and
+//! [`shards`], and `crate::eval` reads through the same [`shards::ShardFile`] and
+//! [`freihand::FreihandLabels`] as the training loader.
+
+pub mod dataset;
+pub mod format;
+pub mod freihand;
+pub mod loader;
+pub mod shards;
+
+pub use dataset::{Dataset, SampleData};
+pub use loader::{Batch, HostLabels, Loader, LoaderOptions, UploadPlan, UploadTargets};
+
+/// torchvision's ImageNet normalisation of the network's input.
+pub const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
+pub const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
