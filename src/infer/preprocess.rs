@@ -19,6 +19,9 @@ pub const CROP_RATIO: f64 = 0.75;
 
 pub use crate::data::{IMAGENET_MEAN, IMAGENET_STD};
 
+/// The most memory a photo may decode to (a 100-megapixel 16-bit RGB photo is 600 MiB).
+const MAX_DECODED_BYTES: u64 = 1 << 30;
+
 /// Reads an image file as 8-bit RGBA with its EXIF orientation applied. A missing or unreadable
 /// file is an error naming the path.
 pub fn load_image(path: &Path) -> Result<RgbaImage> {
@@ -39,6 +42,15 @@ pub fn load_image(path: &Path) -> Result<RgbaImage> {
     let orientation = decoder
         .orientation()
         .map_err(|e| fail(format!("reading the orientation: {e}")))?;
+    // The header's dimensions are untrusted: decoding allocates all of them at once.
+    let (w, h) = decoder.dimensions();
+    if decoder.total_bytes() > MAX_DECODED_BYTES {
+        return Err(fail(format!(
+            "{w}×{h} pixels would decode to {} MiB, more than the {} MiB a photo may take",
+            decoder.total_bytes() >> 20,
+            MAX_DECODED_BYTES >> 20
+        )));
+    }
     let mut img =
         DynamicImage::from_decoder(decoder).map_err(|e| fail(format!("decoding: {e}")))?;
     img.apply_orientation(orientation);
