@@ -395,7 +395,8 @@ fn infer_command_reports_bad_images_and_goes_on() {
     let w = dir.join("w.safetensors");
     Weights::init(&tiny(), 0).unwrap().save(&w, false).unwrap();
     photo(40, 56, 3).save(photos.join("a.png")).unwrap();
-    // Random bytes behind a PNG name, and a JPEG cut off inside its entropy-coded data.
+    // Random bytes behind a PNG name, and a JPEG cut off before its scan (a JPEG cut inside
+    // the scan decodes, the missing blocks left grey).
     let mut state = 0x9e37_79b9u32;
     let noise: Vec<u8> = (0..3000)
         .map(|_| {
@@ -414,7 +415,8 @@ fn infer_command_reports_bad_images_and_goes_on() {
             image::ImageFormat::Jpeg,
         )
         .unwrap();
-    std::fs::write(photos.join("c.jpg"), &jpeg[..jpeg.len() / 3]).unwrap();
+    let sos = jpeg.windows(2).position(|w| w == [0xff, 0xda]).unwrap();
+    std::fs::write(photos.join("c.jpg"), &jpeg[..sos]).unwrap();
     photo(50, 50, 5).save(photos.join("d.png")).unwrap();
     let out = dir.join("out");
     let o = Command::new(exe)
