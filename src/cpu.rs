@@ -1,7 +1,7 @@
 //! Host-side tensors and the helpers the CPU references and tests share.
 
 use crate::error::{Error, Result};
-use crate::gpu::Shape;
+use crate::shape::Shape;
 
 /// An f32 NCHW tensor in host memory.
 #[derive(Clone, Debug, PartialEq)]

@@ -4,7 +4,9 @@
 //! that batches dispatches into one submission, the pipeline cache), [`ops`] holds one module per
 //! kernel family, each beside its shader in `shaders/` and its plain-Rust CPU reference.
 
+#[cfg(feature = "cli")]
 pub mod bench;
+#[cfg(feature = "cli")]
 pub mod cli;
 pub mod cpu;
 pub mod error;
@@ -15,8 +17,15 @@ pub mod infer;
 pub mod io;
 pub mod model;
 pub mod ops;
+pub mod shape;
 pub mod synth;
 pub mod train;
 
 pub use error::{Error, Result};
-pub use gpu::{GpuContext, Recorder, Recording, Shape, Tensor};
+pub use gpu::{GpuContext, Recorder, Recording, Tensor};
+pub use hand::{CropBox, HandModel, Intrinsics, Side};
+pub use infer::{
+    Camera, Frame, Hand, HandReconstructor, HandTracker, ReconstructorBuilder, TrackerOptions,
+};
+pub use model::Weights;
+pub use shape::Shape;

@@ -295,8 +295,9 @@ fn eval_commands_on_synth_datasets() {
     .stderr(std::process::Stdio::piped())
     .spawn()
     .unwrap();
-    let mut rec =
-        HandReconstructor::new(common::ctx(), &weights, HandModel::generic().unwrap()).unwrap();
+    let mut rec = HandReconstructor::builder(common::ctx(), &weights)
+        .build()
+        .unwrap();
     let mut seen = 0;
     let (ra, pa) = evaluate(&mut rec, &ga, 3, |n| seen += n).unwrap();
     assert_eq!(seen, 4);

@@ -6,7 +6,7 @@ mod common;
 
 use std::process::Command;
 
-use i2uv::hand::{CropBox, HandModel, Intrinsics, Side};
+use i2uv::hand::{CropBox, Intrinsics, Side};
 use i2uv::infer::export::{glb_bytes, GlbMesh};
 use i2uv::infer::filter::{OneEuro, OneEuroParams};
 use i2uv::infer::preprocess::{self, crop_for, preprocess_ref, HandBox};
@@ -98,8 +98,8 @@ fn crops_and_boxes() {
 fn reconstructor_mirrors_left_hands_and_places_them_in_the_camera() {
     let ctx = common::ctx();
     let weights = Weights::init(&tiny(), 1).unwrap();
-    let mut rec = HandReconstructor::new(ctx, &weights, HandModel::generic().unwrap()).unwrap();
-    let s = rec.size as u32;
+    let mut rec = HandReconstructor::builder(ctx, &weights).build().unwrap();
+    let s = rec.input_size() as u32;
     let img = photo(s, s, 9);
     let mirrored = RgbaImage::from_fn(s, s, |x, y| *img.get_pixel(s - 1 - x, y));
     let crop = crop_for(s, s, None).unwrap();
@@ -144,8 +144,8 @@ fn reconstructor_mirrors_left_hands_and_places_them_in_the_camera() {
         assert!((r[0] - (kx - l[0])).abs() < 1e-5 && (r[1] - l[1]).abs() < 1e-6);
         assert!((r[2] - l[2]).abs() < 1e-6);
     }
-    assert_eq!(hands[0].vertices.len(), rec.model.vertex_count());
-    assert_eq!(hands[0].vertices_fine.len(), rec.fine.vertex_count());
+    assert_eq!(hands[0].vertices.len(), rec.model().vertex_count());
+    assert_eq!(hands[0].vertices_fine.len(), rec.fine().vertex_count());
     assert_eq!(hands[0].joints3d.len(), 21);
     // metric output: joints project onto the 2D joints with K; the wrist sits at the given depth
     let h = &hands[2];
@@ -200,7 +200,8 @@ fn weights_of_another_template_are_refused() {
     let mut c = tiny();
     c.template = "other-hand:0123456789abcdef".into();
     let weights = Weights::init(&c, 1).unwrap();
-    let err = HandReconstructor::new(ctx, &weights, HandModel::generic().unwrap())
+    let err = HandReconstructor::builder(ctx, &weights)
+        .build()
         .err()
         .expect("refused");
     assert!(err.to_string().contains("template"), "{err}");

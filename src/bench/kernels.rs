@@ -5,7 +5,8 @@
 
 use std::time::Instant;
 
-use crate::cli::KernelBenchArgs;
+use clap::Args;
+
 use crate::cpu::{HostTensor, Rng};
 use crate::gpu::{GpuContext, Recorder, Recording, Shape, Tensor};
 use crate::ops::conv2d::{
@@ -405,6 +406,59 @@ fn parse_tile(text: &str) -> anyhow::Result<Tile> {
         units,
         wg: wg as u32,
     })
+}
+
+/// Options of `i2uv bench kernels`.
+#[derive(Args, Clone, Debug)]
+pub struct KernelBenchArgs {
+    /// Network input size S (shapes follow DESIGN.md §2 at this size).
+    #[arg(long, default_value_t = 256)]
+    pub size: usize,
+    /// Batch size.
+    #[arg(long, default_value_t = 1)]
+    pub batch: usize,
+    /// Untimed runs before measuring.
+    #[arg(long, default_value_t = 2)]
+    pub warmup: usize,
+    /// Timed runs; the median is reported.
+    #[arg(long, default_value_t = 5)]
+    pub iters: usize,
+    /// Only shapes whose name contains this.
+    #[arg(long)]
+    pub filter: Option<String>,
+    /// Override the register block for every shape: `CV,UNITS,WG` (output-channel vec4s 1–4,
+    /// rows of 8 pixels 1–4, workgroup size), for tuning `Tile::choose`.
+    #[arg(long)]
+    pub tile: Option<String>,
+    /// Override the method where it applies (`winograd`: 3×3 stride-1 convs; `pointwise`: 1×1 convs); by default
+    /// each conv uses the adapter's choice (`Method::choose`).
+    #[arg(long, value_enum)]
+    pub method: Option<ConvMethod>,
+    /// Turn off the direct kernel's shared weight loads (block column `S`; on by default on
+    /// lavapipe), for A/B runs.
+    #[arg(long)]
+    pub no_shared_weights: bool,
+    /// Machine-readable output.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `--method` of `bench kernels`.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum ConvMethod {
+    Direct,
+    Winograd,
+    Pointwise,
+}
+
+impl From<ConvMethod> for crate::ops::conv2d::Method {
+    fn from(m: ConvMethod) -> Self {
+        match m {
+            ConvMethod::Direct => Self::Direct,
+            ConvMethod::Winograd => Self::Winograd,
+            ConvMethod::Pointwise => Self::Pointwise,
+        }
+    }
 }
 
 pub fn run(args: &KernelBenchArgs) -> anyhow::Result<()> {

@@ -1,8 +1,10 @@
 //! `i2uv bench model`: the whole forward, warm-up then median, with a per-part breakdown.
 
+use std::path::PathBuf;
 use std::time::Instant;
 
-use crate::cli::ModelBenchArgs;
+use clap::Args;
+
 use crate::cpu::{HostTensor, Rng};
 use crate::gpu::{GpuContext, Shape};
 use crate::model::{HandNet, ModelConfig, Weights};
@@ -17,6 +19,29 @@ pub fn median(values: &mut [f64]) -> f64 {
     } else {
         0.5 * (values[n / 2 - 1] + values[n / 2])
     }
+}
+
+/// Options of `i2uv bench model`.
+#[derive(Args, Clone, Debug)]
+pub struct ModelBenchArgs {
+    /// `small` or `paper` (ignored with --weights).
+    #[arg(long, default_value = "small")]
+    pub config: String,
+    /// Benchmark these weights instead of a random initialisation.
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    #[arg(long, default_value_t = 1)]
+    pub batch: usize,
+    #[arg(long, default_value_t = 2)]
+    pub warmup: usize,
+    #[arg(long, default_value_t = 5)]
+    pub iters: usize,
+    /// Then run one forward dispatch by dispatch and list the time per kernel file and the
+    /// slowest dispatches (each dispatch pays its own submission).
+    #[arg(long)]
+    pub by_kernel: bool,
+    #[arg(long)]
+    pub json: bool,
 }
 
 pub fn run(args: &ModelBenchArgs) -> anyhow::Result<()> {

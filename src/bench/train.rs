@@ -8,10 +8,12 @@
 //! gradient. The weights move as in training (these are real steps) but nothing is written.
 
 use std::collections::BTreeMap;
+use std::path::PathBuf;
 use std::time::Instant;
 
+use clap::Args;
+
 use crate::bench::model::median;
-use crate::cli::TrainBenchArgs;
 use crate::gpu::GpuContext;
 use crate::hand::HandModel;
 use crate::model::{ModelConfig, Weights};
@@ -19,6 +21,34 @@ use crate::train::augment::AugmentConfig;
 use crate::train::loss::LossWeights;
 use crate::train::net::Stage;
 use crate::train::trainer::{TrainOptions, Trainer};
+
+/// Options of `i2uv bench train`.
+#[derive(Args, Clone, Debug)]
+pub struct TrainBenchArgs {
+    /// `small` or `paper` (ignored with --weights).
+    #[arg(long, default_value = "small")]
+    pub config: String,
+    /// Start from these weights instead of a random initialisation.
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    /// A training dataset (an `i2uv synth` directory).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// `affine` or `sr`.
+    #[arg(long, default_value = "affine")]
+    pub stage: String,
+    #[arg(long, default_value_t = 8)]
+    pub batch: usize,
+    #[arg(long, default_value_t = 1)]
+    pub warmup: usize,
+    #[arg(long, default_value_t = 3)]
+    pub iters: usize,
+    /// Also list this many of the slowest single dispatches, with their layer.
+    #[arg(long, default_value_t = 0)]
+    pub top: usize,
+    #[arg(long)]
+    pub json: bool,
+}
 
 pub fn run(args: &TrainBenchArgs) -> anyhow::Result<()> {
     anyhow::ensure!(args.iters >= 1, "--iters must be at least 1");

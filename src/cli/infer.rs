@@ -209,7 +209,9 @@ pub fn infer(args: &InferArgs) -> anyhow::Result<()> {
     let model = template(&args.template)?;
     let trained = weights.config.template != "none";
     let ctx = GpuContext::new()?;
-    let mut rec = HandReconstructor::new(&ctx, &weights, model)?;
+    let mut rec = HandReconstructor::builder(&ctx, &weights)
+        .model(model)
+        .build()?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let k_fixed = args.k.as_deref().map(parse_k).transpose()?;
@@ -253,9 +255,9 @@ pub fn infer(args: &InferArgs) -> anyhow::Result<()> {
                 format!("i2uv infer {}", path.display()),
                 export::units(hand).to_string(),
             ];
-            let coarse = rec.model.mesh(hand.vertices.clone(), hand.side)?;
+            let coarse = rec.model().mesh(hand.vertices.clone(), hand.side)?;
             coarse.write_obj(&base("coarse.obj"), &note)?;
-            let fine = rec.fine.mesh_for(hand.vertices_fine.clone(), hand.side)?;
+            let fine = rec.fine().mesh_for(hand.vertices_fine.clone(), hand.side)?;
             fine.write_obj(&base("fine.obj"), &note)?;
             export::write_glb(
                 &base("glb"),
@@ -330,7 +332,9 @@ fn with_reconstructor<T>(
     let weights = load_weights(&run.weights)?;
     let model = template(&run.template)?;
     let ctx = GpuContext::new()?;
-    let mut rec = HandReconstructor::new(&ctx, &weights, model)?;
+    let mut rec = HandReconstructor::builder(&ctx, &weights)
+        .model(model)
+        .build()?;
     f(&mut rec)
 }
 

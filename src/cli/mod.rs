@@ -96,115 +96,11 @@ struct RunArgs {
 #[derive(Subcommand)]
 enum BenchCommand {
     /// GFLOP/s of the conv kernel for each conv shape of the `paper` network.
-    Kernels(KernelBenchArgs),
+    Kernels(crate::bench::kernels::KernelBenchArgs),
     /// Whole-network forward: ms per frame, frames/s, GFLOP/s, per-part breakdown.
-    Model(ModelBenchArgs),
+    Model(crate::bench::model::ModelBenchArgs),
     /// Training step: samples/s, GFLOP/s, and the time of each kernel in one step.
-    Train(TrainBenchArgs),
-}
-
-/// Options of `i2uv bench train`.
-#[derive(Args, Clone, Debug)]
-pub struct TrainBenchArgs {
-    /// `small` or `paper` (ignored with --weights).
-    #[arg(long, default_value = "small")]
-    pub config: String,
-    /// Start from these weights instead of a random initialisation.
-    #[arg(long)]
-    pub weights: Option<PathBuf>,
-    /// A training dataset (an `i2uv synth` directory).
-    #[arg(long)]
-    pub data: PathBuf,
-    /// `affine` or `sr`.
-    #[arg(long, default_value = "affine")]
-    pub stage: String,
-    #[arg(long, default_value_t = 8)]
-    pub batch: usize,
-    #[arg(long, default_value_t = 1)]
-    pub warmup: usize,
-    #[arg(long, default_value_t = 3)]
-    pub iters: usize,
-    /// Also list this many of the slowest single dispatches, with their layer.
-    #[arg(long, default_value_t = 0)]
-    pub top: usize,
-    #[arg(long)]
-    pub json: bool,
-}
-
-/// Options of `i2uv bench model`.
-#[derive(Args, Clone, Debug)]
-pub struct ModelBenchArgs {
-    /// `small` or `paper` (ignored with --weights).
-    #[arg(long, default_value = "small")]
-    pub config: String,
-    /// Benchmark these weights instead of a random initialisation.
-    #[arg(long)]
-    pub weights: Option<PathBuf>,
-    #[arg(long, default_value_t = 1)]
-    pub batch: usize,
-    #[arg(long, default_value_t = 2)]
-    pub warmup: usize,
-    #[arg(long, default_value_t = 5)]
-    pub iters: usize,
-    /// Then run one forward dispatch by dispatch and list the time per kernel file and the
-    /// slowest dispatches (each dispatch pays its own submission).
-    #[arg(long)]
-    pub by_kernel: bool,
-    #[arg(long)]
-    pub json: bool,
-}
-
-/// Options of `i2uv bench kernels`.
-#[derive(Args, Clone, Debug)]
-pub struct KernelBenchArgs {
-    /// Network input size S (shapes follow DESIGN.md §2 at this size).
-    #[arg(long, default_value_t = 256)]
-    pub size: usize,
-    /// Batch size.
-    #[arg(long, default_value_t = 1)]
-    pub batch: usize,
-    /// Untimed runs before measuring.
-    #[arg(long, default_value_t = 2)]
-    pub warmup: usize,
-    /// Timed runs; the median is reported.
-    #[arg(long, default_value_t = 5)]
-    pub iters: usize,
-    /// Only shapes whose name contains this.
-    #[arg(long)]
-    pub filter: Option<String>,
-    /// Override the register block for every shape: `CV,UNITS,WG` (output-channel vec4s 1–4,
-    /// rows of 8 pixels 1–4, workgroup size), for tuning `Tile::choose`.
-    #[arg(long)]
-    pub tile: Option<String>,
-    /// Override the method where it applies (`winograd`: 3×3 stride-1 convs; `pointwise`: 1×1 convs); by default
-    /// each conv uses the adapter's choice (`Method::choose`).
-    #[arg(long, value_enum)]
-    pub method: Option<ConvMethod>,
-    /// Turn off the direct kernel's shared weight loads (block column `S`; on by default on
-    /// lavapipe), for A/B runs.
-    #[arg(long)]
-    pub no_shared_weights: bool,
-    /// Machine-readable output.
-    #[arg(long)]
-    pub json: bool,
-}
-
-/// `--method` of `bench kernels`.
-#[derive(Clone, Copy, Debug, clap::ValueEnum)]
-pub enum ConvMethod {
-    Direct,
-    Winograd,
-    Pointwise,
-}
-
-impl From<ConvMethod> for crate::ops::conv2d::Method {
-    fn from(m: ConvMethod) -> Self {
-        match m {
-            ConvMethod::Direct => Self::Direct,
-            ConvMethod::Winograd => Self::Winograd,
-            ConvMethod::Pointwise => Self::Pointwise,
-        }
-    }
+    Train(crate::bench::train::TrainBenchArgs),
 }
 
 pub fn main() -> ExitCode {

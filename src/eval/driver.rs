@@ -618,9 +618,9 @@ pub fn evaluate_sr(
             "no sample has a depth map (depth/%08d.png of an i2uv dataset)".into(),
         ));
     }
-    let coarse_faces = rec.model.template.faces.clone();
-    let fine_faces = rec.fine.mesh.faces.clone();
-    let vc = rec.model.vertex_count();
+    let coarse_faces = rec.model().template.faces.clone();
+    let fine_faces = rec.fine().mesh.faces.clone();
+    let vc = rec.model().vertex_count();
     let mut acc = SrAccumulator::default();
     for chunk in with_depth.chunks(batch.max(1)) {
         let images = load_images(chunk)?;

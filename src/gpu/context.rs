@@ -19,8 +19,15 @@ pub enum KernelProfile {
     Gpu,
 }
 
+/// The device and everything built for it. Cloning is cheap (an `Arc`): a reconstructor, a
+/// trainer and the application can share one context and its pipeline cache.
+#[derive(Clone)]
 pub struct GpuContext {
-    pub adapter: wgpu::Adapter,
+    inner: Arc<ContextInner>,
+}
+
+/// What a [`GpuContext`] holds, read through `Deref` (`ctx.device`, `ctx.limits`, ...).
+pub struct ContextInner {
     pub device: wgpu::Device,
     pub queue: wgpu::Queue,
     pub info: wgpu::AdapterInfo,
@@ -30,6 +37,26 @@ pub struct GpuContext {
     pub(crate) pipelines: PipelineCache,
     uncaptured: Arc<Mutex<Vec<String>>>,
 }
+
+impl std::ops::Deref for GpuContext {
+    type Target = ContextInner;
+
+    fn deref(&self) -> &ContextInner {
+        &self.inner
+    }
+}
+
+impl std::fmt::Debug for GpuContext {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "GpuContext({}, {:?})", self.info.name, self.profile)
+    }
+}
+
+/// The optional features i2uv uses when an adapter offers them; none is required.
+pub const OPTIONAL_FEATURES: wgpu::Features = wgpu::Features::TIMESTAMP_QUERY
+    .union(wgpu::Features::TIMESTAMP_QUERY_INSIDE_ENCODERS)
+    .union(wgpu::Features::SHADER_F16)
+    .union(wgpu::Features::SUBGROUP);
 
 /// Ranks adapters: real GPUs first, then virtual ones, then CPU rasterisers (lavapipe).
 fn preference(info: &wgpu::AdapterInfo) -> u32 {
@@ -86,18 +113,12 @@ impl GpuContext {
 
     async fn from_adapter(adapter: wgpu::Adapter) -> Result<Self> {
         let info = adapter.get_info();
-        let limits = adapter.limits();
-        // Only features that change what we can measure or store; none are required.
-        let optional = wgpu::Features::TIMESTAMP_QUERY
-            | wgpu::Features::TIMESTAMP_QUERY_INSIDE_ENCODERS
-            | wgpu::Features::SHADER_F16
-            | wgpu::Features::SUBGROUP;
-        let features = adapter.features() & optional;
         let (device, queue) = adapter
             .request_device(&wgpu::DeviceDescriptor {
                 label: Some("i2uv"),
-                required_features: features,
-                required_limits: limits.clone(),
+                required_features: adapter.features() & OPTIONAL_FEATURES,
+                // The defaults cap storage bindings far below what the big layers need.
+                required_limits: adapter.limits(),
                 experimental_features: wgpu::ExperimentalFeatures::disabled(),
                 memory_hints: wgpu::MemoryHints::Performance,
                 trace: wgpu::Trace::Off,
@@ -114,22 +135,42 @@ impl GpuContext {
                 errors.push(e.to_string());
             }
         }));
+        Ok(Self::assemble(device, queue, uncaptured))
+    }
+
+    /// Wraps a device the application already has (one that also draws, say), so that i2uv's
+    /// kernels run beside its own work. i2uv uses what the device was created with: request
+    /// [`OPTIONAL_FEATURES`] and the adapter's limits for full speed. The application's
+    /// uncaptured-error handler is left alone; i2uv's own calls are captured by error scopes.
+    /// A kernel that needs more than the device allows fails with an error when its pipeline
+    /// is built.
+    pub fn from_wgpu(device: wgpu::Device, queue: wgpu::Queue) -> Self {
+        Self::assemble(device, queue, Arc::default())
+    }
+
+    fn assemble(
+        device: wgpu::Device,
+        queue: wgpu::Queue,
+        uncaptured: Arc<Mutex<Vec<String>>>,
+    ) -> Self {
+        let info = device.adapter_info();
         let profile = if info.device_type == wgpu::DeviceType::Cpu {
             KernelProfile::Cpu
         } else {
             KernelProfile::Gpu
         };
-        Ok(Self {
-            adapter,
-            device,
-            queue,
-            info,
-            limits,
-            features,
-            profile,
-            pipelines: PipelineCache::default(),
-            uncaptured,
-        })
+        Self {
+            inner: Arc::new(ContextInner {
+                limits: device.limits(),
+                features: device.features(),
+                device,
+                queue,
+                info,
+                profile,
+                pipelines: PipelineCache::default(),
+                uncaptured,
+            }),
+        }
     }
 
     /// Runs `f` inside validation and out-of-memory error scopes; a GPU error raised by

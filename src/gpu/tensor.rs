@@ -1,56 +1,11 @@
 //! GPU tensors: f32, NCHW, contiguous, like PyTorch.
 
-use std::fmt;
 use std::sync::Arc;
 
 use crate::cpu::HostTensor;
 use crate::error::{Error, Result};
 use crate::gpu::context::GpuContext;
-
-/// An NCHW shape. Flat parameter arrays use `[len, 1, 1, 1]`.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub struct Shape {
-    pub n: usize,
-    pub c: usize,
-    pub h: usize,
-    pub w: usize,
-}
-
-impl Shape {
-    pub const fn new(n: usize, c: usize, h: usize, w: usize) -> Self {
-        Self { n, c, h, w }
-    }
-
-    pub const fn flat(len: usize) -> Self {
-        Self::new(len, 1, 1, 1)
-    }
-
-    pub const fn len(&self) -> usize {
-        self.n * self.c * self.h * self.w
-    }
-
-    pub const fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-
-    pub const fn plane(&self) -> usize {
-        self.h * self.w
-    }
-
-    pub const fn bytes(&self) -> u64 {
-        (self.len() * 4) as u64
-    }
-
-    pub const fn dims(&self) -> [usize; 4] {
-        [self.n, self.c, self.h, self.w]
-    }
-}
-
-impl fmt::Display for Shape {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "[{}, {}, {}, {}]", self.n, self.c, self.h, self.w)
-    }
-}
+pub use crate::shape::Shape;
 
 /// A GPU buffer holding one f32 tensor. Cloning shares the buffer.
 #[derive(Clone)]
@@ -59,8 +14,8 @@ pub struct Tensor {
     shape: Shape,
 }
 
-impl fmt::Debug for Tensor {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+impl std::fmt::Debug for Tensor {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(f, "Tensor{}", self.shape)
     }
 }

@@ -1,12 +1,12 @@
 //! From photo to hand mesh: the embeddable [`HandReconstructor`] and its outputs.
 //!
 //! ```no_run
-//! use i2uv::{gpu::GpuContext, hand::{HandModel, Side}, model::Weights};
-//! use i2uv::infer::{preprocess, Frame, HandReconstructor};
+//! use i2uv::infer::preprocess;
+//! use i2uv::{Frame, GpuContext, HandReconstructor, Side, Weights};
 //! # fn main() -> i2uv::Result<()> {
 //! let ctx = GpuContext::new()?;
 //! let weights = Weights::load("W.safetensors".as_ref())?;
-//! let mut rec = HandReconstructor::new(&ctx, &weights, HandModel::generic()?)?;
+//! let mut rec = HandReconstructor::builder(&ctx, &weights).build()?;
 //! let img = preprocess::load_image("hand.jpg".as_ref())?;
 //! let crop = preprocess::crop_for(img.width(), img.height(), None)?;
 //! let hands = rec.reconstruct(&[Frame { image: &img, crop, side: Side::Right, camera: None }])?;
@@ -33,6 +33,9 @@
 pub mod export;
 pub mod filter;
 pub mod preprocess;
+pub mod tracker;
+
+pub use tracker::{HandTracker, TrackerOptions};
 
 use std::collections::HashMap;
 
@@ -108,27 +111,53 @@ struct Plan {
     images: Vec<(Tensor, usize)>,
 }
 
-/// The embeddable reconstructor: built once, then [`HandReconstructor::reconstruct`] per frame.
-pub struct HandReconstructor<'a> {
-    ctx: &'a GpuContext,
+/// The embeddable reconstructor: built once by [`HandReconstructor::builder`], then
+/// [`HandReconstructor::reconstruct`] per frame. It holds a clone of the context, so the
+/// application keeps using its own.
+pub struct HandReconstructor {
+    ctx: GpuContext,
     net: HandNet,
-    pub model: HandModel,
-    pub fine: FineHand,
+    model: HandModel,
+    fine: FineHand,
     fine_regressor: Vec<f32>,
     coarse_sampler: UvToMesh,
     fine_sampler: UvToMesh,
-    pub size: usize,
+    size: usize,
     plans: HashMap<(usize, usize), Plan>,
     in_flight: Vec<(usize, usize)>,
     next_slot: usize,
-    /// Also return the UV maps.
-    pub keep_maps: bool,
+    keep_maps: bool,
 }
 
-impl<'a> HandReconstructor<'a> {
-    /// Checks that the weights were made for this template (their `template` metadata holds its
+/// The options of a [`HandReconstructor`]; [`ReconstructorBuilder::build`] makes it.
+pub struct ReconstructorBuilder<'w> {
+    ctx: GpuContext,
+    weights: &'w Weights,
+    model: Option<HandModel>,
+    keep_maps: bool,
+}
+
+impl ReconstructorBuilder<'_> {
+    /// The hand template the weights were trained for; the generic WebXR hand by default.
+    pub fn model(mut self, model: HandModel) -> Self {
+        self.model = Some(model);
+        self
+    }
+
+    /// Also return the full-resolution UV map and the SR map of every hand ([`Hand::maps`]).
+    pub fn keep_maps(mut self, keep: bool) -> Self {
+        self.keep_maps = keep;
+        self
+    }
+
+    /// Checks that the weights were made for the template (their `template` metadata holds its
     /// UV layout hash, or is `none` for weights not tied to one) and builds everything once.
-    pub fn new(ctx: &'a GpuContext, weights: &Weights, model: HandModel) -> Result<Self> {
+    pub fn build(self) -> Result<HandReconstructor> {
+        let model = match self.model {
+            Some(m) => m,
+            None => HandModel::generic()?,
+        };
+        let (ctx, weights) = (&self.ctx, self.weights);
         let hash = model.template.layout_hash();
         let t = &weights.config.template;
         if t != "none" && !t.contains(&hash) {
@@ -142,8 +171,8 @@ impl<'a> HandReconstructor<'a> {
         let coarse_sampler = UvToMesh::new(ctx, &UvSampler::new(&model.template, size)?)?;
         let fine_sampler = UvToMesh::new(ctx, &UvSampler::new(&fine.mesh, size)?)?;
         let fine_regressor = fine.regressor(&model);
-        Ok(Self {
-            ctx,
+        Ok(HandReconstructor {
+            ctx: self.ctx,
             net,
             model,
             fine,
@@ -154,14 +183,48 @@ impl<'a> HandReconstructor<'a> {
             plans: HashMap::new(),
             in_flight: Vec::new(),
             next_slot: 0,
-            keep_maps: false,
+            keep_maps: self.keep_maps,
         })
+    }
+}
+
+impl HandReconstructor {
+    /// Starts building a reconstructor for `weights` on `ctx` (cloned: contexts share one
+    /// device and pipeline cache).
+    pub fn builder<'w>(ctx: &GpuContext, weights: &'w Weights) -> ReconstructorBuilder<'w> {
+        ReconstructorBuilder {
+            ctx: ctx.clone(),
+            weights,
+            model: None,
+            keep_maps: false,
+        }
+    }
+
+    /// The coarse hand template (its mesh, rig and joint regressor).
+    pub fn model(&self) -> &HandModel {
+        &self.model
+    }
+
+    /// The fine template SRNet's map is sampled on.
+    pub fn fine(&self) -> &FineHand {
+        &self.fine
+    }
+
+    /// The network's input size S: crops are resized to S × S.
+    pub fn input_size(&self) -> usize {
+        self.size
+    }
+
+    /// The context the reconstructor runs on.
+    pub fn context(&self) -> &GpuContext {
+        &self.ctx
     }
 
     fn plan(&mut self, n: usize, slot: usize) -> Result<&mut Plan> {
         let key = (n, slot);
         if !self.plans.contains_key(&key) {
-            let ctx = self.ctx;
+            let ctx = self.ctx.clone();
+            let ctx = &ctx;
             let forward = self.net.plan(ctx, n, false)?;
             // Pre-processing writes straight into the network's input buffer.
             let prep = forward.input.clone();
@@ -192,15 +255,17 @@ impl<'a> HandReconstructor<'a> {
                 },
             );
         }
-        Ok(self.plans.get_mut(&key).expect("planned"))
+        self.plans
+            .get_mut(&key)
+            .ok_or_else(|| Error::InvalidArgument("no plan for this batch".into()))
     }
 
     /// The network input [N, 3, S, S] for `frames`, made on the GPU (downloaded; for tests).
     pub fn preprocess(&mut self, frames: &[Frame]) -> Result<Vec<f32>> {
-        let ctx = self.ctx;
+        let ctx = self.ctx.clone();
         let plan = self.plan(frames.len(), 0)?;
-        prepare(ctx, plan, frames)?;
-        plan.prep.download(ctx)
+        prepare(&ctx, plan, frames)?;
+        plan.prep.download(&ctx)
     }
 
     /// Reconstructs every frame (one batch) and waits for the result.
@@ -226,12 +291,12 @@ impl<'a> HandReconstructor<'a> {
                 "two batches of this size are in flight already: collect one first".into(),
             ));
         }
-        let ctx = self.ctx;
+        let ctx = self.ctx.clone();
         let plan = self.plan(n, slot)?;
-        prepare(ctx, plan, frames)?;
+        prepare(&ctx, plan, frames)?;
         // Queue order makes the forward read the crop the pre-processing just wrote.
-        plan.forward.submit_resident(ctx)?;
-        plan.mesh.submit(ctx)?;
+        plan.forward.submit_resident(&ctx)?;
+        plan.mesh.submit(&ctx)?;
         self.in_flight.push((n, slot));
         self.next_slot = 1 - slot;
         Ok(Ticket {
@@ -242,7 +307,7 @@ impl<'a> HandReconstructor<'a> {
 
     /// Reads back a submitted batch (waits for it) and returns its hands.
     pub fn collect(&mut self, ticket: Ticket) -> Result<Vec<Hand>> {
-        let ctx = self.ctx;
+        let ctx = &self.ctx;
         let s = self.size;
         let keep = self.keep_maps;
         let pos = self
@@ -251,7 +316,10 @@ impl<'a> HandReconstructor<'a> {
             .position(|k| *k == ticket.key)
             .ok_or_else(|| Error::InvalidArgument("this batch was collected already".into()))?;
         self.in_flight.remove(pos);
-        let plan = self.plans.get(&ticket.key).expect("planned");
+        let plan = self
+            .plans
+            .get(&ticket.key)
+            .ok_or_else(|| Error::InvalidArgument("a ticket of another reconstructor".into()))?;
         let mut wanted: Vec<&Tensor> = vec![&plan.coarse, &plan.fine];
         if keep {
             wanted.push(&plan.forward.uv[0]);

@@ -675,7 +675,9 @@ impl<'a> Trainer<'a> {
         let weights = self.weights(self.opts.ema.is_some())?;
         let mut samples = crate::eval::driver::read_dataset(val)?;
         samples.truncate(self.opts.val_limit.max(1));
-        let mut rec = crate::infer::HandReconstructor::new(self.ctx, &weights, self.model.clone())?;
+        let mut rec = crate::infer::HandReconstructor::builder(self.ctx, &weights)
+            .model(self.model.clone())
+            .build()?;
         let (report, _) = crate::eval::driver::evaluate(&mut rec, &samples, 8, |_| {})?;
         Ok(ValLog {
             step: self.step,
