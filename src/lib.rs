@@ -29,3 +29,9 @@ pub use infer::{
 };
 pub use model::Weights;
 pub use shape::Shape;
+
+/// The README's Rust examples, compiled as doctests so that they stay true.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+struct ReadmeExamples;
+
