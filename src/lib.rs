@@ -34,4 +34,3 @@ pub use shape::Shape;
 #[cfg(doctest)]
 #[doc = include_str!("../README.md")]
 struct ReadmeExamples;
-

@@ -15,9 +15,9 @@ use i2uv::train::augment::AugmentConfig;
 use i2uv::train::loss::LossWeights;
 use i2uv::train::net::Stage;
 use i2uv::train::netcheck::{tiny_config, tiny_weights};
-use i2uv::train::trainer::{
-    read_log, LogLine, TrainOptions, Trainer, CHECKPOINT_FILE, LOG_FILE, PLOT_FILE, WEIGHTS_FILE,
-};
+use i2uv::train::checkpoint::{CHECKPOINT_FILE, WEIGHTS_FILE};
+use i2uv::train::log::{read_log, LogLine, LOG_FILE, PLOT_FILE};
+use i2uv::train::trainer::{TrainOptions, Trainer};
 
 fn temp_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("i2uv-train-test-{}-{name}", std::process::id()));

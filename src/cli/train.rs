@@ -10,10 +10,11 @@ use crate::gpu::GpuContext;
 use crate::hand::HandModel;
 use crate::model::{ModelConfig, Weights};
 use crate::train::augment::AugmentConfig;
+use crate::train::checkpoint::CHECKPOINT_FILE;
 use crate::train::gradcheck::{format_table, GradCheckRow};
 use crate::train::loss::LossWeights;
 use crate::train::net::Stage;
-use crate::train::trainer::{Event, TrainOptions, Trainer, CHECKPOINT_FILE};
+use crate::train::trainer::{Event, TrainOptions, Trainer};
 
 #[derive(Args, Debug)]
 pub struct TrainArgs {

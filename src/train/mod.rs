@@ -2,10 +2,13 @@
 //! the training loop.
 
 pub mod augment;
+pub mod checkpoint;
 pub mod gradcheck;
+pub mod log;
 pub mod loss;
 pub mod net;
 pub mod netcheck;
 pub mod optim;
 pub mod plot;
+pub mod tape;
 pub mod trainer;

@@ -11,26 +11,33 @@
 //! checkpoint, and every kernel is deterministic (no float atomics), so an interrupted and
 //! resumed run computes bit for bit what an uninterrupted one does.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
 
-use crate::cpu::{HostTensor, Rng};
+use crate::cpu::Rng;
 use crate::error::{Error, Result};
 use crate::gpu::recorder::DispatchTime;
 use crate::gpu::{submit_all, GpuContext, Recorder, Recording, Shape, Tensor};
 use crate::hand::{FineHand, HandModel, UvSampler};
-use crate::model::config::ModelConfig;
-use crate::model::weights::{read_tensor_file, write_tensor_file, Param, Weights};
+use crate::model::weights::Weights;
 use crate::ops::activation_grad::copy;
 use crate::ops::batch_norm_train::BnMode;
 use crate::ops::conv2d::{Activation, Conv2d, Conv2dDesc, Conv2dParams};
 use crate::synth::reader::{Dataset, Loader, LoaderOptions, UploadPlan, UploadTargets};
 use crate::train::augment::{AugmentConfig, Augmenter};
+use crate::train::checkpoint::{
+    read_checkpoint, write_checkpoint, ResumePoint, RunIdentity, CHECKPOINT_FILE, EMA_WEIGHTS_FILE,
+    WEIGHTS_FILE,
+};
+use crate::train::log::{
+    plot_log, read_log, write_log, LogLine, StepLog, ValLog, LOG_FILE, PLOT_FILE,
+};
 use crate::train::loss::{LossWeights, UvLoss};
-use crate::train::net::{Grads, Stage, Tape, TrainNet};
+use crate::train::net::{Stage, TrainNet};
 use crate::train::optim::{cosine_lr, Adam, AdamConfig};
+use crate::train::tape::{Grads, Tape};
 
 /// Everything a run is configured by (`i2uv train`'s arguments).
 #[derive(Clone, Debug)]
@@ -60,37 +67,6 @@ pub struct TrainOptions {
     pub max_steps: Option<u64>,
 }
 
-/// One logged step.
-#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
-pub struct StepLog {
-    pub step: u64,
-    pub epoch: u64,
-    pub lr: f32,
-    /// The weighted total loss.
-    pub loss: f32,
-    /// Unweighted terms by name (`uv0`, `grad0`, `verts0`, ...).
-    pub terms: BTreeMap<String, f32>,
-    pub samples_per_s: f32,
-}
-
-/// One validation pass.
-#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
-pub struct ValLog {
-    pub step: u64,
-    pub epoch: u64,
-    pub samples: usize,
-    pub pa_mpjpe_mm: f64,
-    pub pa_mpvpe_mm: f64,
-}
-
-/// A line of `log.jsonl`.
-#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
-#[serde(untagged)]
-pub enum LogLine {
-    Val { val: ValLog },
-    Step(StepLog),
-}
-
 /// The fixed buffers the loader's batches are copied into (recordings bind these).
 struct Staging {
     image: Tensor,
@@ -99,12 +75,6 @@ struct Staging {
     uv_fine: Option<Tensor>,
     vertices_fine: Option<Tensor>,
 }
-
-pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
-pub const WEIGHTS_FILE: &str = "weights.safetensors";
-pub const EMA_WEIGHTS_FILE: &str = "weights-ema.safetensors";
-pub const LOG_FILE: &str = "log.jsonl";
-pub const PLOT_FILE: &str = "loss.png";
 
 pub struct Trainer<'a> {
     ctx: &'a GpuContext,
@@ -190,7 +160,7 @@ struct Plan<'a> {
 pub struct StepGraph {
     pub tape: Tape,
     /// The supervised maps on the tape (I^0..I^4, or SRNet's output).
-    pub outputs: Vec<crate::train::net::Act>,
+    pub outputs: Vec<crate::train::tape::Act>,
     /// The gradient of the total loss w.r.t. each supervised output (after the backward).
     pub output_grads: Vec<Tensor>,
     /// The unweighted loss terms, three per supervised map (uv, grad, verts).
@@ -694,23 +664,17 @@ impl<'a> Trainer<'a> {
         let dir = &self.opts.out;
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
         let weights = self.weights(false)?;
-        let mut tensors = weights.params.clone();
-        for (name, t) in self.adam.state(self.ctx)? {
-            tensors.insert(
-                format!("optimizer.{name}"),
-                Param {
-                    shape: vec![t.shape.n, t.shape.c, t.shape.h, t.shape.w],
-                    data: t.data,
-                },
-            );
-        }
-        let mut meta: HashMap<String, String> = weights.config.to_metadata();
-        meta.insert("checkpoint_step".into(), self.step.to_string());
-        meta.insert("checkpoint_rng".into(), self.rng.state().to_string());
-        meta.insert("checkpoint_stage".into(), self.opts.stage.name().into());
-        meta.insert("checkpoint_batch".into(), self.opts.batch.to_string());
-        meta.insert("checkpoint_seed".into(), self.opts.seed.to_string());
-        write_tensor_file(&dir.join(CHECKPOINT_FILE), &tensors, meta)?;
+        let resume = ResumePoint {
+            step: self.step,
+            rng: self.rng.state(),
+            run: self.run_identity(),
+        };
+        write_checkpoint(
+            &dir.join(CHECKPOINT_FILE),
+            &weights,
+            self.adam.state(self.ctx)?,
+            &resume,
+        )?;
         weights.save(&dir.join(WEIGHTS_FILE), false)?;
         if self.opts.ema.is_some() {
             self.weights(true)?
@@ -719,64 +683,26 @@ impl<'a> Trainer<'a> {
         Ok(())
     }
 
+    fn run_identity(&self) -> RunIdentity {
+        RunIdentity {
+            stage: self.opts.stage,
+            batch: self.opts.batch,
+            seed: self.opts.seed,
+        }
+    }
+
     /// Restores a checkpoint written by [`Self::save_checkpoint`] with the same options.
     pub fn resume(&mut self, path: &Path) -> Result<()> {
-        let (meta, tensors) = read_tensor_file(path)?;
-        let meta = meta.ok_or_else(|| Error::format(path, "no metadata: not a checkpoint"))?;
-        let get = |k: &str| {
-            meta.get(k)
-                .ok_or_else(|| Error::format(path, format!("not an i2uv checkpoint: lacks '{k}'")))
-        };
-        let config = ModelConfig::from_metadata(&meta, &path.display().to_string())?;
-        let mut mine = self.net.config.clone();
-        mine.template = config.template.clone();
-        if config != mine {
-            return Err(Error::format(
-                path,
-                "the checkpoint's configuration differs from this run's",
-            ));
-        }
-        for (key, want) in [
-            ("checkpoint_stage", self.opts.stage.name().to_string()),
-            ("checkpoint_batch", self.opts.batch.to_string()),
-            ("checkpoint_seed", self.opts.seed.to_string()),
-        ] {
-            let have = get(key)?;
-            if *have != want {
-                return Err(Error::format(
-                    path,
-                    format!("{key} is {have}, this run has {want}: resume with the same options"),
-                ));
-            }
-        }
-        let parse = |k: &str| -> Result<u64> {
-            get(k)?
-                .parse()
-                .map_err(|_| Error::format(path, format!("'{k}' is not a number")))
-        };
-        let step = parse("checkpoint_step")?;
-        let rng = parse("checkpoint_rng")?;
-        self.net.load_tensors(self.ctx, &tensors)?;
-        let state: Vec<(String, HostTensor)> = tensors
-            .iter()
-            .filter_map(|(k, p)| {
-                k.strip_prefix("optimizer.").map(|n| {
-                    let shape = match p.shape.as_slice() {
-                        [a, b, c, d] => Shape::new(*a, *b, *c, *d),
-                        _ => Shape::new(1, p.data.len(), 1, 1),
-                    };
-                    (n.to_string(), HostTensor::new(shape, p.data.clone()))
-                })
-            })
-            .collect();
-        self.adam.load_state(self.ctx, &state)?;
+        let checkpoint = read_checkpoint(path, &self.net.config, &self.run_identity())?;
+        self.net.load_tensors(self.ctx, &checkpoint.tensors)?;
+        self.adam.load_state(self.ctx, &checkpoint.optimizer)?;
         let mut pack = Recorder::new(self.ctx);
         self.net.record_pack(&mut pack, Stage::Affine)?;
         self.net.record_pack(&mut pack, Stage::Sr)?;
         pack.run()?;
-        self.loader.skip_batches(step)?;
-        self.step = step;
-        self.rng = Rng::from_state(rng);
+        self.loader.skip_batches(checkpoint.resume.step)?;
+        self.step = checkpoint.resume.step;
+        self.rng = Rng::from_state(checkpoint.resume.rng);
         Ok(())
     }
 }
@@ -832,86 +758,4 @@ impl Trainer<'_> {
         }
         Ok(())
     }
-}
-
-/// Reads `log.jsonl` (missing: empty).
-pub fn read_log(path: &Path) -> Result<Vec<LogLine>> {
-    let text = match std::fs::read_to_string(path) {
-        Ok(t) => t,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
-        Err(e) => return Err(Error::io(path, e)),
-    };
-    text.lines()
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty())
-        .map(|(i, l)| {
-            serde_json::from_str(l).map_err(|e| Error::format(path, format!("line {}: {e}", i + 1)))
-        })
-        .collect()
-}
-
-fn write_log(path: &Path, lines: &[LogLine]) -> Result<()> {
-    let mut text = String::new();
-    for l in lines {
-        let json = serde_json::to_string(l)
-            .map_err(|e| Error::format(path, format!("cannot encode a log line: {e}")))?;
-        text.push_str(&json);
-        text.push('\n');
-    }
-    crate::io::write_atomic(path, text.as_bytes())
-}
-
-/// The loss curve (per step and smoothed) and the validation errors, as one PNG.
-pub fn plot_log(path: &Path, lines: &[LogLine]) -> Result<()> {
-    use crate::train::plot::{write_loss_plot, Series};
-    let steps: Vec<(f64, f64)> = lines
-        .iter()
-        .filter_map(|l| match l {
-            LogLine::Step(s) => Some((s.step as f64, s.loss as f64)),
-            _ => None,
-        })
-        .collect();
-    // An exponential moving average shows the trend under the per-batch noise.
-    let mut smooth = Vec::with_capacity(steps.len());
-    let mut avg = None;
-    for &(x, y) in &steps {
-        let a = avg.map_or(y, |a: f64| 0.98 * a + 0.02 * y);
-        avg = Some(a);
-        smooth.push((x, a));
-    }
-    let val = |pick: fn(&ValLog) -> f64| -> Vec<(f64, f64)> {
-        lines
-            .iter()
-            .filter_map(|l| match l {
-                LogLine::Val { val } => Some((val.step as f64, pick(val))),
-                _ => None,
-            })
-            .filter(|(_, y)| y.is_finite())
-            .collect()
-    };
-    let series = vec![
-        Series {
-            name: "train loss".into(),
-            points: steps,
-            color: [170, 190, 230],
-        },
-        Series {
-            name: "train loss (EMA)".into(),
-            points: smooth,
-            color: [30, 70, 200],
-        },
-    ];
-    let val_series = vec![
-        Series {
-            name: "val PA-MPJPE mm".into(),
-            points: val(|v| v.pa_mpjpe_mm),
-            color: [220, 60, 40],
-        },
-        Series {
-            name: "val PA-MPVPE mm".into(),
-            points: val(|v| v.pa_mpvpe_mm),
-            color: [240, 160, 30],
-        },
-    ];
-    write_loss_plot(path, "i2uv training", &series, &val_series)
 }
