@@ -12,11 +12,11 @@ use i2uv::model::weights::read_tensor_file;
 use i2uv::synth::writer::partial_dir;
 use i2uv::synth::{write_dataset, DatasetFormat, Generator, SynthConfig, WriteOptions};
 use i2uv::train::augment::AugmentConfig;
+use i2uv::train::checkpoint::{CHECKPOINT_FILE, WEIGHTS_FILE};
+use i2uv::train::log::{read_log, LogLine, LOG_FILE, PLOT_FILE};
 use i2uv::train::loss::LossWeights;
 use i2uv::train::net::Stage;
 use i2uv::train::netcheck::{tiny_config, tiny_weights};
-use i2uv::train::checkpoint::{CHECKPOINT_FILE, WEIGHTS_FILE};
-use i2uv::train::log::{read_log, LogLine, LOG_FILE, PLOT_FILE};
 use i2uv::train::trainer::{TrainOptions, Trainer};
 
 fn temp_dir(name: &str) -> PathBuf {

@@ -19,6 +19,24 @@ pub enum KernelProfile {
     Gpu,
 }
 
+impl KernelProfile {
+    /// `I2UV_KERNEL_PROFILE=cpu|gpu` forces a profile, so that the discrete-GPU kernel variants
+    /// run (and are tested) on a CPU driver too; unset, the adapter's device type decides.
+    pub fn from_env() -> Result<Option<Self>> {
+        match std::env::var("I2UV_KERNEL_PROFILE") {
+            Err(_) => Ok(None),
+            Ok(v) => match v.to_ascii_lowercase().as_str() {
+                "" => Ok(None),
+                "cpu" => Ok(Some(Self::Cpu)),
+                "gpu" => Ok(Some(Self::Gpu)),
+                _ => Err(Error::InvalidArgument(format!(
+                    "I2UV_KERNEL_PROFILE is '{v}': expected 'cpu' or 'gpu'"
+                ))),
+            },
+        }
+    }
+}
+
 /// The device and everything built for it. Cloning is cheap (an `Arc`): a reconstructor, a
 /// trainer and the application can share one context and its pipeline cache.
 #[derive(Clone)]
@@ -135,7 +153,12 @@ impl GpuContext {
                 errors.push(e.to_string());
             }
         }));
-        Ok(Self::assemble(device, queue, uncaptured))
+        Ok(Self::assemble(
+            device,
+            queue,
+            uncaptured,
+            KernelProfile::from_env()?,
+        ))
     }
 
     /// Wraps a device the application already has (one that also draws, say), so that i2uv's
@@ -145,20 +168,21 @@ impl GpuContext {
     /// A kernel that needs more than the device allows fails with an error when its pipeline
     /// is built.
     pub fn from_wgpu(device: wgpu::Device, queue: wgpu::Queue) -> Self {
-        Self::assemble(device, queue, Arc::default())
+        Self::assemble(device, queue, Arc::default(), None)
     }
 
     fn assemble(
         device: wgpu::Device,
         queue: wgpu::Queue,
         uncaptured: Arc<Mutex<Vec<String>>>,
+        profile: Option<KernelProfile>,
     ) -> Self {
         let info = device.adapter_info();
-        let profile = if info.device_type == wgpu::DeviceType::Cpu {
+        let profile = profile.unwrap_or(if info.device_type == wgpu::DeviceType::Cpu {
             KernelProfile::Cpu
         } else {
             KernelProfile::Gpu
-        };
+        });
         Self {
             inner: Arc::new(ContextInner {
                 limits: device.limits(),

@@ -1,0 +1,79 @@
+#!/usr/bin/env bash
+# Every figure of a GPU in one JSON file: the adapter, the kernels against their CPU references
+# (with the adapter's own kernel profile), `bench kernels`, `bench model` for both configurations
+# at batch 1 and 16, and `bench train` at batch 8 and 64.
+#
+#   bash benches/gpu.sh [OUT_DIR]          (default: gpu-figures/)
+#
+# It runs to the end on a CPU driver too (lavapipe), where it reports that driver: that is how
+# the script itself is tested. Set I2UV_KERNEL_PROFILE=gpu to run the discrete-GPU kernel
+# variants on a CPU driver.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+out="${1:-gpu-figures}"
+mkdir -p "$out"
+export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp/xdg-runtime}"
+mkdir -p "$XDG_RUNTIME_DIR" && chmod 700 "$XDG_RUNTIME_DIR"
+
+step() { printf '\n== %s (%s)\n' "$1" "$(date -u +%H:%M:%S)"; }
+
+step build
+cargo build --release --locked
+bin=./target/release/i2uv
+"$bin" info | tee "$out/info.txt"
+
+step "kernel tests against the CPU references"
+kernel_tests=(activation_grad batch_norm batch_norm_train conv2d conv2d_grad elementwise
+    grid_sample grid_sample_grad pool pool_grad upsample upsample_grad loss optim augment
+    recorder uv parity)
+args=()
+for t in "${kernel_tests[@]}"; do args+=(--test "$t"); done
+tests_ok=true
+cargo test --release --locked "${args[@]}" 2>&1 | tee "$out/tests.log" || tests_ok=false
+
+step "bench kernels"
+"$bin" bench kernels --warmup 1 --iters 3 --json > "$out/kernels.json"
+
+for config in small paper; do
+    for batch in 1 16; do
+        step "bench model $config batch $batch"
+        "$bin" bench model --config "$config" --batch "$batch" --warmup 1 --iters 3 --json \
+            > "$out/model-$config-b$batch.json"
+    done
+done
+
+# bench train needs warmup + iters + 1 batches of the largest batch.
+data="$out/train-data"
+if [ ! -d "$data" ]; then
+    step "training data"
+    "$bin" synth --count 320 --seed 1 --size 128 --out "$data"
+fi
+for batch in 8 64; do
+    step "bench train batch $batch"
+    "$bin" bench train --data "$data" --batch "$batch" --warmup 1 --iters 3 --json \
+        > "$out/train-b$batch.json"
+done
+
+step "one JSON"
+python3 - "$out" "$tests_ok" <<'EOF'
+import json, os, sys
+out, tests_ok = sys.argv[1], sys.argv[2] == "true"
+def load(name):
+    # `bench model` and `bench train` print one JSON object, `bench kernels` one per line.
+    with open(os.path.join(out, name)) as f:
+        rows = [json.loads(line) for line in f if line.strip()]
+    return rows[0] if len(rows) == 1 else rows
+figures = {
+    "adapter": open(os.path.join(out, "info.txt")).read(),
+    "kernel_tests_passed": tests_ok,
+    "kernels": load("kernels.json"),
+    "model": {f"{c}-b{b}": load(f"model-{c}-b{b}.json") for c in ("small", "paper") for b in (1, 16)},
+    "train": {f"b{b}": load(f"train-b{b}.json") for b in (8, 64)},
+}
+path = os.path.join(out, "gpu-figures.json")
+with open(path + ".tmp", "w") as f:
+    json.dump(figures, f, indent=1)
+os.replace(path + ".tmp", path)
+print(f"wrote {path}; kernel tests {'passed' if tests_ok else 'FAILED'}")
+EOF
+$tests_ok
