@@ -10,6 +10,7 @@ pub mod cpu;
 pub mod error;
 pub mod eval;
 pub mod gpu;
+pub mod gradcheck;
 pub mod hand;
 pub mod infer;
 pub mod io;

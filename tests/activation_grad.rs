@@ -1,11 +1,11 @@
 mod common;
 
 use common::*;
+use i2uv::gradcheck::format_table;
 use i2uv::ops::activation_grad::{
     accumulate, activation_backward, activation_backward_ref, copy, fill, gradcheck,
 };
 use i2uv::ops::conv2d::Activation;
-use i2uv::train::gradcheck::format_table;
 use i2uv::{Recorder, Shape, Tensor};
 
 fn f64s(v: &[f32]) -> Vec<f64> {

@@ -2,11 +2,11 @@ mod common;
 
 use common::*;
 use i2uv::cpu::HostTensor;
+use i2uv::gradcheck::format_table;
 use i2uv::ops::batch_norm_train::{
     batch_norm_train_backward_ref, batch_norm_train_ref, gradcheck, BatchNormTrain, BnMode,
 };
 use i2uv::ops::conv2d::Activation;
-use i2uv::train::gradcheck::format_table;
 use i2uv::{Recorder, Shape, Tensor};
 
 fn f64s(v: &[f32]) -> Vec<f64> {

@@ -7,11 +7,11 @@ mod common;
 
 use common::*;
 use i2uv::cpu::Rng;
+use i2uv::gradcheck::{format_table, GradCheckRow, GPU_TOLERANCE};
 use i2uv::ops::conv2d::{Activation, Conv2dDesc, Method};
 use i2uv::ops::conv2d_grad::{
     conv2d_backward_ref64, conv2d_forward_ref64, gradcheck, TrainConv, WeightTile,
 };
-use i2uv::train::gradcheck::{format_table, GradCheckRow, GPU_TOLERANCE};
 use i2uv::{Recorder, Shape, Tensor};
 
 fn desc(cin: usize, cout: usize, kernel: usize, stride: usize, pad: usize) -> Conv2dDesc {

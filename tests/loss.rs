@@ -6,9 +6,9 @@ mod common;
 use common::*;
 use i2uv::cpu::Rng;
 use i2uv::gpu::download_many;
+use i2uv::gradcheck::format_table;
 use i2uv::hand::uv::{map_shape, vertex_shape, DEFAULT_PADDING};
 use i2uv::hand::{FineHand, HandModel, TemplateMesh, UvLayout, UvSampler};
-use i2uv::train::gradcheck::format_table;
 use i2uv::train::loss::{gradcheck, level_loss_ref, LossInputs, LossWeights, UvLoss};
 use i2uv::{Recorder, Shape, Tensor};
 

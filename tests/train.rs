@@ -87,13 +87,13 @@ fn network_gradients_match_finite_differences_of_the_gpu_loss() {
     assert!(
         median <= i2uv::train::netcheck::NETWORK_MEDIAN_TOLERANCE,
         "median relative error {median:.2e}\n{}",
-        i2uv::train::gradcheck::format_table(&rows)
+        i2uv::gradcheck::format_table(&rows)
     );
     let failed: Vec<_> = rows.iter().filter(|r| !r.passed()).collect();
     assert!(
         failed.is_empty(),
         "{}",
-        i2uv::train::gradcheck::format_table(&rows)
+        i2uv::gradcheck::format_table(&rows)
     );
     // Rows whose bound had to be widened to the f32 loss's resolution: a few tensors with a
     // tiny total gradient, never a large part of the network.

@@ -7,10 +7,10 @@ use clap::Args;
 
 use crate::cpu::Rng;
 use crate::gpu::GpuContext;
+use crate::gradcheck::{format_table, GradCheckRow};
 use crate::hand::HandModel;
 use crate::model::{ModelConfig, Weights};
 use crate::train::augment::AugmentConfig;
-use crate::train::gradcheck::{format_table, GradCheckRow};
 use crate::train::loss::LossWeights;
 use crate::train::net::Stage;
 use crate::train::trainer::{Event, TrainOptions, Trainer, CHECKPOINT_FILE};

@@ -8,8 +8,8 @@
 use crate::cpu::Rng;
 use crate::error::{Error, Result};
 use crate::gpu::{grid_1d, Access, GpuContext, KernelProfile, Recorder, ShaderSpec, Shape, Tensor};
+use crate::gradcheck::{dot, finite_differences, GradCheckRow};
 use crate::ops::conv2d::Activation;
-use crate::train::gradcheck::{dot, finite_differences, GradCheckRow};
 
 const SHADER: &str = "activation_grad.wgsl";
 const WORKGROUP: u32 = 256;

@@ -17,11 +17,11 @@ use crate::error::{Error, Result};
 use crate::gpu::{
     download_many, grid_1d, Access, GpuContext, KernelProfile, Recorder, ShaderSpec, Shape, Tensor,
 };
+use crate::gradcheck::{dot, finite_differences, GradCheckRow};
 use crate::ops::activation_grad::{
     act_code, activation_grad_from_output, activation_ref, to_f32, to_f64,
 };
 use crate::ops::conv2d::Activation;
-use crate::train::gradcheck::{dot, finite_differences, GradCheckRow};
 
 const SHADER: &str = "batch_norm_train.wgsl";
 const OP: &str = "batch_norm_train";

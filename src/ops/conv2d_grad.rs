@@ -22,8 +22,8 @@
 use crate::cpu::Rng;
 use crate::error::{Error, Result};
 use crate::gpu::{grid_1d, Access, GpuContext, KernelProfile, Recorder, ShaderSpec, Shape, Tensor};
+use crate::gradcheck::{dot, finite_differences, GradCheckRow};
 use crate::ops::conv2d::{Activation, Conv2d, Conv2dDesc, MAX_INPUTS};
-use crate::train::gradcheck::{dot, finite_differences, GradCheckRow};
 
 const SHADER: &str = "conv2d_grad.wgsl";
 const UTIL: &str = "conv2d_grad_util.wgsl";

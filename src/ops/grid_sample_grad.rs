@@ -14,7 +14,7 @@
 use crate::cpu::Rng;
 use crate::error::{Error, Result};
 use crate::gpu::{grid_1d, Access, GpuContext, Recorder, ShaderSpec, Shape, Tensor};
-use crate::train::gradcheck::{dot, finite_differences, GradCheckRow};
+use crate::gradcheck::{dot, finite_differences, GradCheckRow};
 
 const SHADER: &str = "grid_sample_grad.wgsl";
 /// Small workgroups for the plane-per-invocation scatter: N·C can be as low as a few hundred.

@@ -9,9 +9,9 @@
 use crate::cpu::Rng;
 use crate::error::{Error, Result};
 use crate::gpu::{grid_1d, Access, GpuContext, Recorder, ShaderSpec, Shape, Tensor};
+use crate::gradcheck::{dot, finite_differences, GradCheckRow};
 use crate::ops::activation_grad::{to_f32, to_f64};
 use crate::ops::pool::{check_pool, max_pool2d_output};
-use crate::train::gradcheck::{dot, finite_differences, GradCheckRow};
 
 const SHADER: &str = "pool_grad.wgsl";
 const WORKGROUP: u32 = 256;

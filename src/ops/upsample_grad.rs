@@ -10,8 +10,8 @@
 use crate::cpu::Rng;
 use crate::error::{Error, Result};
 use crate::gpu::{grid_1d, Access, GpuContext, Recorder, ShaderSpec, Shape, Tensor};
+use crate::gradcheck::{dot, finite_differences, GradCheckRow};
 use crate::ops::upsample::upsample_bilinear2x_output;
-use crate::train::gradcheck::{dot, finite_differences, GradCheckRow};
 
 const SHADER: &str = "upsample_grad.wgsl";
 const WORKGROUP: u32 = 64;

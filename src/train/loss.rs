@@ -31,8 +31,8 @@
 use crate::cpu::Rng;
 use crate::error::{Error, Result};
 use crate::gpu::{download_many, grid_1d, Access, GpuContext, Recorder, ShaderSpec, Shape, Tensor};
+use crate::gradcheck::{dot, finite_differences, GradCheckRow};
 use crate::hand::uv::{map_shape, vertex_shape, UvSampler, UvToMesh};
-use crate::train::gradcheck::{dot, finite_differences, GradCheckRow};
 
 const SHADER: &str = "loss.wgsl";
 const WORKGROUP: u32 = 256;

@@ -2,7 +2,6 @@
 //! the training loop.
 
 pub mod augment;
-pub mod gradcheck;
 pub mod loss;
 pub mod net;
 pub mod netcheck;

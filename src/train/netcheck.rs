@@ -17,7 +17,7 @@ use crate::hand::uv::{map_shape, vertex_shape, DEFAULT_PADDING};
 use crate::hand::{FineHand, HandModel, MeshToUv, TemplateMesh, UvLayout};
 use crate::model::config::{Backbone, ModelConfig};
 use crate::model::weights::Weights;
-use crate::train::gradcheck::GradCheckRow;
+use crate::gradcheck::GradCheckRow;
 use crate::train::loss::LossWeights;
 use crate::train::net::{Stage, TrainNet};
 use crate::train::trainer::{record_affine_step, record_sr_step, StepGraph};

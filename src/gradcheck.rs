@@ -4,6 +4,8 @@
 //! forward (tolerance [`CPU_TOLERANCE`]), and the GPU backward against the CPU backward
 //! (tolerance [`GPU_TOLERANCE`]). Each op module exposes `gradcheck(ctx, rng) -> Vec<GradCheckRow>`;
 //! the tests assert every row and `i2uv gradcheck` prints them as a table.
+//!
+//! A leaf: it uses nothing else of the crate, so the ops' checks need neither `train` nor `gpu`.
 
 /// CPU backward vs finite differences (relative L2 over the whole gradient).
 pub const CPU_TOLERANCE: f64 = 1e-6;
