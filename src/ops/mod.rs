@@ -6,6 +6,7 @@ pub mod batch_norm;
 pub mod batch_norm_train;
 pub mod conv2d;
 pub mod conv2d_grad;
+pub mod conv2d_tuning;
 pub mod elementwise;
 pub mod grid_sample;
 pub mod grid_sample_grad;
