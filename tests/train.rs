@@ -1,5 +1,5 @@
-//! Training end to end: the whole-network gradient check, over-fitting a few samples, exact
-//! resume, and the `train` command.
+//! Training end to end: the whole-network gradient check against the f64 CPU backward,
+//! over-fitting a few samples, exact resume, and the `train` command.
 
 mod common;
 
@@ -71,48 +71,29 @@ fn options(out: PathBuf, batch: usize, epochs: u64) -> TrainOptions {
 }
 
 #[test]
-fn network_gradients_match_finite_differences_of_the_gpu_loss() {
+fn network_gradients_match_the_f64_cpu_backward() {
     let mut rng = common::rng(21);
     let rows = i2uv::train::netcheck::gradcheck(ctx(), &mut rng).expect("gradcheck");
+    let table = i2uv::gradcheck::format_table(&rows);
+    let tensors: Vec<_> = rows.iter().filter(|r| !r.op.contains("/ loss")).collect();
     assert!(
-        rows.len() > 40,
+        tensors.len() > 40,
         "only {} parameter tensors checked",
-        rows.len()
+        tensors.len()
     );
-    assert!(rows.iter().any(|r| r.op.contains("srnet")));
-    assert!(rows.iter().any(|r| r.op.contains("encoder.layer4")));
-    let mut rels: Vec<f64> = rows.iter().map(|r| r.rel).collect();
-    rels.sort_by(f64::total_cmp);
-    let median = rels[rels.len() / 2];
-    assert!(
-        median <= i2uv::train::netcheck::NETWORK_MEDIAN_TOLERANCE,
-        "median relative error {median:.2e}\n{}",
-        i2uv::gradcheck::format_table(&rows)
+    assert!(tensors.iter().any(|r| r.op.contains("srnet")));
+    assert!(tensors.iter().any(|r| r.op.contains("encoder.layer4")));
+    assert_eq!(
+        rows.iter().filter(|r| r.op.contains("/ loss")).count(),
+        4,
+        "loss rows of both stages\n{table}"
     );
-    let failed: Vec<_> = rows.iter().filter(|r| !r.passed()).collect();
-    assert!(
-        failed.is_empty(),
-        "{}",
-        i2uv::gradcheck::format_table(&rows)
-    );
-    // Rows whose bound had to be widened to the f32 loss's resolution: a few tensors with a
-    // tiny total gradient, never a large part of the network.
-    let unresolved: Vec<_> = rows
+    // One fixed bound for every row.
+    assert!(rows
         .iter()
-        .filter(|r| r.tolerance > i2uv::train::netcheck::NETWORK_TOLERANCE)
-        .collect();
-    for r in &unresolved {
-        eprintln!(
-            "below f32 resolution: {} (rel {:.2e}, bound {:.2e})",
-            r.op, r.rel, r.tolerance
-        );
-    }
-    assert!(
-        unresolved.len() * 10 <= rows.len(),
-        "{} of {} rows are below the f32 loss's resolution",
-        unresolved.len(),
-        rows.len()
-    );
+        .all(|r| r.tolerance == i2uv::train::netcheck::NETWORK_TOLERANCE));
+    let failed: Vec<_> = rows.iter().filter(|r| !r.passed()).collect();
+    assert!(failed.is_empty(), "{table}");
 }
 
 #[test]

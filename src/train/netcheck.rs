@@ -1,46 +1,36 @@
-//! The whole-network gradient check: on a tiny configuration, the GPU gradient of the total
-//! loss for a sample of the parameters of every layer, against central finite differences of
-//! the GPU loss itself (f32, so the tolerance is 1e-2).
+//! The whole-network gradient check: on a tiny configuration, in training mode (batch norm on
+//! batch statistics), the GPU gradient of the total loss w.r.t. every parameter tensor against
+//! the same gradient composed on the CPU in f64 ([`crate::model::reference`]: the network's
+//! layers and the losses from the ops' f64 references, each held to finite differences by its
+//! op's own gradient check).
 //!
-//! Which parameters: in each tensor, [`SAMPLE`] entries drawn at random, perturbed together
-//! along the signs of their GPU gradients; the check compares the finite difference of the loss
-//! with the directional derivative Σ_i |g_i|. A wrong gradient entry (value or sign) changes the
-//! difference; one entry at a time would drown in f32 rounding for all but the largest
-//! gradients. The ground truth is moved [`TARGET_MARGIN`] away from the predictions first, so
-//! the L1 losses have no kink within a step, and the tiny network's heads start small
-//! ([`HEAD_SCALE`]) so the affine connection's feedback keeps the forward well conditioned.
+//! The two sides differ only by the GPU's f32 rounding, so one fixed bound,
+//! [`NETWORK_TOLERANCE`] on the relative L2 error per tensor, holds every row; a missing,
+//! doubled or misrouted gradient path shows as O(1). The loss terms themselves are compared too.
+//! What could make f32 and f64 part ways is a decision taken on a value: the sign of an L1
+//! residual, so the ground truth is first moved [`TARGET_MARGIN`] away from the predictions
+//! (no residual sits near its kink); and where the affine connection samples, so the tiny
+//! network's heads start small ([`HEAD_SCALE`]), which keeps the predicted maps, and the
+//! positions sampled from them, well conditioned.
 
 use crate::cpu::Rng;
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::gpu::{download_many, GpuContext, Recorder, Shape, Tensor};
-use crate::hand::uv::{map_shape, vertex_shape, DEFAULT_PADDING};
+use crate::gradcheck::GradCheckRow;
+use crate::hand::uv::{map_shape, vertex_shape, UvSampler, DEFAULT_PADDING};
 use crate::hand::{FineHand, HandModel, MeshToUv, TemplateMesh, UvLayout};
 use crate::model::config::{Backbone, ModelConfig};
+use crate::model::reference::{CpuNet, Tape};
 use crate::model::weights::Weights;
-use crate::gradcheck::GradCheckRow;
-use crate::train::loss::LossWeights;
+use crate::ops::batch_norm_train::BnMode;
+use crate::train::loss::{level_loss_ref, LossWeights};
 use crate::train::net::{Stage, TrainNet};
 use crate::train::trainer::{record_affine_step, record_sr_step, StepGraph};
 
-/// Entries of each tensor in the sample.
-pub const SAMPLE: usize = 16;
-/// Largest finite-difference step, relative to the tensor's largest magnitude.
-pub const FD_STEP: f32 = 1e-2;
-/// The loss change the step aims at: small enough that the training-mode loss is linear,
-/// large enough to stand above the f32 loss's resolution.
-pub const LOSS_STEP: f64 = 1e-5;
-/// Tolerance of one row of the GPU-vs-GPU-finite-differences check. f32 resolves the
-/// training-mode network's loss only so far (median error 1e-2, 90th percentile 5e-2, worst
-/// 0.17 measured over the 113 tensors); a missing or doubled gradient path shows as O(1).
-pub const NETWORK_TOLERANCE: f64 = 0.25;
-/// Bound on the median row error of the check.
-pub const NETWORK_MEDIAN_TOLERANCE: f64 = 2e-2;
-/// What the f32 loss resolves, in units of its last place: a row whose step moves the loss by
-/// less than this many ulps over the step cannot be checked to NETWORK_TOLERANCE, and its bound
-/// is widened to the slope error this resolution allows (a tensor with a tiny total gradient,
-/// whose step is capped by FD_STEP).
-pub const RESOLUTION_ULPS: f64 = 2.0;
-/// How far the ground truth sits from the predictions (UV units): beyond what a step moves them.
+/// Bound on the relative L2 error of every row: the GPU's f32 gradient against the f64 one.
+pub const NETWORK_TOLERANCE: f64 = 1e-3;
+/// How far the ground truth sits from the predictions (UV units): far beyond the f32-vs-f64
+/// difference of the predictions, so every L1 residual has the same sign on both sides.
 pub const TARGET_MARGIN: f32 = 0.02;
 
 /// A tiny configuration with the structure of `small` (ResNet-18, every layer present).
@@ -81,8 +71,7 @@ pub fn tiny_weights(config: &ModelConfig, seed: u64) -> Result<Weights> {
         }
     }
     // Smaller heads keep the predicted maps near 0.5, so that the affine connection's feedback
-    // (each level samples features where the previous map points) does not amplify f32
-    // rounding: finite differences in f32 need a well-conditioned forward.
+    // (each level samples features where the previous map points) does not amplify rounding.
     for (name, p) in w.params.iter_mut() {
         if name.starts_with("decoder.head.") && name.ends_with(".weight") {
             for v in p.data.iter_mut() {
@@ -225,99 +214,141 @@ fn retarget(
     Ok(())
 }
 
-/// Runs `graph` once and returns the weighted loss.
-fn loss_of(ctx: &GpuContext, graph: &crate::gpu::Recording, step: &StepGraph) -> Result<f64> {
-    graph.run(ctx)?;
-    Ok(step.total(&step.terms.download(ctx)?) as f64)
+/// What a stage's loss is computed from, on both sides.
+struct Supervision<'a> {
+    /// The template whose vertices and UV layout the loss uses.
+    mesh: &'a TemplateMesh,
+    /// The stage's input: the image, or SRNet's coarse map.
+    input: &'a Tensor,
+    /// Ground-truth maps and masks of the supervised levels (finest first).
+    gt: Vec<&'a Tensor>,
+    masks: Vec<&'a Tensor>,
+    gt_vertices: &'a Tensor,
+    weights: LossWeights,
 }
 
-/// Compares GPU parameter gradients with finite differences of the GPU loss, per tensor.
+fn widen(v: &[f32]) -> Vec<f64> {
+    v.iter().map(|&x| x as f64).collect()
+}
+
+/// The stage's loss terms (three per supervised level) and parameter gradients, in f64 on the
+/// CPU, from the ground truth and input now on the GPU.
+fn cpu_step(
+    ctx: &GpuContext,
+    weights: &Weights,
+    stage: Stage,
+    sup: &Supervision,
+) -> Result<(Vec<f64>, std::collections::BTreeMap<String, Vec<f64>>)> {
+    let mut wanted = vec![sup.input, sup.gt_vertices];
+    wanted.extend(&sup.gt);
+    wanted.extend(&sup.masks);
+    let host = download_many(ctx, &wanted)?;
+    let levels = sup.gt.len();
+    let (input, gt_vertices) = (widen(&host[0]), widen(&host[1]));
+    let (gt, masks) = host[2..].split_at(levels);
+    let net = CpuNet::new(weights);
+    let mut tape = Tape::new(BnMode::Train);
+    let x = tape.input(sup.input.shape(), input)?;
+    let outputs = match stage {
+        Stage::Affine => net.affine(&mut tape, x)?,
+        Stage::Sr => vec![net.sr(&mut tape, x)?],
+    };
+    if outputs.len() < levels {
+        return Err(Error::InvalidArgument(format!(
+            "netcheck: {levels} supervised levels, {} outputs",
+            outputs.len()
+        )));
+    }
+    let mut terms = Vec::new();
+    let mut seeds = Vec::new();
+    for l in 0..levels {
+        let shape = tape.shape(outputs[l]);
+        let sampler = UvSampler::new(sup.mesh, shape.h)?;
+        let loss = level_loss_ref(
+            &sampler,
+            &widen(&masks[l]),
+            sup.weights,
+            tape.data(outputs[l]),
+            &widen(&gt[l]),
+            &gt_vertices,
+            shape.n,
+        )?;
+        terms.extend(loss.terms);
+        seeds.push((outputs[l], loss.grad));
+    }
+    let seeds: Vec<_> = seeds.iter().map(|(a, g)| (*a, g.as_slice())).collect();
+    Ok((terms, net.backward(&tape, &seeds)?))
+}
+
+/// Compares the GPU step's loss terms and parameter gradients with the f64 CPU ones.
 #[allow(clippy::too_many_arguments)]
 fn check_stage(
     ctx: &GpuContext,
     net: &TrainNet,
+    weights: &Weights,
     stage: Stage,
     rec: Recorder,
     step: StepGraph,
-    targets: (&TemplateMesh, &[&Tensor], &Tensor),
+    sup: Supervision,
     rng: &mut Rng,
     rows: &mut Vec<GradCheckRow>,
 ) -> Result<()> {
     let recording = rec.finish()?;
-    let (mesh, gt, gt_vertices) = targets;
     retarget(
         ctx,
         &recording,
         &step,
-        mesh,
-        gt,
-        gt_vertices,
+        sup.mesh,
+        &sup.gt,
+        sup.gt_vertices,
         TARGET_MARGIN,
         rng,
     )?;
     recording.run(ctx)?;
     let params = net.parameters(stage);
-    let grads: Vec<&Tensor> = params.iter().map(|(_, _, g)| g).collect();
-    let grads = download_many(ctx, &grads)?;
-    for ((name, param, _), grad) in params.iter().zip(grads) {
-        let values = param.download(ctx)?;
-        let scale = values
-            .iter()
-            .map(|v| v.abs())
-            .fold(0.0f32, f32::max)
-            .max(0.05);
-        // A random sample of the tensor's entries, perturbed together along the signs of their
-        // gradients: the directional derivative Σ|g_i| is far above f32's resolution.
-        let mut picks: Vec<usize> = Vec::new();
-        while picks.len() < SAMPLE.min(grad.len()) {
-            let i = (rng.next_u64() % grad.len() as u64) as usize;
-            if !picks.contains(&i) {
-                picks.push(i);
-            }
-        }
-        let dir: Vec<f32> = picks
-            .iter()
-            .map(|&i| if grad[i] < 0.0 { -1.0 } else { 1.0 })
-            .collect();
-        let at = |t: f32| -> Vec<f32> {
-            let mut w = values.clone();
-            for (&i, d) in picks.iter().zip(&dir) {
-                w[i] += t * d;
-            }
-            w
-        };
-        let analytic = vec![picks
-            .iter()
-            .zip(&dir)
-            .map(|(&i, d)| (grad[i] * d) as f64)
-            .sum::<f64>()];
-        // The step moves the loss by about LOSS_STEP (the train-mode loss is linear only over a
-        // short range), capped at FD_STEP of the tensor's scale; the slope is the least-squares
-        // fit through t = ±h/2, ±h, which averages the f32 loss quantisation.
-        let slope = analytic[0].abs().max(1e-12);
-        let h = ((LOSS_STEP / slope) as f32).min(FD_STEP * scale);
-        let base = loss_of(ctx, &recording, &step)?;
-        let (mut num, mut den) = (0.0f64, 0.0f64);
-        for k in [-2.0f32, -1.0, 1.0, 2.0] {
-            let t = h * k / 2.0;
-            param.upload(ctx, &at(t))?;
-            pack(ctx, net, stage)?;
-            let l = loss_of(ctx, &recording, &step)?;
-            num += t as f64 * (l - base);
-            den += (t as f64) * (t as f64);
-        }
-        param.upload(ctx, &values)?;
-        let numeric = vec![num / den];
-        pack(ctx, net, stage)?;
-        // The slope error the loss's f32 resolution allows at this step.
-        let resolution = RESOLUTION_ULPS * f32::EPSILON as f64 * base.abs() / h as f64;
+    let mut wanted: Vec<&Tensor> = params.iter().map(|(_, _, g)| g).collect();
+    wanted.push(&step.terms);
+    let mut gpu = download_many(ctx, &wanted)?;
+    let gpu_terms = gpu.pop().unwrap_or_default();
+    let (cpu_terms, cpu_grads) = cpu_step(ctx, weights, stage, &sup)?;
+    let prefix = format!("network {}", stage.name());
+    let levels = format!("{} levels", sup.gt.len());
+    rows.push(GradCheckRow::compare(
+        format!("{prefix} / loss terms"),
+        &levels,
+        "gpu-vs-cpu",
+        &widen(&gpu_terms[..cpu_terms.len().min(gpu_terms.len())]),
+        &cpu_terms,
+        NETWORK_TOLERANCE,
+    ));
+    let total = |t: &[f64]| -> f64 {
+        t.iter()
+            .zip(&step.term_weights)
+            .map(|(v, &w)| v * w as f64)
+            .sum()
+    };
+    rows.push(GradCheckRow::compare(
+        format!("{prefix} / loss"),
+        &levels,
+        "gpu-vs-cpu",
+        &[step.total(&gpu_terms) as f64],
+        &[total(&cpu_terms)],
+        NETWORK_TOLERANCE,
+    ));
+    for ((name, _, _), grad) in params.iter().zip(&gpu) {
+        let shape = weights.get(name)?.shape.clone();
+        // A parameter the CPU backward never reached has no gradient there: NaN fails the row.
+        let expected = cpu_grads
+            .get(name)
+            .cloned()
+            .unwrap_or_else(|| vec![f64::NAN; grad.len()]);
         rows.push(GradCheckRow::compare(
-            format!("network {} / {name}", stage.name()),
-            format!("{} of {}", picks.len(), grad.len()),
-            "gpu-vs-fd",
-            &analytic,
-            &numeric,
-            NETWORK_TOLERANCE.max(resolution / slope),
+            format!("{prefix} / {name}"),
+            format!("{shape:?}"),
+            "gpu-vs-cpu",
+            &widen(grad),
+            &expected,
+            NETWORK_TOLERANCE,
         ));
     }
     Ok(())
@@ -360,16 +391,24 @@ pub fn gradcheck(ctx: &GpuContext, rng: &mut Rng) -> Result<Vec<GradCheckRow>> {
         &gt.maps,
         &gt.vertices,
         lw,
-        crate::ops::batch_norm_train::BnMode::Train,
+        BnMode::Train,
     )?;
-    let gt_maps: Vec<&Tensor> = gt.maps.iter().collect();
+    let sup = Supervision {
+        mesh: &model.template,
+        input: &image,
+        gt: gt.maps.iter().collect(),
+        masks,
+        gt_vertices: &gt.vertices,
+        weights: lw,
+    };
     check_stage(
         ctx,
         &net,
+        &weights,
         Stage::Affine,
         rec,
         step,
-        (&model.template, &gt_maps, &gt.vertices),
+        sup,
         rng,
         &mut rows,
     )?;
@@ -391,13 +430,23 @@ pub fn gradcheck(ctx: &GpuContext, rng: &mut Rng) -> Result<Vec<GradCheckRow>> {
         &fine_gt.vertices,
         lw,
     )?;
+    // The SR step drops E_grad (paper §3.3); the CPU side does the same.
+    let sup = Supervision {
+        mesh: &fine.mesh,
+        input: &input,
+        gt: vec![&fine_gt.maps[0]],
+        masks: vec![&fine_gt.masks[0]],
+        gt_vertices: &fine_gt.vertices,
+        weights: LossWeights { grad: 0.0, ..lw },
+    };
     check_stage(
         ctx,
         &net,
+        &weights,
         Stage::Sr,
         rec,
         step,
-        (&fine.mesh, &[&fine_gt.maps[0]], &fine_gt.vertices),
+        sup,
         rng,
         &mut rows,
     )?;
