@@ -35,6 +35,16 @@ impl HostTensor {
         )
     }
 
+    /// The values widened to f64 (what the CPU references take).
+    pub fn to_f64(&self) -> Vec<f64> {
+        self.data.iter().map(|&v| v as f64).collect()
+    }
+
+    /// A tensor of f64 values rounded to f32.
+    pub fn from_f64(shape: Shape, data: &[f64]) -> Self {
+        Self::new(shape, data.iter().map(|&v| v as f32).collect())
+    }
+
     #[inline]
     pub fn index(&self, n: usize, c: usize, y: usize, x: usize) -> usize {
         ((n * self.shape.c + c) * self.shape.h + y) * self.shape.w + x

@@ -2,7 +2,9 @@ mod common;
 
 use common::*;
 use i2uv::cpu::{HostTensor, Rng};
-use i2uv::ops::batch_norm::{batch_norm_ref, fold_batch_norm, BatchNorm};
+use i2uv::ops::batch_norm::{fold_batch_norm, BatchNorm};
+use i2uv::ops::batch_norm_train::{batch_norm_ref, BnMode};
+use i2uv::ops::conv2d::Activation;
 use i2uv::{Recorder, Shape};
 
 struct Stats {
@@ -44,7 +46,7 @@ fn batch_norm_matches_reference() {
         let x = random(shape, &mut r);
         let s = stats(shape.c, &mut r);
         let got = run(&x, &s, 1e-5);
-        let want = batch_norm_ref(&x, &s.gamma, &s.beta, &s.mean, &s.var, 1e-5);
+        let want = reference(&x, &s.gamma, &s.beta, &s.mean, &s.var, 1e-5);
         assert_close(&format!("batch_norm {shape}"), &got, &want.data, 1e-5);
     }
 }
@@ -60,7 +62,7 @@ fn from_stats_equals_folding() {
     let mut rec = Recorder::new(ctx());
     bn.record(&mut rec, &upload(&x), &out).unwrap();
     rec.run().unwrap();
-    let want = batch_norm_ref(&x, &s.gamma, &s.beta, &s.mean, &s.var, 1e-3);
+    let want = reference(&x, &s.gamma, &s.beta, &s.mean, &s.var, 1e-3);
     assert_close(
         "from_stats",
         &out.download(ctx()).unwrap(),
@@ -86,10 +88,7 @@ fn hand_checked() {
         var: var.to_vec(),
     };
     assert_eq!(run(&x, &s, 0.0), want);
-    assert_eq!(
-        batch_norm_ref(&x, &gamma, &beta, &mean, &var, 0.0).data,
-        want
-    );
+    assert_eq!(reference(&x, &gamma, &beta, &mean, &var, 0.0).data, want);
 }
 
 #[test]
@@ -116,4 +115,29 @@ fn shape_mismatch_is_an_error() {
         .unwrap();
     assert!(err.to_string().contains("running_var"), "{err}");
     assert_eq!(rec.dispatch_count(), 0);
+}
+
+/// The f64 reference in frozen mode (the inference op's), on host tensors.
+fn reference(
+    x: &HostTensor,
+    gamma: &[f32],
+    beta: &[f32],
+    mean: &[f32],
+    var: &[f32],
+    eps: f32,
+) -> HostTensor {
+    let wide = |v: &[f32]| -> Vec<f64> { v.iter().map(|&x| x as f64).collect() };
+    let f = batch_norm_ref(
+        x.shape,
+        BnMode::Frozen,
+        &x.to_f64(),
+        &wide(gamma),
+        &wide(beta),
+        &wide(mean),
+        &wide(var),
+        eps as f64,
+        None,
+        Activation::None,
+    );
+    HostTensor::from_f64(x.shape, &f.y)
 }

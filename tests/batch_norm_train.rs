@@ -4,10 +4,13 @@ use common::*;
 use i2uv::cpu::HostTensor;
 use i2uv::gradcheck::format_table;
 use i2uv::ops::batch_norm_train::{
-    batch_norm_train_backward_ref, batch_norm_train_ref, gradcheck, BatchNormTrain, BnMode,
+    batch_norm_backward_ref, batch_norm_ref, gradcheck, BatchNormTrain, BnMode,
 };
 use i2uv::ops::conv2d::Activation;
 use i2uv::{Recorder, Shape, Tensor};
+
+/// The network's batch-norm epsilon, which the training op uses.
+const EPS: f64 = i2uv::ops::batch_norm_train::BN_EPS as f64;
 
 fn f64s(v: &[f32]) -> Vec<f64> {
     v.iter().map(|&x| x as f64).collect()
@@ -95,7 +98,7 @@ fn running_stats_follow_pytorch() {
         let l = layer(shape.c, &mut r);
         let b = bn(&l);
         let x = input(shape, &mut r);
-        let want = batch_norm_train_ref(
+        let want = batch_norm_ref(
             shape,
             BnMode::Train,
             &f64s(&x.data),
@@ -103,6 +106,7 @@ fn running_stats_follow_pytorch() {
             &f64s(&l.beta),
             &f64s(&l.rm),
             &f64s(&l.rv),
+            EPS,
             None,
             Activation::Relu,
         );
@@ -130,7 +134,7 @@ fn running_stats_follow_pytorch() {
         rec.run().unwrap();
         assert_eq!(b.running_mean.download(ctx()).unwrap(), rm);
         assert_eq!(b.running_var.download(ctx()).unwrap(), rv);
-        let frozen = batch_norm_train_ref(
+        let frozen = batch_norm_ref(
             shape,
             BnMode::Frozen,
             &f64s(&x.data),
@@ -138,6 +142,7 @@ fn running_stats_follow_pytorch() {
             &f64s(&l.beta),
             &f64s(&rm),
             &f64s(&rv),
+            EPS,
             None,
             Activation::Relu,
         );
@@ -164,7 +169,7 @@ fn variance_survives_a_large_mean() {
     )
     .unwrap();
     rec.run().unwrap();
-    let want = batch_norm_train_ref(
+    let want = batch_norm_ref(
         shape,
         BnMode::Train,
         &f64s(&x.data),
@@ -172,6 +177,7 @@ fn variance_survives_a_large_mean() {
         &[0.0, 0.0],
         &[0.0, 0.0],
         &[1.0, 1.0],
+        EPS,
         None,
         Activation::None,
     );
@@ -261,7 +267,7 @@ fn check_backward(
     )
     .unwrap();
     rec.run().unwrap();
-    let fwd = batch_norm_train_ref(
+    let fwd = batch_norm_ref(
         shape,
         mode,
         &f64s(&x.data),
@@ -269,13 +275,14 @@ fn check_backward(
         &f64s(&l.beta),
         &f64s(&l.rm),
         &f64s(&l.rv),
+        EPS,
         res.as_ref().map(|r| f64s(&r.data)).as_deref(),
         act,
     );
     // The CPU backward from the GPU's own y, so the ReLU mask is the same on both sides.
     let y_gpu = y.download(ctx()).unwrap();
     assert_close(&format!("{what} y"), &y_gpu, &f32s(&fwd.y), 1e-5);
-    let bwd = batch_norm_train_backward_ref(
+    let bwd = batch_norm_backward_ref(
         shape,
         mode,
         &f64s(&x.data),

@@ -6,6 +6,7 @@ mod common;
 
 use common::*;
 use i2uv::cpu::{HostTensor, Rng};
+use i2uv::ops::activation_grad::activation_value;
 use i2uv::ops::conv2d::{
     conv2d_ref, Activation, Conv2d, Conv2dDesc, Conv2dParams, Method, Tile, WINOGRAD_TILE,
 };
@@ -52,7 +53,39 @@ fn input(n: usize, split: &[usize], hw: (usize, usize)) -> Input<'_> {
     Input { n, split, hw }
 }
 
-/// One conv on the GPU against conv2d_ref, with the layer's default tile or `tile`.
+/// What the layer computes, by the f64 reference: the conv, then the epilogue
+/// `act(acc·scale + shift (+ residual))`.
+fn reference(
+    inputs: &[&HostTensor],
+    params: &Conv2dParams,
+    residual: Option<&HostTensor>,
+) -> HostTensor {
+    let d = params.desc;
+    let wide: Vec<Vec<f64>> = inputs.iter().map(|t| t.to_f64()).collect();
+    let refs: Vec<(&[f64], Shape)> = wide
+        .iter()
+        .zip(inputs)
+        .map(|(v, t)| (v.as_slice(), t.shape))
+        .collect();
+    let weight: Vec<f64> = params.weight.iter().map(|&v| v as f64).collect();
+    let acc = conv2d_ref(d, &refs, &weight, None);
+    let first = inputs[0].shape;
+    let (oh, ow) = d.output_hw(first.h, first.w);
+    let res = residual.map(HostTensor::to_f64);
+    let y: Vec<f64> = acc
+        .iter()
+        .enumerate()
+        .map(|(i, &a)| {
+            let co = (i / (oh * ow)) % d.cout;
+            let r = res.as_ref().map_or(0.0, |r| r[i]);
+            let v = a * params.scale[co] as f64 + params.shift[co] as f64 + r;
+            activation_value(params.activation, v)
+        })
+        .collect();
+    HostTensor::from_f64(Shape::new(first.n, d.cout, oh, ow), &y)
+}
+
+/// One conv on the GPU against the reference, with the layer's default tile or `tile`.
 fn check(
     what: &str,
     params: &Conv2dParams,
@@ -69,7 +102,7 @@ fn check(
     compare(what, &layer, params, x, residual, rng);
 }
 
-/// The GPU layer (built from `params`) against conv2d_ref.
+/// The GPU layer (built from `params`) against the reference.
 fn compare(
     what: &str,
     layer: &Conv2d,
@@ -95,7 +128,7 @@ fn compare(
     rec.run().unwrap();
     let got = out.download(ctx()).unwrap();
     let host_refs: Vec<&HostTensor> = hosts.iter().collect();
-    let want = conv2d_ref(&host_refs, params, res_host.as_ref());
+    let want = reference(&host_refs, params, res_host.as_ref());
     assert_eq!(want.shape, out_shape, "{what}");
     let path = if layer.is_fast_path(shapes[0]) {
         "fast"
@@ -544,8 +577,8 @@ fn shapes_and_macs() {
     };
     // A 1×1 identity conv: the reference returns its input.
     let x = random(Shape::new(1, 1, 3, 5), &mut rng(8));
-    let p = Conv2dParams::with_bias(one, vec![1.0], None, Activation::None);
-    assert_eq!(conv2d_ref(&[&x], &p, None), x);
+    let y = conv2d_ref(one, &[(&x.to_f64(), x.shape)], &[1.0], None);
+    assert_eq!(y, x.to_f64());
 }
 
 #[test]

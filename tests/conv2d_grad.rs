@@ -8,10 +8,8 @@ mod common;
 use common::*;
 use i2uv::cpu::Rng;
 use i2uv::gradcheck::{format_table, GradCheckRow, GPU_TOLERANCE};
-use i2uv::ops::conv2d::{Activation, Conv2dDesc, Method};
-use i2uv::ops::conv2d_grad::{
-    conv2d_backward_ref64, conv2d_forward_ref64, gradcheck, TrainConv, WeightTile,
-};
+use i2uv::ops::conv2d::{conv2d_ref, Activation, Conv2dDesc, Method};
+use i2uv::ops::conv2d_grad::{conv2d_backward_ref, gradcheck, TrainConv, WeightTile};
 use i2uv::{Recorder, Shape, Tensor};
 
 fn desc(cin: usize, cout: usize, kernel: usize, stride: usize, pad: usize) -> Conv2dDesc {
@@ -141,7 +139,7 @@ fn backward_case(what: &str, c: &Case, accumulate: bool, rng: &mut Rng) {
         .zip(&c.shapes)
         .map(|(x, s)| (x.as_slice(), *s))
         .collect();
-    let (want_dx, want_dw, want_db) = conv2d_backward_ref64(c.desc, &refs, &w, &f64s(&g));
+    let (want_dx, want_dw, want_db) = conv2d_backward_ref(c.desc, &refs, &w, &f64s(&g));
     for (i, t) in dxs.iter().enumerate() {
         let mut want = want_dx[i].clone();
         if accumulate {
@@ -267,7 +265,7 @@ fn weight_gradient_every_chunking() {
             .zip(&c.shapes)
             .map(|(x, s)| (x.as_slice(), *s))
             .collect();
-        let (_, want_dw, _) = conv2d_backward_ref64(d, &refs, &w, &f64s(&g));
+        let (_, want_dw, _) = conv2d_backward_ref(d, &refs, &w, &f64s(&g));
         let default = WeightTile::choose(ctx().profile, &d);
         for target in [1, 7, 1 << 20] {
             let tile = WeightTile { target, ..default };
@@ -335,7 +333,7 @@ fn forward_activations_and_repack() {
         let mut rec = Recorder::new(ctx());
         c.layer.record_forward(&mut rec, &xr, &y).unwrap();
         rec.run().unwrap();
-        let want: Vec<f64> = conv2d_forward_ref64(d, &refs, &w, Some(&f64s(&c.b)))
+        let want: Vec<f64> = conv2d_ref(d, &refs, &w, Some(&f64s(&c.b)))
             .into_iter()
             .map(apply)
             .collect();
@@ -363,7 +361,7 @@ fn forward_activations_and_repack() {
             .unwrap();
         rec.run().unwrap();
         let w2d = f64s(&w2);
-        let want: Vec<f64> = conv2d_forward_ref64(d, &refs, &w2d, Some(&f64s(&b2)))
+        let want: Vec<f64> = conv2d_ref(d, &refs, &w2d, Some(&f64s(&b2)))
             .into_iter()
             .map(apply)
             .collect();
@@ -372,7 +370,7 @@ fn forward_activations_and_repack() {
             &y.download(ctx()).unwrap(),
             &want,
         );
-        let (want_dx, _, _) = conv2d_backward_ref64(d, &refs, &w2d, &f64s(&g));
+        let (want_dx, _, _) = conv2d_backward_ref(d, &refs, &w2d, &f64s(&g));
         for (i, t) in dxs.iter().enumerate() {
             check(
                 &format!("repacked d_input{i}"),

@@ -48,7 +48,7 @@ fn grid_sample_matches_reference() {
         let features = random(fs, &mut r);
         let uv = uv_map(gs, &mut r);
         let got = run(&features, &uv);
-        let want = grid_sample_uv_ref(&features, &uv);
+        let want = reference(&features, &uv);
         assert_eq!(want.shape, out_shape(fs, gs));
         assert_close(&format!("grid_sample {fs} at {gs}"), &got, &want.data, 1e-4);
     }
@@ -64,7 +64,7 @@ fn far_outside_is_zero() {
     uv.data[16] = 2.0;
     uv.data[17] = -2.0;
     let got = run(&features, &uv);
-    let want = grid_sample_uv_ref(&features, &uv);
+    let want = reference(&features, &uv);
     for (i, (g, w)) in got.iter().zip(&want.data).enumerate() {
         assert!((g - w).abs() <= 1e-5, "#{i}: got {g}, expected {w}");
     }
@@ -120,7 +120,7 @@ fn hand_checked() {
     assert_close("hand-checked gpu", &got, &want, 1e-6);
     assert_close(
         "hand-checked ref",
-        &grid_sample_uv_ref(&features, &uv).data,
+        &reference(&features, &uv).data,
         &want,
         1e-6,
     );
@@ -168,4 +168,11 @@ fn shape_mismatch_is_an_error() {
     ));
     assert!(e.contains("batch"), "{e}");
     assert_eq!(rec.dispatch_count(), 0);
+}
+
+/// The f64 reference on host tensors (rounded back to f32 for the comparison).
+fn reference(features: &HostTensor, uv: &HostTensor) -> HostTensor {
+    let (f, g) = (features.shape, uv.shape);
+    let y = grid_sample_uv_ref(f, &features.to_f64(), g, &uv.to_f64());
+    HostTensor::from_f64(Shape::new(f.n, f.c, g.h, g.w), &y)
 }

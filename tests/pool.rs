@@ -41,7 +41,7 @@ fn max_pool_matches_reference() {
     for (shape, k, s, p) in cases {
         let x = random(shape, &mut r);
         let got = run(&x, k, s, p);
-        let want = max_pool2d_ref(&x, k, s, p);
+        let want = reference(&x, k, s, p);
         assert_close(
             &format!("max_pool2d {shape} k{k} s{s} p{p}"),
             &got,
@@ -63,7 +63,7 @@ fn hand_checked_padding_is_minus_infinity() {
     // Windows: rows {0,1} cols {0,1} → −1; rows {0,1} cols {1,2,3} → −2;
     // rows {1,2,3} cols {0,1} → −5; rows {1,2,3} cols {1,2,3} → −6.
     assert_eq!(run(&x, 3, 2, 1), want);
-    assert_eq!(max_pool2d_ref(&x, 3, 2, 1).data, want);
+    assert_eq!(reference(&x, 3, 2, 1).data, want);
     // Increasing values: the bottom-right of each window wins.
     let x = HostTensor::new(Shape::new(1, 1, 4, 4), (0..16).map(|i| i as f32).collect());
     assert_eq!(run(&x, 3, 2, 1), [5.0, 7.0, 13.0, 15.0]);
@@ -77,7 +77,7 @@ fn nan_propagates_like_pytorch() {
     let got = run(&x, 3, 2, 1);
     assert!(got[0].is_nan(), "{got:?}");
     assert_eq!(&got[1..], &[7.0, 13.0, 15.0]);
-    assert!(max_pool2d_ref(&x, 3, 2, 1).data[0].is_nan());
+    assert!(reference(&x, 3, 2, 1).data[0].is_nan());
 }
 
 #[test]
@@ -125,4 +125,10 @@ fn shape_mismatch_is_an_error() {
     ));
     assert!(e.contains("smaller"), "{e}");
     assert_eq!(rec.dispatch_count(), 0);
+}
+
+/// The f64 reference on host tensors (rounded back to f32 for the comparison).
+fn reference(x: &HostTensor, kernel: usize, stride: usize, pad: usize) -> HostTensor {
+    let y = max_pool2d_ref(x.shape, &x.to_f64(), kernel, stride, pad);
+    HostTensor::from_f64(max_pool2d_output(x.shape, kernel, stride, pad), &y)
 }

@@ -3,10 +3,8 @@ mod common;
 use common::*;
 use i2uv::cpu::HostTensor;
 use i2uv::gradcheck::format_table;
-use i2uv::ops::pool::{max_pool2d, max_pool2d_output};
-use i2uv::ops::pool_grad::{
-    gradcheck, max_pool2d_argmax_ref, max_pool2d_backward, max_pool2d_backward_ref,
-};
+use i2uv::ops::pool::{max_pool2d, max_pool2d_argmax_ref, max_pool2d_output};
+use i2uv::ops::pool_grad::{gradcheck, max_pool2d_backward, max_pool2d_backward_ref};
 use i2uv::{Recorder, Shape};
 
 fn f64s(v: &[f32]) -> Vec<f64> {

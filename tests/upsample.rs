@@ -33,7 +33,7 @@ fn upsample_matches_reference() {
     ] {
         let x = random(shape, &mut r);
         let got = run(&x);
-        let want = upsample_bilinear2x_ref(&x);
+        let want = reference(&x);
         assert_eq!(
             want.shape,
             Shape::new(shape.n, shape.c, 2 * shape.h, 2 * shape.w)
@@ -51,7 +51,7 @@ fn hand_checked_2x2() {
         .map(|i| ((i % 4) as f32 + 2.0 * (i / 4) as f32) / 3.0)
         .collect();
     assert_close("2x2 gpu", &run(&x), &want, 1e-6);
-    assert_close("2x2 ref", &upsample_bilinear2x_ref(&x).data, &want, 1e-7);
+    assert_close("2x2 ref", &reference(&x).data, &want, 1e-7);
     // Corners are copied exactly.
     let got = run(&x);
     assert_eq!([got[0], got[3], got[12], got[15]], [0.0, 1.0, 2.0, 3.0]);
@@ -87,4 +87,10 @@ fn shape_mismatch_is_an_error() {
         );
     }
     assert_eq!(rec.dispatch_count(), 0);
+}
+
+/// The f64 reference on host tensors (rounded back to f32 for the comparison).
+fn reference(x: &HostTensor) -> HostTensor {
+    let y = upsample_bilinear2x_ref(x.shape, &x.to_f64());
+    HostTensor::from_f64(upsample_bilinear2x_output(x.shape), &y)
 }

@@ -180,7 +180,7 @@ fn mesh_to_uv_to_mesh_round_trip_on_posed_hands() {
         let layout = UvLayout::build(&m.template, res, DEFAULT_PADDING).unwrap();
         let sampler = UvSampler::new(&m.template, res).unwrap();
         let maps = layout.mesh_to_uv_ref(&verts, n).unwrap();
-        let back = sampler.uv_to_mesh_ref(&maps, n).unwrap();
+        let back = narrow(&sampler.uv_to_mesh_ref(&wide(&maps), n).unwrap());
         let (mean, max) = errors_mm(&back, &verts);
         println!("round trip R = {res}: mean {mean:.3} mm, max {max:.3} mm");
         figures.push((res, mean, max));
@@ -256,7 +256,7 @@ fn uv_to_mesh_and_its_backward_gpu_match_cpu() {
     let mut rec = Recorder::new(ctx());
     op.record(&mut rec, &upload(&maps), &out).unwrap();
     rec.run().unwrap();
-    let expected = sampler.uv_to_mesh_ref(&maps.data, n).unwrap();
+    let expected = narrow(&sampler.uv_to_mesh_ref(&maps.to_f64(), n).unwrap());
     assert_close("uv_to_mesh", &out.download(ctx()).unwrap(), &expected, 1e-5);
     // Backward: the transpose, checked against the CPU and by the adjoint identity
     // <A·map, g> = <map, Aᵀ·g>.
@@ -265,7 +265,7 @@ fn uv_to_mesh_and_its_backward_gpu_match_cpu() {
     let mut rec = Recorder::new(ctx());
     op.record_backward(&mut rec, &upload(&g), &grad).unwrap();
     rec.run().unwrap();
-    let grad_cpu = sampler.uv_to_mesh_backward_ref(&g.data, n).unwrap();
+    let grad_cpu = narrow(&sampler.uv_to_mesh_backward_ref(&g.to_f64(), n).unwrap());
     let got = grad.download(ctx()).unwrap();
     assert_close("uv_to_mesh backward", &got, &grad_cpu, 1e-5);
     let dot = |a: &[f32], b: &[f32]| {
@@ -381,10 +381,17 @@ fn fine_template_maps_round_trip_and_carry_detail() {
         .pose(&m, &pose, &HandShape::default(), Side::Right, true)
         .unwrap();
     let flat: Vec<f32> = v.iter().flatten().copied().collect();
-    let back = sampler
-        .uv_to_mesh_ref(&layout.mesh_to_uv_ref(&flat, 1).unwrap(), 1)
-        .unwrap();
+    let maps = layout.mesh_to_uv_ref(&flat, 1).unwrap();
+    let back = narrow(&sampler.uv_to_mesh_ref(&wide(&maps), 1).unwrap());
     let (mean, max) = errors_mm(&back, &flat);
     println!("fine round trip R = 256: mean {mean:.3} mm, max {max:.3} mm");
     assert!(mean <= 0.3 && max <= 2.0, "{mean} {max}");
+}
+
+fn wide(v: &[f32]) -> Vec<f64> {
+    v.iter().map(|&x| x as f64).collect()
+}
+
+fn narrow(v: &[f64]) -> Vec<f32> {
+    v.iter().map(|&x| x as f32).collect()
 }

@@ -317,8 +317,31 @@ impl UvSampler {
             .collect()
     }
 
-    /// CPU reference: maps [N, 3, R, R] → vertices [N, V, 3] (f64 accumulation).
-    pub fn uv_to_mesh_ref(&self, maps: &[f32], n: usize) -> Result<Vec<f32>> {
+    /// The taps of vertex `v` in f64 ([`UvSampler::taps`] as the references take them).
+    pub fn taps_ref(&self, v: usize) -> Vec<(usize, f64)> {
+        let res = self.res;
+        let (a, b) = (self.offsets[v] as usize, self.offsets[v + 1] as usize);
+        let inv = 1.0 / (b - a).max(1) as f64;
+        let s = (res - 1) as f64;
+        let mut out = Vec::with_capacity(4 * (b - a));
+        for t in &self.uvs[a..b] {
+            let x = (t[0] as f64 * s).clamp(0.0, s);
+            let y = ((1.0 - t[1] as f64) * s).clamp(0.0, s);
+            let x0 = (x.floor() as usize).min(res - 2);
+            let y0 = (y.floor() as usize).min(res - 2);
+            let (fx, fy) = (x - x0 as f64, y - y0 as f64);
+            out.extend([
+                (y0 * res + x0, (1.0 - fx) * (1.0 - fy) * inv),
+                (y0 * res + x0 + 1, fx * (1.0 - fy) * inv),
+                ((y0 + 1) * res + x0, (1.0 - fx) * fy * inv),
+                ((y0 + 1) * res + x0 + 1, fx * fy * inv),
+            ]);
+        }
+        out
+    }
+
+    /// CPU reference in f64: maps [N, 3, R, R] → vertices [N, V, 3].
+    pub fn uv_to_mesh_ref(&self, maps: &[f64], n: usize) -> Result<Vec<f64>> {
         let plane = self.res * self.res;
         if maps.len() != n * 3 * plane {
             return Err(Error::shape(
@@ -331,14 +354,36 @@ impl UvSampler {
             ));
         }
         let v = self.vertex_count;
-        let mut out = vec![0.0f32; n * v * 3];
+        let mut out = vec![0.0; n * v * 3];
         for i in 0..v {
-            let taps = self.taps(i);
+            let taps = self.taps_ref(i);
             for b in 0..n {
                 for c in 0..3 {
                     let m = &maps[(b * 3 + c) * plane..(b * 3 + c + 1) * plane];
-                    let x: f64 = taps.iter().map(|&(k, w)| w as f64 * m[k] as f64).sum();
-                    out[(b * v + i) * 3 + c] = x as f32;
+                    out[(b * v + i) * 3 + c] = taps.iter().map(|&(k, w)| w * m[k]).sum();
+                }
+            }
+        }
+        Ok(out)
+    }
+
+    /// CPU reference of the backward in f64: ∂L/∂vertices [N, V, 3] → ∂L/∂maps [N, 3, R, R].
+    pub fn uv_to_mesh_backward_ref(&self, grad: &[f64], n: usize) -> Result<Vec<f64>> {
+        let v = self.vertex_count;
+        if grad.len() != n * v * 3 {
+            return Err(Error::shape(
+                "uv_to_mesh_backward",
+                format!("{} values for [N={n}, V={v}, 3]", grad.len()),
+            ));
+        }
+        let plane = self.res * self.res;
+        let mut out = vec![0.0; n * 3 * plane];
+        for i in 0..v {
+            for (k, w) in self.taps_ref(i) {
+                for b in 0..n {
+                    for c in 0..3 {
+                        out[(b * 3 + c) * plane + k] += w * grad[(b * v + i) * 3 + c];
+                    }
                 }
             }
         }
@@ -366,29 +411,6 @@ impl UvSampler {
             offsets.push(entries.len() as u32);
         }
         (offsets, entries)
-    }
-
-    /// CPU reference of the backward: ∂L/∂vertices [N, V, 3] → ∂L/∂maps [N, 3, R, R].
-    pub fn uv_to_mesh_backward_ref(&self, grad: &[f32], n: usize) -> Result<Vec<f32>> {
-        let v = self.vertex_count;
-        if grad.len() != n * v * 3 {
-            return Err(Error::shape(
-                "uv_to_mesh_backward",
-                format!("{} values for [N={n}, V={v}, 3]", grad.len()),
-            ));
-        }
-        let plane = self.res * self.res;
-        let mut out = vec![0.0f64; n * 3 * plane];
-        for i in 0..v {
-            for (k, w) in self.taps(i) {
-                for b in 0..n {
-                    for c in 0..3 {
-                        out[(b * 3 + c) * plane + k] += w as f64 * grad[(b * v + i) * 3 + c] as f64;
-                    }
-                }
-            }
-        }
-        Ok(out.into_iter().map(|x| x as f32).collect())
     }
 }
 

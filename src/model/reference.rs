@@ -5,8 +5,9 @@
 //! activations and residuals separate, the decoder's concatenation is the conv's list of inputs.
 //! [`forward`] is the inference network (batch norm on running statistics), which a test checks
 //! the GPU forward against without PyTorch. In training mode the same layers, recorded on a
-//! [`Tape`], give every parameter's gradient ([`CpuNet::backward`]), the oracle the whole-network
-//! gradient check (`train::netcheck`) holds the GPU backward to.
+//! [`Tape`], give every parameter's gradient ([`CpuNet::backward`]), at the f64 forward or, on a
+//! [`Tape::pinned`] to the GPU's activations, at the GPU's: the oracle the whole-network gradient
+//! check (`train::netcheck`) holds the GPU backward to.
 //!
 //! The layout follows `model::network` and `train::net`: [`CpuNet::affine`] is the encoder, the
 //! laterals and AffineNet (I^0..I^4), [`CpuNet::sr`] is SRNet; the tape's nodes are those of
@@ -20,15 +21,16 @@ use crate::error::{Error, Result};
 use crate::gpu::Shape;
 use crate::model::network::Outputs;
 use crate::model::weights::Weights;
-use crate::ops::activation_grad::{activation_backward_ref, activation_forward_ref};
-use crate::ops::batch_norm_train::{batch_norm_train_backward_ref, batch_norm_train_ref, BnMode};
-use crate::ops::conv2d::{Activation, Conv2dDesc, MAX_INPUTS};
-use crate::ops::conv2d_grad::{conv2d_backward_ref64, conv2d_forward_ref64};
-use crate::ops::grid_sample_grad::{grid_sample_uv_backward_ref, grid_sample_uv_ref_f64};
-use crate::ops::pool::max_pool2d_output;
-use crate::ops::pool_grad::{max_pool2d_backward_ref, max_pool2d_forward_ref};
-use crate::ops::upsample::upsample_bilinear2x_output;
-use crate::ops::upsample_grad::{upsample_bilinear2x_backward_ref, upsample_bilinear2x_ref_f64};
+use crate::ops::activation_grad::{activation_backward_ref, activation_ref};
+use crate::ops::batch_norm_train::{batch_norm_backward_ref, batch_norm_ref, BnMode, BN_EPS};
+use crate::ops::conv2d::{conv2d_ref, Activation, Conv2dDesc, MAX_INPUTS};
+use crate::ops::conv2d_grad::conv2d_backward_ref;
+use crate::ops::grid_sample::grid_sample_uv_ref;
+use crate::ops::grid_sample_grad::grid_sample_uv_backward_ref;
+use crate::ops::pool::{max_pool2d_output, max_pool2d_ref};
+use crate::ops::pool_grad::max_pool2d_backward_ref;
+use crate::ops::upsample::{upsample_bilinear2x_output, upsample_bilinear2x_ref};
+use crate::ops::upsample_grad::upsample_bilinear2x_backward_ref;
 
 /// A handle to a tensor of a [`Tape`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -83,6 +85,8 @@ pub struct Tape {
     needs_grad: Vec<bool>,
     nodes: Vec<Node>,
     bn_mode: BnMode,
+    /// Values that replace what the nodes compute, tensor by tensor (see [`Tape::pinned`]).
+    pinned: Option<Vec<(Shape, Vec<f64>)>>,
 }
 
 impl Tape {
@@ -94,6 +98,20 @@ impl Tape {
             needs_grad: Vec::new(),
             nodes: Vec::new(),
             bn_mode,
+            pinned: None,
+        }
+    }
+
+    /// A tape whose tensors take the given values, in the order the forward creates them,
+    /// instead of what its nodes compute: the forward of another implementation (the GPU's),
+    /// so that the backward is evaluated at exactly that point. Every decision the backward
+    /// takes from the forward's values (which ReLU passes, which max-pool input wins, which
+    /// texels a sample reads) is then the same on both sides, and the gradients differ only by
+    /// rounding. A value whose shape differs from the node's is an error.
+    pub fn pinned(bn_mode: BnMode, values: Vec<(Shape, Vec<f64>)>) -> Self {
+        Self {
+            pinned: Some(values),
+            ..Self::new(bn_mode)
         }
     }
 
@@ -105,14 +123,39 @@ impl Tape {
                 format!("input of {} values for {shape}", data.len()),
             ));
         }
-        Ok(self.push(shape, data, false))
+        self.push(shape, data, false)
     }
 
-    fn push(&mut self, shape: Shape, data: Vec<f64>, needs_grad: bool) -> Act {
+    fn push(&mut self, shape: Shape, data: Vec<f64>, needs_grad: bool) -> Result<Act> {
+        let at = self.values.len();
+        let data = match &mut self.pinned {
+            None => data,
+            Some(pins) => {
+                let (s, v) = pins.get_mut(at).ok_or_else(|| {
+                    Error::InvalidArgument(format!("reference: no pinned value for tensor {at}"))
+                })?;
+                if *s != shape || v.len() != shape.len() {
+                    return Err(Error::shape(
+                        "reference",
+                        format!("tensor {at} is {shape}, its pinned value {s}"),
+                    ));
+                }
+                std::mem::take(v)
+            }
+        };
         self.shapes.push(shape);
         self.values.push(data);
         self.needs_grad.push(needs_grad);
-        Act(self.values.len() - 1)
+        Ok(Act(at))
+    }
+
+    /// How many tensors the tape holds.
+    pub fn len(&self) -> usize {
+        self.values.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.values.is_empty()
     }
 
     pub fn shape(&self, a: Act) -> Shape {
@@ -205,12 +248,12 @@ impl<'a> CpuNet<'a> {
             .iter()
             .map(|&a| (tape.data(a), tape.shape(a)))
             .collect();
-        let pre = conv2d_forward_ref64(desc, &ins, self.param(&format!("{layer}.weight"))?, bias);
+        let pre = conv2d_ref(desc, &ins, self.param(&format!("{layer}.weight"))?, bias);
         let out = tape.push(
             Shape::new(first.n, desc.cout, oh, ow),
-            activation_forward_ref(act, &pre),
+            activation_ref(act, &pre),
             true,
-        );
+        )?;
         tape.nodes.push(Node::Conv {
             layer: layer.to_string(),
             desc,
@@ -242,7 +285,7 @@ impl<'a> CpuNet<'a> {
                 format!("{layer}: parameters or residual do not fit {shape}"),
             ));
         }
-        let f = batch_norm_train_ref(
+        let f = batch_norm_ref(
             shape,
             tape.bn_mode,
             tape.data(x),
@@ -250,10 +293,11 @@ impl<'a> CpuNet<'a> {
             beta,
             rm,
             rv,
+            BN_EPS as f64,
             residual.map(|r| tape.data(r)),
             act,
         );
-        let y = tape.push(shape, f.y, true);
+        let y = tape.push(shape, f.y, true)?;
         tape.nodes.push(Node::Bn {
             layer: layer.to_string(),
             x,
@@ -287,18 +331,18 @@ impl<'a> CpuNet<'a> {
         if out.is_empty() {
             return Err(Error::shape("reference max pool", format!("{shape}")));
         }
-        let v = max_pool2d_forward_ref(shape, tape.data(x), 3, 2, 1);
-        let y = tape.push(out, v, tape.needs_grad[x.0]);
+        let v = max_pool2d_ref(shape, tape.data(x), 3, 2, 1);
+        let y = tape.push(out, v, tape.needs_grad[x.0])?;
         tape.nodes.push(Node::MaxPool { x, y });
         Ok(y)
     }
 
-    fn upsample(tape: &mut Tape, x: Act) -> Act {
+    fn upsample(tape: &mut Tape, x: Act) -> Result<Act> {
         let shape = tape.shape(x);
-        let v = upsample_bilinear2x_ref_f64(shape, tape.data(x));
-        let y = tape.push(upsample_bilinear2x_output(shape), v, tape.needs_grad[x.0]);
+        let v = upsample_bilinear2x_ref(shape, tape.data(x));
+        let y = tape.push(upsample_bilinear2x_output(shape), v, tape.needs_grad[x.0])?;
         tape.nodes.push(Node::Upsample { x, y });
-        y
+        Ok(y)
     }
 
     fn grid_sample(tape: &mut Tape, features: Act, uv: Act) -> Result<Act> {
@@ -309,8 +353,8 @@ impl<'a> CpuNet<'a> {
                 format!("features {f}, uv {g}"),
             ));
         }
-        let v = grid_sample_uv_ref_f64(f, tape.data(features), g, tape.data(uv));
-        let y = tape.push(Shape::new(f.n, f.c, g.h, g.w), v, true);
+        let v = grid_sample_uv_ref(f, tape.data(features), g, tape.data(uv));
+        let y = tape.push(Shape::new(f.n, f.c, g.h, g.w), v, true)?;
         tape.nodes.push(Node::GridSample { features, uv, y });
         Ok(y)
     }
@@ -325,7 +369,7 @@ impl<'a> CpuNet<'a> {
         }
         let v = tape.data(a).iter().zip(tape.data(b)).map(|(x, y)| x + y);
         let v = v.collect();
-        let y = tape.push(shape, v, true);
+        let y = tape.push(shape, v, true)?;
         tape.nodes.push(Node::Add { a, b, y });
         Ok(y)
     }
@@ -340,17 +384,20 @@ impl<'a> CpuNet<'a> {
         for (l, &blocks) in bb.blocks().iter().enumerate() {
             for j in 0..blocks {
                 let p = format!("encoder.layer{}.{j}", l + 1);
-                // ResNet v1.5: the stride sits on the 3×3 conv of the first block.
+                // ResNet v1.5: the stride sits on the 3×3 conv of the first block. The order
+                // of the layers is `train::net`'s, so that a pinned tape lines up with its tape.
                 let stride = if l > 0 && j == 0 { 2 } else { 1 };
-                let identity = if self
-                    .w
-                    .params
-                    .contains_key(&format!("{p}.downsample.0.weight"))
-                {
-                    let (d, b) = (format!("{p}.downsample.0"), format!("{p}.downsample.1"));
-                    self.conv_bn(tape, &d, &b, x, stride, None, none)?
-                } else {
-                    x
+                let identity = |tape: &mut Tape, x| -> Result<Act> {
+                    if self
+                        .w
+                        .params
+                        .contains_key(&format!("{p}.downsample.0.weight"))
+                    {
+                        let (d, b) = (format!("{p}.downsample.0"), format!("{p}.downsample.1"));
+                        self.conv_bn(tape, &d, &b, x, stride, None, none)
+                    } else {
+                        Ok(x)
+                    }
                 };
                 let cb = |tape: &mut Tape, x, n: usize, s, res, act| {
                     let (c, b) = (format!("{p}.conv{n}"), format!("{p}.bn{n}"));
@@ -359,10 +406,12 @@ impl<'a> CpuNet<'a> {
                 x = if bb.bottleneck() {
                     let t = cb(tape, x, 1, 1, None, relu)?;
                     let t = cb(tape, t, 2, stride, None, relu)?;
-                    cb(tape, t, 3, 1, Some(identity), relu)?
+                    let id = identity(tape, x)?;
+                    cb(tape, t, 3, 1, Some(id), relu)?
                 } else {
                     let t = cb(tape, x, 1, stride, None, relu)?;
-                    cb(tape, t, 2, 1, Some(identity), relu)?
+                    let id = identity(tape, x)?;
+                    cb(tape, t, 2, 1, Some(id), relu)?
                 };
             }
             taps.push(x);
@@ -387,16 +436,16 @@ impl<'a> CpuNet<'a> {
             )
         };
         // AffineNet: D'^4 from Up(E^5), then the affine connection at every level.
-        let u = Self::upsample(tape, e[4]);
+        let u = Self::upsample(tape, e[4])?;
         let mut d_prime = up_bn(tape, &[u], "decoder.up.4".into())?;
         let mut uv = vec![head(tape, d_prime, 4)?];
         for i in (0..4).rev() {
             let prev = *uv.last().expect("the coarser level comes first");
             let sampled = Self::grid_sample(tape, e[i], prev)?;
-            let a = Self::upsample(tape, sampled);
-            let ud = Self::upsample(tape, d_prime);
+            let a = Self::upsample(tape, sampled)?;
+            let ud = Self::upsample(tape, d_prime)?;
             let d = up_bn(tape, &[ud], format!("decoder.up.{i}"))?;
-            let ui = Self::upsample(tape, prev);
+            let ui = Self::upsample(tape, prev)?;
             d_prime = up_bn(tape, &[a, d, ui], format!("decoder.fuse.{i}"))?;
             uv.push(head(tape, d_prime, i)?);
         }
@@ -468,7 +517,7 @@ impl<'a> CpuNet<'a> {
                         .map(|&a| (tape.data(a), tape.shape(a)))
                         .collect();
                     let weight = self.param(&format!("{layer}.weight"))?;
-                    let (dx, dw, db) = conv2d_backward_ref64(*desc, &ins, weight, &g_pre);
+                    let (dx, dw, db) = conv2d_backward_ref(*desc, &ins, weight, &g_pre);
                     add_param(format!("{layer}.weight"), dw);
                     if self.params.contains_key(&format!("{layer}.bias")) {
                         add_param(format!("{layer}.bias"), db);
@@ -489,7 +538,7 @@ impl<'a> CpuNet<'a> {
                     let Some(g) = grads[y.0].take() else {
                         continue;
                     };
-                    let b = batch_norm_train_backward_ref(
+                    let b = batch_norm_backward_ref(
                         tape.shape(*x),
                         tape.bn_mode,
                         tape.data(*x),

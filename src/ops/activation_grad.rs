@@ -176,7 +176,7 @@ pub fn copy(rec: &mut Recorder, src: &Tensor, dst: &Tensor) -> Result<()> {
 // CPU references (f64)
 
 /// The activation itself, in f64.
-pub fn activation_ref(act: Activation, v: f64) -> f64 {
+pub fn activation_value(act: Activation, v: f64) -> f64 {
     match act {
         Activation::None => v,
         Activation::Relu => v.max(0.0),
@@ -200,8 +200,8 @@ pub fn activation_grad_from_output(act: Activation, y: f64) -> f64 {
 }
 
 /// Element-wise forward in f64.
-pub fn activation_forward_ref(act: Activation, x: &[f64]) -> Vec<f64> {
-    x.iter().map(|&v| activation_ref(act, v)).collect()
+pub fn activation_ref(act: Activation, x: &[f64]) -> Vec<f64> {
+    x.iter().map(|&v| activation_value(act, v)).collect()
 }
 
 /// CPU backward: `grad_x = grad_y · act'(y)` from the output `y`.
@@ -245,9 +245,9 @@ pub fn gradcheck(ctx: &GpuContext, rng: &mut Rng) -> Result<Vec<GradCheckRow>> {
         // Inputs at least 1e-3 from 0: the ReLU kink stays outside the FD stencil (h = 1e-6).
         let x: Vec<f64> = to_f64(&to_f32(&away_from_zero(len, 1e-3, rng)));
         let w: Vec<f64> = (0..len).map(|_| rng.uniform(-1.0, 1.0) as f64).collect();
-        let y = activation_forward_ref(act, &x);
+        let y = activation_ref(act, &x);
         let analytic = activation_backward_ref(act, &y, &w);
-        let numeric = finite_differences(|x| dot(&w, &activation_forward_ref(act, x)), &x, 1e-6);
+        let numeric = finite_differences(|x| dot(&w, &activation_ref(act, x)), &x, 1e-6);
         rows.push(GradCheckRow::cpu(
             format!("{name} / d_x"),
             shape.to_string(),

@@ -1,7 +1,6 @@
 //! Batch normalisation in its inference form: a per-channel affine map `y = x·scale[c] + shift[c]`
 //! with (scale, shift) folded once from the running statistics.
 
-use crate::cpu::HostTensor;
 use crate::error::{Error, Result};
 use crate::gpu::{grid_1d, Access, GpuContext, KernelProfile, Recorder, ShaderSpec, Shape, Tensor};
 
@@ -162,46 +161,4 @@ impl BatchNorm {
         );
         rec.dispatch(&spec, &params, &[x, &self.scale, &self.shift, out], groups)
     }
-}
-
-/// CPU reference in f64 from the raw statistics: `(x − mean)/sqrt(var + eps)·gamma + beta`.
-///
-/// # Panics
-/// If a statistic's length differs from the channel count of `x`.
-pub fn batch_norm_ref(
-    x: &HostTensor,
-    gamma: &[f32],
-    beta: &[f32],
-    mean: &[f32],
-    var: &[f32],
-    eps: f32,
-) -> HostTensor {
-    let s = x.shape;
-    for (name, v) in [
-        ("gamma", gamma),
-        ("beta", beta),
-        ("mean", mean),
-        ("var", var),
-    ] {
-        assert_eq!(
-            v.len(),
-            s.c,
-            "batch_norm_ref: {name} length vs channels of {s}"
-        );
-    }
-    let mut out = HostTensor::zeros(s);
-    for n in 0..s.n {
-        for c in 0..s.c {
-            let inv = 1.0 / (var[c] as f64 + eps as f64).sqrt();
-            for y in 0..s.h {
-                for xx in 0..s.w {
-                    let i = x.index(n, c, y, xx);
-                    let v = (x.data[i] as f64 - mean[c] as f64) * inv * gamma[c] as f64
-                        + beta[c] as f64;
-                    out.data[i] = v as f32;
-                }
-            }
-        }
-    }
-    out
 }

@@ -19,7 +19,7 @@ use crate::gpu::{
 };
 use crate::gradcheck::{dot, finite_differences, GradCheckRow};
 use crate::ops::activation_grad::{
-    act_code, activation_grad_from_output, activation_ref, to_f32, to_f64,
+    act_code, activation_grad_from_output, activation_value, to_f32, to_f64,
 };
 use crate::ops::conv2d::Activation;
 
@@ -443,12 +443,13 @@ fn index(s: Shape, n: usize, c: usize, p: usize) -> usize {
     (n * s.c + c) * s.plane() + p
 }
 
-/// CPU forward in f64 (PyTorch `BatchNorm2d` + residual + activation).
+/// CPU forward in f64 (PyTorch `BatchNorm2d` + residual + activation), in either mode: the one
+/// batch-norm reference, also that of the inference op (`ops::batch_norm`, frozen mode).
 ///
 /// # Panics
 /// If a slice's length does not match `shape`.
 #[allow(clippy::too_many_arguments)]
-pub fn batch_norm_train_ref(
+pub fn batch_norm_ref(
     shape: Shape,
     mode: BnMode,
     x: &[f64],
@@ -456,15 +457,15 @@ pub fn batch_norm_train_ref(
     beta: &[f64],
     running_mean: &[f64],
     running_var: &[f64],
+    eps: f64,
     residual: Option<&[f64]>,
     act: Activation,
 ) -> BnForwardRef {
     let (c_n, m) = (shape.c, shape.n * shape.plane());
-    assert_eq!(x.len(), shape.len(), "batch_norm_train_ref: x vs {shape}");
+    assert_eq!(x.len(), shape.len(), "batch_norm_ref: x vs {shape}");
     for v in [gamma, beta, running_mean, running_var] {
-        assert_eq!(v.len(), c_n, "batch_norm_train_ref: per-channel length");
+        assert_eq!(v.len(), c_n, "batch_norm_ref: per-channel length");
     }
-    let eps = BN_EPS as f64;
     let mom = BN_MOMENTUM as f64;
     let mut mean = running_mean.to_vec();
     let mut invstd: Vec<f64> = running_var.iter().map(|v| 1.0 / (v + eps).sqrt()).collect();
@@ -493,7 +494,7 @@ pub fn batch_norm_train_ref(
                 if let Some(r) = residual {
                     v += r[i];
                 }
-                y[i] = activation_ref(act, v);
+                y[i] = activation_value(act, v);
             }
         }
     }
@@ -509,7 +510,7 @@ pub fn batch_norm_train_ref(
 /// CPU backward in f64, from the forward's `mean` / `invstd` (see [`BnForwardRef`]) and output
 /// `y`. Train mode: `dx = γ·σ⁻¹·(dz − mean(dz) − x̂·mean(dz·x̂))`; frozen: `dx = γ·σ⁻¹·dz`.
 #[allow(clippy::too_many_arguments)]
-pub fn batch_norm_train_backward_ref(
+pub fn batch_norm_backward_ref(
     shape: Shape,
     mode: BnMode,
     x: &[f64],
@@ -626,8 +627,17 @@ fn forward(
     beta: &[f64],
     res: Option<&[f64]>,
 ) -> BnForwardRef {
-    batch_norm_train_ref(
-        case.shape, mode, x, gamma, beta, &case.rm, &case.rv, res, act,
+    batch_norm_ref(
+        case.shape,
+        mode,
+        x,
+        gamma,
+        beta,
+        &case.rm,
+        &case.rv,
+        BN_EPS as f64,
+        res,
+        act,
     )
 }
 
@@ -719,7 +729,7 @@ pub fn gradcheck(ctx: &GpuContext, rng: &mut Rng) -> Result<Vec<GradCheckRow>> {
                 let sh = shape.to_string();
                 let res = case.res.as_deref();
                 let fwd = forward(&case, mode, act, &case.x, &case.gamma, &case.beta, res);
-                let bwd = batch_norm_train_backward_ref(
+                let bwd = batch_norm_backward_ref(
                     shape,
                     mode,
                     &case.x,

@@ -19,7 +19,6 @@
 //! (`shaders/conv2d_pointwise.wgsl`): 64 output channels × 8 pixels per invocation, reading the
 //! direct packing.
 
-use crate::cpu::HostTensor;
 use crate::error::{Error, Result};
 use crate::gpu::{grid_1d, Access, GpuContext, Recorder, ShaderSpec, Shape, Tensor};
 use crate::ops::conv2d_tuning::{
@@ -51,14 +50,6 @@ impl Activation {
             Activation::None => 0,
             Activation::Relu => 1,
             Activation::Sigmoid => 2,
-        }
-    }
-
-    fn apply(self, v: f64) -> f64 {
-        match self {
-            Activation::None => v,
-            Activation::Relu => v.max(0.0),
-            Activation::Sigmoid => 1.0 / (1.0 + (-v).exp()),
         }
     }
 }
@@ -740,65 +731,101 @@ fn pack(params: &Conv2dParams, cob: usize) -> (Vec<f32>, Vec<f32>) {
     (packed, epi)
 }
 
-/// CPU reference, f64 accumulation, same semantics (zero padding).
-///
-/// Panics on inconsistent shapes (it is a test oracle); [`Conv2d::output_shape`] gives the errors.
-pub fn conv2d_ref(
-    inputs: &[&HostTensor],
-    params: &Conv2dParams,
-    residual: Option<&HostTensor>,
-) -> HostTensor {
-    let d = &params.desc;
-    let first = inputs[0].shape;
-    let cin: usize = inputs.iter().map(|t| t.shape.c).sum();
-    assert_eq!(cin, d.cin, "conv2d_ref: input channels");
-    let (oh, ow) = d.output_hw(first.h, first.w);
-    let shape = Shape::new(first.n, d.cout, oh, ow);
-    if let Some(r) = residual {
-        assert_eq!(r.shape, shape, "conv2d_ref: residual shape");
-    }
-    // Channel ci of the concatenation -> (tensor, its channel).
-    let mut channel_of = Vec::with_capacity(cin);
-    for (i, t) in inputs.iter().enumerate() {
+// ---------------------------------------------------------------------------------------------
+// f64 CPU reference.
+
+/// Channel c of the concatenation → (input, its channel), checking the shapes (test oracle:
+/// panics on inconsistent shapes).
+pub(crate) fn channel_map(
+    desc: &Conv2dDesc,
+    inputs: &[(&[f64], Shape)],
+) -> (Shape, Vec<(usize, usize)>) {
+    assert!(
+        !inputs.is_empty() && inputs.len() <= MAX_INPUTS,
+        "conv2d ref: 1..=3 inputs"
+    );
+    let first = inputs[0].1;
+    let mut map = Vec::new();
+    for (i, (data, s)) in inputs.iter().enumerate() {
         assert_eq!(
-            (t.shape.n, t.shape.h, t.shape.w),
-            (first.n, first.h, first.w)
+            (s.n, s.h, s.w),
+            (first.n, first.h, first.w),
+            "conv2d ref: N, H, W differ"
         );
-        channel_of.extend((0..t.shape.c).map(|c| (i, c)));
+        assert_eq!(data.len(), s.len(), "conv2d ref: input {i} length");
+        map.extend((0..s.c).map(|c| (i, c)));
     }
-    let k = d.kernel;
-    let mut out = HostTensor::zeros(shape);
+    assert_eq!(map.len(), desc.cin, "conv2d ref: input channels");
+    (first, map)
+}
+
+/// Visits every (output element, weight element, input element) triple of the conv:
+/// `f(out_index, weight_index, input, input_index)`.
+pub(crate) fn for_each_tap(
+    desc: &Conv2dDesc,
+    first: Shape,
+    map: &[(usize, usize)],
+    inputs: &[(&[f64], Shape)],
+    mut f: impl FnMut(usize, usize, usize, usize),
+) {
+    let (oh, ow) = desc.output_hw(first.h, first.w);
+    let k = desc.kernel;
     for n in 0..first.n {
-        for co in 0..d.cout {
+        for co in 0..desc.cout {
             for oy in 0..oh {
                 for ox in 0..ow {
-                    let mut acc = 0.0f64;
-                    for (ci, &(i, c)) in channel_of.iter().enumerate() {
-                        let x = inputs[i];
+                    let o = ((n * desc.cout + co) * oh + oy) * ow + ox;
+                    for (ci, &(i, c)) in map.iter().enumerate() {
+                        let s = inputs[i].1;
                         for ky in 0..k {
-                            let iy = (oy * d.stride + ky) as isize - d.pad as isize;
+                            let iy = (oy * desc.stride + ky) as isize - desc.pad as isize;
                             if iy < 0 || iy >= first.h as isize {
                                 continue;
                             }
                             for kx in 0..k {
-                                let ix = (ox * d.stride + kx) as isize - d.pad as isize;
+                                let ix = (ox * desc.stride + kx) as isize - desc.pad as isize;
                                 if ix < 0 || ix >= first.w as isize {
                                     continue;
                                 }
-                                let wv = params.weight[((co * d.cin + ci) * k + ky) * k + kx];
-                                acc += x.at(n, c, iy as usize, ix as usize) as f64 * wv as f64;
+                                let wi = ((co * desc.cin + ci) * k + ky) * k + kx;
+                                let xi =
+                                    ((n * s.c + c) * first.h + iy as usize) * first.w + ix as usize;
+                                f(o, wi, i, xi);
                             }
                         }
                     }
-                    let mut y = acc * params.scale[co] as f64 + params.shift[co] as f64;
-                    if let Some(r) = residual {
-                        y += r.at(n, co, oy, ox) as f64;
-                    }
-                    let i = out.index(n, co, oy, ox);
-                    out.data[i] = params.activation.apply(y) as f32;
                 }
             }
         }
     }
+}
+
+/// The pre-activation conv output `conv(concat(inputs)) + bias` in f64, NCHW.
+///
+/// Panics on inconsistent shapes (a test oracle); [`Conv2d::output_shape`] and
+/// `conv2d_grad::TrainConv` return the errors.
+pub fn conv2d_ref(
+    desc: Conv2dDesc,
+    inputs: &[(&[f64], Shape)],
+    weight: &[f64],
+    bias: Option<&[f64]>,
+) -> Vec<f64> {
+    let (first, map) = channel_map(&desc, inputs);
+    assert_eq!(
+        weight.len(),
+        desc.cout * desc.cin * desc.kernel * desc.kernel
+    );
+    let (oh, ow) = desc.output_hw(first.h, first.w);
+    let plane = oh * ow;
+    let mut out = vec![0.0f64; first.n * desc.cout * plane];
+    if let Some(b) = bias {
+        assert_eq!(b.len(), desc.cout);
+        for (i, v) in out.iter_mut().enumerate() {
+            *v = b[(i / plane) % desc.cout];
+        }
+    }
+    for_each_tap(&desc, first, &map, inputs, |o, wi, i, xi| {
+        out[o] += weight[wi] * inputs[i].0[xi];
+    });
     out
 }

@@ -23,7 +23,7 @@ use crate::cpu::Rng;
 use crate::error::{Error, Result};
 use crate::gpu::{grid_1d, Access, GpuContext, KernelProfile, Recorder, ShaderSpec, Shape, Tensor};
 use crate::gradcheck::{dot, finite_differences, GradCheckRow};
-use crate::ops::conv2d::{Activation, Conv2d, Conv2dDesc, MAX_INPUTS};
+use crate::ops::conv2d::{channel_map, conv2d_ref, for_each_tap, Activation, Conv2d, Conv2dDesc};
 
 const SHADER: &str = "conv2d_grad.wgsl";
 const UTIL: &str = "conv2d_grad_util.wgsl";
@@ -662,101 +662,9 @@ impl TrainConv {
 // ---------------------------------------------------------------------------------------------
 // f64 CPU references.
 
-/// Channel c of the concatenation → (input, its channel), checking the shapes (test oracle:
-/// panics on inconsistent shapes).
-fn channel_map(desc: &Conv2dDesc, inputs: &[(&[f64], Shape)]) -> (Shape, Vec<(usize, usize)>) {
-    assert!(
-        !inputs.is_empty() && inputs.len() <= MAX_INPUTS,
-        "conv2d ref: 1..=3 inputs"
-    );
-    let first = inputs[0].1;
-    let mut map = Vec::new();
-    for (i, (data, s)) in inputs.iter().enumerate() {
-        assert_eq!(
-            (s.n, s.h, s.w),
-            (first.n, first.h, first.w),
-            "conv2d ref: N, H, W differ"
-        );
-        assert_eq!(data.len(), s.len(), "conv2d ref: input {i} length");
-        map.extend((0..s.c).map(|c| (i, c)));
-    }
-    assert_eq!(map.len(), desc.cin, "conv2d ref: input channels");
-    (first, map)
-}
-
-/// Visits every (output element, weight element, input element) triple of the conv:
-/// `f(out_index, weight_index, input, input_index)`.
-fn for_each_tap(
-    desc: &Conv2dDesc,
-    first: Shape,
-    map: &[(usize, usize)],
-    inputs: &[(&[f64], Shape)],
-    mut f: impl FnMut(usize, usize, usize, usize),
-) {
-    let (oh, ow) = desc.output_hw(first.h, first.w);
-    let k = desc.kernel;
-    for n in 0..first.n {
-        for co in 0..desc.cout {
-            for oy in 0..oh {
-                for ox in 0..ow {
-                    let o = ((n * desc.cout + co) * oh + oy) * ow + ox;
-                    for (ci, &(i, c)) in map.iter().enumerate() {
-                        let s = inputs[i].1;
-                        for ky in 0..k {
-                            let iy = (oy * desc.stride + ky) as isize - desc.pad as isize;
-                            if iy < 0 || iy >= first.h as isize {
-                                continue;
-                            }
-                            for kx in 0..k {
-                                let ix = (ox * desc.stride + kx) as isize - desc.pad as isize;
-                                if ix < 0 || ix >= first.w as isize {
-                                    continue;
-                                }
-                                let wi = ((co * desc.cin + ci) * k + ky) * k + kx;
-                                let xi =
-                                    ((n * s.c + c) * first.h + iy as usize) * first.w + ix as usize;
-                                f(o, wi, i, xi);
-                            }
-                        }
-                    }
-                }
-            }
-        }
-    }
-}
-
-/// The pre-activation conv output `conv(concat(inputs)) + bias` in f64, NCHW.
-///
-/// Panics on inconsistent shapes (a test oracle); [`TrainConv`] returns the errors.
-pub fn conv2d_forward_ref64(
-    desc: Conv2dDesc,
-    inputs: &[(&[f64], Shape)],
-    weight: &[f64],
-    bias: Option<&[f64]>,
-) -> Vec<f64> {
-    let (first, map) = channel_map(&desc, inputs);
-    assert_eq!(
-        weight.len(),
-        desc.cout * desc.cin * desc.kernel * desc.kernel
-    );
-    let (oh, ow) = desc.output_hw(first.h, first.w);
-    let plane = oh * ow;
-    let mut out = vec![0.0f64; first.n * desc.cout * plane];
-    if let Some(b) = bias {
-        assert_eq!(b.len(), desc.cout);
-        for (i, v) in out.iter_mut().enumerate() {
-            *v = b[(i / plane) % desc.cout];
-        }
-    }
-    for_each_tap(&desc, first, &map, inputs, |o, wi, i, xi| {
-        out[o] += weight[wi] * inputs[i].0[xi];
-    });
-    out
-}
-
-/// The backward of [`conv2d_forward_ref64`] for `grad_out` = dL/d(pre-activation output):
+/// The backward of [`conv2d_ref`] for `grad_out` = dL/d(pre-activation output):
 /// (dL/d(input_i) for each input, dL/dW (OIHW), dL/dbias).
-pub fn conv2d_backward_ref64(
+pub fn conv2d_backward_ref(
     desc: Conv2dDesc,
     inputs: &[(&[f64], Shape)],
     weight: &[f64],
@@ -912,11 +820,11 @@ fn cpu_rows(v: &Variant, desc: Conv2dDesc, rows: &mut Vec<GradCheckRow>, rng: &m
     let loss = |xs: &[Vec<f64>], w: &[f64], b: Option<&[f64]>| {
         let owned = inputs(xs);
         let refs: Vec<(&[f64], Shape)> = owned.iter().map(|(d, s)| (d.as_slice(), *s)).collect();
-        dot(&proj, &conv2d_forward_ref64(desc, &refs, w, b))
+        dot(&proj, &conv2d_ref(desc, &refs, w, b))
     };
     let owned = inputs(&xs);
     let refs: Vec<(&[f64], Shape)> = owned.iter().map(|(d, s)| (d.as_slice(), *s)).collect();
-    let (dx, dw, db) = conv2d_backward_ref64(desc, &refs, &weight, &proj);
+    let (dx, dw, db) = conv2d_backward_ref(desc, &refs, &weight, &proj);
     let h = 1e-4;
     let shape = shapes_text(v.split, n, hw);
     for (i, x) in xs.iter().enumerate() {
@@ -1010,8 +918,8 @@ fn gpu_rows(
         .map(|((_, d), s)| (d.as_slice(), *s))
         .collect();
     let bias = v.bias.then_some(b64.as_slice());
-    let want_y = conv2d_forward_ref64(desc, &refs, &w64, bias);
-    let (want_dx, want_dw, want_db) = conv2d_backward_ref64(desc, &refs, &w64, &g64);
+    let want_y = conv2d_ref(desc, &refs, &w64, bias);
+    let (want_dx, want_dw, want_db) = conv2d_backward_ref(desc, &refs, &w64, &g64);
     let shape = shapes_text(v.split, n, hw);
     let name = |what: &str| format!("conv2d {} / {what}", v.name);
     rows.push(GradCheckRow::gpu(

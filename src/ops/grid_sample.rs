@@ -13,7 +13,6 @@
 //! 8 outputs (`paper`'s four affine connections at batch 1: 60 against 79 ms, 2026-12-14), and
 //! was removed.
 
-use crate::cpu::HostTensor;
 use crate::error::{Error, Result};
 use crate::gpu::{grid_1d, Access, KernelProfile, Recorder, ShaderSpec, Shape, Tensor};
 
@@ -122,41 +121,82 @@ pub fn grid_sample_uv(
     record(rec, features, uv, out)
 }
 
-/// CPU reference in f64.
-///
-/// # Panics
-/// If the batch sizes differ or `uv` has fewer than 2 channels.
-pub fn grid_sample_uv_ref(features: &HostTensor, uv: &HostTensor) -> HostTensor {
-    let (f, g) = (features.shape, uv.shape);
-    assert!(
-        f.n == g.n && g.c >= 2,
-        "grid_sample_uv_ref: features {f}, uv map {g}"
-    );
-    let mut out = HostTensor::zeros(Shape::new(f.n, f.c, g.h, g.w));
+// ---------------------------------------------------------------------------------------------
+// f64 CPU reference.
+
+/// One bilinear corner of a sample: position, weight, and ∂weight/∂ix, ∂weight/∂iy.
+pub(crate) struct Corner {
+    pub(crate) x: i64,
+    pub(crate) y: i64,
+    pub(crate) w: f64,
+    pub(crate) dx: f64,
+    pub(crate) dy: f64,
+}
+
+pub(crate) fn corners(ix: f64, iy: f64) -> [Corner; 4] {
+    let (x0, y0) = (ix.floor(), iy.floor());
+    let (wx1, wy1) = (ix - x0, iy - y0);
+    let (wx0, wy0) = (1.0 - wx1, 1.0 - wy1);
+    let (x0, y0) = (x0 as i64, y0 as i64);
+    [
+        Corner {
+            x: x0,
+            y: y0,
+            w: wx0 * wy0,
+            dx: -wy0,
+            dy: -wx0,
+        },
+        Corner {
+            x: x0 + 1,
+            y: y0,
+            w: wx1 * wy0,
+            dx: wy0,
+            dy: -wx1,
+        },
+        Corner {
+            x: x0,
+            y: y0 + 1,
+            w: wx0 * wy1,
+            dx: -wy1,
+            dy: wx0,
+        },
+        Corner {
+            x: x0 + 1,
+            y: y0 + 1,
+            w: wx1 * wy1,
+            dx: wy1,
+            dy: wx1,
+        },
+    ]
+}
+
+/// Sample position in pixels of grid pixel `p` of batch item `n`.
+pub(crate) fn position(f: Shape, g: Shape, uv: &[f64], n: usize, p: usize) -> (f64, f64) {
+    let at = n * g.c * g.plane() + p;
+    (
+        uv[at] * (f.w - 1) as f64,
+        uv[at + g.plane()] * (f.h - 1) as f64,
+    )
+}
+
+/// The flat offset of corner `k` inside a feature plane, where it lies inside the map.
+pub(crate) fn inside(f: Shape, k: &Corner) -> Option<usize> {
+    (k.x >= 0 && k.y >= 0 && (k.x as usize) < f.w && (k.y as usize) < f.h)
+        .then(|| k.y as usize * f.w + k.x as usize)
+}
+
+/// f64 CPU forward: `features` laid out as `f`, `uv` as `g`; returns `[N, C, Hg, Wg]`.
+pub fn grid_sample_uv_ref(f: Shape, features: &[f64], g: Shape, uv: &[f64]) -> Vec<f64> {
+    let mut out = vec![0.0; f.n * f.c * g.plane()];
     for n in 0..g.n {
-        for y in 0..g.h {
-            for x in 0..g.w {
-                let ix = uv.at(n, 0, y, x) as f64 * (f.w - 1) as f64;
-                let iy = uv.at(n, 1, y, x) as f64 * (f.h - 1) as f64;
-                let (x0, y0) = (ix.floor(), iy.floor());
-                let (wx1, wy1) = (ix - x0, iy - y0);
-                let corners = [
-                    (x0, y0, (1.0 - wx1) * (1.0 - wy1)),
-                    (x0 + 1.0, y0, wx1 * (1.0 - wy1)),
-                    (x0, y0 + 1.0, (1.0 - wx1) * wy1),
-                    (x0 + 1.0, y0 + 1.0, wx1 * wy1),
-                ];
-                let inside =
-                    |cx: f64, cy: f64| cx >= 0.0 && cx < f.w as f64 && cy >= 0.0 && cy < f.h as f64;
-                for c in 0..f.c {
-                    let mut v = 0.0f64;
-                    for &(cx, cy, w) in &corners {
-                        if inside(cx, cy) {
-                            v += w * features.at(n, c, cy as usize, cx as usize) as f64;
-                        }
+        for p in 0..g.plane() {
+            let (ix, iy) = position(f, g, uv, n, p);
+            for k in corners(ix, iy) {
+                if let Some(o) = inside(f, &k) {
+                    for c in 0..f.c {
+                        let plane = n * f.c + c;
+                        out[plane * g.plane() + p] += k.w * features[plane * f.plane() + o];
                     }
-                    let i = out.index(n, c, y, x);
-                    out.data[i] = v as f32;
                 }
             }
         }

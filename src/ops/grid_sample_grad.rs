@@ -15,6 +15,7 @@ use crate::cpu::Rng;
 use crate::error::{Error, Result};
 use crate::gpu::{grid_1d, Access, GpuContext, Recorder, ShaderSpec, Shape, Tensor};
 use crate::gradcheck::{dot, finite_differences, GradCheckRow};
+use crate::ops::grid_sample::{corners, grid_sample_uv_ref, inside, position};
 
 const SHADER: &str = "grid_sample_grad.wgsl";
 /// Small workgroups for the plane-per-invocation scatter: N·C can be as low as a few hundred.
@@ -129,86 +130,6 @@ pub fn grid_sample_uv_backward(
     rec.dispatch(&spec, &p, &[features, uv, grad_out, grad_uv], groups)
 }
 
-/// One bilinear corner of a sample: position, weight, and ∂weight/∂ix, ∂weight/∂iy.
-struct Corner {
-    x: i64,
-    y: i64,
-    w: f64,
-    dx: f64,
-    dy: f64,
-}
-
-fn corners(ix: f64, iy: f64) -> [Corner; 4] {
-    let (x0, y0) = (ix.floor(), iy.floor());
-    let (wx1, wy1) = (ix - x0, iy - y0);
-    let (wx0, wy0) = (1.0 - wx1, 1.0 - wy1);
-    let (x0, y0) = (x0 as i64, y0 as i64);
-    [
-        Corner {
-            x: x0,
-            y: y0,
-            w: wx0 * wy0,
-            dx: -wy0,
-            dy: -wx0,
-        },
-        Corner {
-            x: x0 + 1,
-            y: y0,
-            w: wx1 * wy0,
-            dx: wy0,
-            dy: -wx1,
-        },
-        Corner {
-            x: x0,
-            y: y0 + 1,
-            w: wx0 * wy1,
-            dx: -wy1,
-            dy: wx0,
-        },
-        Corner {
-            x: x0 + 1,
-            y: y0 + 1,
-            w: wx1 * wy1,
-            dx: wy1,
-            dy: wx1,
-        },
-    ]
-}
-
-/// Sample position in pixels of grid pixel `p` of batch item `n`.
-fn position(f: Shape, g: Shape, uv: &[f64], n: usize, p: usize) -> (f64, f64) {
-    let at = n * g.c * g.plane() + p;
-    (
-        uv[at] * (f.w - 1) as f64,
-        uv[at + g.plane()] * (f.h - 1) as f64,
-    )
-}
-
-/// The flat offset of corner `k` inside a feature plane, where it lies inside the map.
-fn inside(f: Shape, k: &Corner) -> Option<usize> {
-    (k.x >= 0 && k.y >= 0 && (k.x as usize) < f.w && (k.y as usize) < f.h)
-        .then(|| k.y as usize * f.w + k.x as usize)
-}
-
-/// f64 CPU forward: `features` laid out as `f`, `uv` as `g`; returns `[N, C, Hg, Wg]`.
-pub fn grid_sample_uv_ref_f64(f: Shape, features: &[f64], g: Shape, uv: &[f64]) -> Vec<f64> {
-    let mut out = vec![0.0; f.n * f.c * g.plane()];
-    for n in 0..g.n {
-        for p in 0..g.plane() {
-            let (ix, iy) = position(f, g, uv, n, p);
-            for k in corners(ix, iy) {
-                if let Some(o) = inside(f, &k) {
-                    for c in 0..f.c {
-                        let plane = n * f.c + c;
-                        out[plane * g.plane() + p] += k.w * features[plane * f.plane() + o];
-                    }
-                }
-            }
-        }
-    }
-    out
-}
-
 /// f64 CPU backward: `(∂L/∂features, ∂L/∂uv)` for the output gradient `grad_out`
 /// (`[N, C, Hg, Wg]`); the uv gradient has `g`'s shape with zeros in channels ≥ 2.
 pub fn grid_sample_uv_backward_ref(
@@ -296,11 +217,8 @@ pub fn gradcheck(ctx: &GpuContext, rng: &mut Rng) -> Result<Vec<GradCheckRow>> {
         let (feat, uv, go) = (widen(&feat32), widen(&uv32), widen(&go32));
         let (gf, guv) = grid_sample_uv_backward_ref(f, &feat, g, &uv, &go);
 
-        let numeric = finite_differences(
-            |x| dot(&go, &grid_sample_uv_ref_f64(f, x, g, &uv)),
-            &feat,
-            1e-5,
-        );
+        let numeric =
+            finite_differences(|x| dot(&go, &grid_sample_uv_ref(f, x, g, &uv)), &feat, 1e-5);
         rows.push(GradCheckRow::cpu(
             "grid_sample_uv / d_features",
             shape.clone(),
@@ -308,11 +226,8 @@ pub fn gradcheck(ctx: &GpuContext, rng: &mut Rng) -> Result<Vec<GradCheckRow>> {
             &numeric,
         ));
         // h·(W − 1) ≤ 1e-5 pixels stays well inside the 1e-3 margin around the kinks.
-        let numeric = finite_differences(
-            |x| dot(&go, &grid_sample_uv_ref_f64(f, &feat, g, x)),
-            &uv,
-            1e-6,
-        );
+        let numeric =
+            finite_differences(|x| dot(&go, &grid_sample_uv_ref(f, &feat, g, x)), &uv, 1e-6);
         rows.push(GradCheckRow::cpu(
             "grid_sample_uv / d_uv",
             shape.clone(),

@@ -1,7 +1,6 @@
 //! 2D max pooling with PyTorch semantics: square kernel, stride and zero-free padding (padded
 //! positions count as −∞, so they never win), dilation 1, `ceil_mode=False`. NaN propagates.
 
-use crate::cpu::HostTensor;
 use crate::error::{Error, Result};
 use crate::gpu::{grid_1d, Access, Recorder, ShaderSpec, Shape, Tensor};
 
@@ -118,43 +117,73 @@ pub fn max_pool2d(
     rec.dispatch(&spec, &params, &[x, out], groups)
 }
 
-/// CPU reference (comparisons are exact, so f32 throughout is the f64 answer).
+// ---------------------------------------------------------------------------------------------
+// f64 CPU reference.
+
+/// The flat input index (within the whole tensor) that the forward picks for each output, with
+/// the GPU's rule: start at the window's first in-bounds element, replace when `v > m` or `v` is
+/// NaN.
 ///
 /// # Panics
-/// If no window fits (see [`max_pool2d_output`]).
-pub fn max_pool2d_ref(x: &HostTensor, kernel: usize, stride: usize, pad: usize) -> HostTensor {
-    let s = x.shape;
-    let o = max_pool2d_output(s, kernel, stride, pad);
-    assert!(!o.is_empty(), "max_pool2d_ref: no window fits {s}");
-    let mut out = HostTensor::zeros(o);
-    let mut at = 0;
-    for n in 0..s.n {
-        for c in 0..s.c {
-            for oy in 0..o.h {
-                for ox in 0..o.w {
-                    let mut m = f32::NEG_INFINITY;
-                    for ky in 0..kernel {
-                        let Some(y) = (oy * stride + ky).checked_sub(pad).filter(|&y| y < s.h)
+/// If no window fits or `x.len() != shape.len()`.
+pub fn max_pool2d_argmax_ref(
+    shape: Shape,
+    x: &[f64],
+    kernel: usize,
+    stride: usize,
+    pad: usize,
+) -> Vec<usize> {
+    assert_eq!(x.len(), shape.len(), "max_pool2d_argmax_ref: data vs shape");
+    let o = max_pool2d_output(shape, kernel, stride, pad);
+    assert!(
+        !o.is_empty(),
+        "max_pool2d_argmax_ref: no window fits {shape}"
+    );
+    let mut out = Vec::with_capacity(o.len());
+    for plane in 0..shape.n * shape.c {
+        let base = plane * shape.plane();
+        for oy in 0..o.h {
+            for ox in 0..o.w {
+                let mut best = None::<(usize, f64)>;
+                for ky in 0..kernel {
+                    let Some(y) = (oy * stride + ky).checked_sub(pad).filter(|&y| y < shape.h)
+                    else {
+                        continue;
+                    };
+                    for kx in 0..kernel {
+                        let Some(xx) = (ox * stride + kx)
+                            .checked_sub(pad)
+                            .filter(|&xx| xx < shape.w)
                         else {
                             continue;
                         };
-                        for kx in 0..kernel {
-                            let Some(xx) =
-                                (ox * stride + kx).checked_sub(pad).filter(|&xx| xx < s.w)
-                            else {
-                                continue;
-                            };
-                            let v = x.at(n, c, y, xx);
-                            if v > m || v.is_nan() {
-                                m = v;
-                            }
+                        let i = base + y * shape.w + xx;
+                        let v = x[i];
+                        match best {
+                            None => best = Some((i, v)),
+                            Some((_, m)) if v > m || v.is_nan() => best = Some((i, v)),
+                            _ => {}
                         }
                     }
-                    out.data[at] = m;
-                    at += 1;
                 }
+                // pad ≤ kernel/2 keeps every window non-empty.
+                out.push(best.map_or(base, |b| b.0));
             }
         }
     }
     out
+}
+
+/// CPU forward in f64 (same picks as the GPU).
+pub fn max_pool2d_ref(
+    shape: Shape,
+    x: &[f64],
+    kernel: usize,
+    stride: usize,
+    pad: usize,
+) -> Vec<f64> {
+    max_pool2d_argmax_ref(shape, x, kernel, stride, pad)
+        .into_iter()
+        .map(|i| x[i])
+        .collect()
 }

@@ -11,7 +11,7 @@ use crate::error::{Error, Result};
 use crate::gpu::{grid_1d, Access, GpuContext, Recorder, ShaderSpec, Shape, Tensor};
 use crate::gradcheck::{dot, finite_differences, GradCheckRow};
 use crate::ops::activation_grad::{to_f32, to_f64};
-use crate::ops::pool::{check_pool, max_pool2d_output};
+use crate::ops::pool::{check_pool, max_pool2d_argmax_ref, max_pool2d_output, max_pool2d_ref};
 
 const SHADER: &str = "pool_grad.wgsl";
 const WORKGROUP: u32 = 256;
@@ -97,74 +97,6 @@ pub fn max_pool2d_backward(
     rec.dispatch(&spec, &p, &[&argmax, grad_y, grad_x], groups)
 }
 
-/// The flat input index (within the whole tensor) that the forward picks for each output, with
-/// the GPU's rule: start at the window's first in-bounds element, replace when `v > m` or `v` is
-/// NaN.
-///
-/// # Panics
-/// If no window fits or `x.len() != shape.len()`.
-pub fn max_pool2d_argmax_ref(
-    shape: Shape,
-    x: &[f64],
-    kernel: usize,
-    stride: usize,
-    pad: usize,
-) -> Vec<usize> {
-    assert_eq!(x.len(), shape.len(), "max_pool2d_argmax_ref: data vs shape");
-    let o = max_pool2d_output(shape, kernel, stride, pad);
-    assert!(
-        !o.is_empty(),
-        "max_pool2d_argmax_ref: no window fits {shape}"
-    );
-    let mut out = Vec::with_capacity(o.len());
-    for plane in 0..shape.n * shape.c {
-        let base = plane * shape.plane();
-        for oy in 0..o.h {
-            for ox in 0..o.w {
-                let mut best = None::<(usize, f64)>;
-                for ky in 0..kernel {
-                    let Some(y) = (oy * stride + ky).checked_sub(pad).filter(|&y| y < shape.h)
-                    else {
-                        continue;
-                    };
-                    for kx in 0..kernel {
-                        let Some(xx) = (ox * stride + kx)
-                            .checked_sub(pad)
-                            .filter(|&xx| xx < shape.w)
-                        else {
-                            continue;
-                        };
-                        let i = base + y * shape.w + xx;
-                        let v = x[i];
-                        match best {
-                            None => best = Some((i, v)),
-                            Some((_, m)) if v > m || v.is_nan() => best = Some((i, v)),
-                            _ => {}
-                        }
-                    }
-                }
-                // pad ≤ kernel/2 keeps every window non-empty.
-                out.push(best.map_or(base, |b| b.0));
-            }
-        }
-    }
-    out
-}
-
-/// CPU forward in f64 (same picks as the GPU).
-pub fn max_pool2d_forward_ref(
-    shape: Shape,
-    x: &[f64],
-    kernel: usize,
-    stride: usize,
-    pad: usize,
-) -> Vec<f64> {
-    max_pool2d_argmax_ref(shape, x, kernel, stride, pad)
-        .into_iter()
-        .map(|i| x[i])
-        .collect()
-}
-
 /// CPU backward in f64: `grad_x[argmax[o]] += grad_y[o]`, in output order.
 pub fn max_pool2d_backward_ref(
     shape: Shape,
@@ -218,11 +150,7 @@ pub fn gradcheck(ctx: &GpuContext, rng: &mut Rng) -> Result<Vec<GradCheckRow>> {
                 .collect::<Vec<_>>(),
         );
         let analytic = max_pool2d_backward_ref(shape, &x, &w, k, s, p);
-        let numeric = finite_differences(
-            |x| dot(&w, &max_pool2d_forward_ref(shape, x, k, s, p)),
-            &x,
-            1e-6,
-        );
+        let numeric = finite_differences(|x| dot(&w, &max_pool2d_ref(shape, x, k, s, p)), &x, 1e-6);
         rows.push(GradCheckRow::cpu(
             format!("{name} / d_x"),
             shape.to_string(),

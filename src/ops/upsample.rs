@@ -10,7 +10,6 @@
 //! 1–3 × 1–3 outputs as scalars and paid four integer divisions per cell (`cargo bench --bench
 //! sampling`, README).
 
-use crate::cpu::HostTensor;
 use crate::error::{Error, Result};
 use crate::gpu::{grid_1d, Access, Recorder, ShaderSpec, Shape, Tensor};
 
@@ -76,9 +75,11 @@ pub fn upsample_bilinear2x(rec: &mut Recorder, x: &Tensor, out: &Tensor) -> Resu
     rec.dispatch(&spec, &params, &[x, out], groups)
 }
 
-/// The two source taps and their weights for output index `d` of an axis `input → output`
-/// (align_corners=True): `(i0, i1, w0, w1)`, with `i1 = i0` at the last input pixel.
-fn taps_ref(d: usize, input: usize, output: usize) -> (usize, usize, f64, f64) {
+// ---------------------------------------------------------------------------------------------
+// f64 CPU reference.
+
+/// The two source taps and weights of output `d` (as the forward reference forms them).
+fn taps(d: usize, input: usize, output: usize) -> [(usize, f64); 2] {
     let src = if output > 1 {
         d as f64 * (input - 1) as f64 / (output - 1) as f64
     } else {
@@ -87,27 +88,28 @@ fn taps_ref(d: usize, input: usize, output: usize) -> (usize, usize, f64, f64) {
     let i0 = (src.floor() as usize).min(input - 1);
     let i1 = (i0 + 1).min(input - 1);
     let l1 = src - i0 as f64;
-    (i0, i1, 1.0 - l1, l1)
+    [(i0, 1.0 - l1), (i1, l1)]
 }
 
-/// CPU reference in f64.
-pub fn upsample_bilinear2x_ref(x: &HostTensor) -> HostTensor {
-    let s = x.shape;
-    let o = upsample_bilinear2x_output(s);
-    let mut out = HostTensor::zeros(o);
+/// f64 CPU forward: `x` is `[N, C, H, W]` as laid out in `shape`; returns `[N, C, 2H, 2W]`.
+pub fn upsample_bilinear2x_ref(shape: Shape, x: &[f64]) -> Vec<f64> {
+    let o = upsample_bilinear2x_output(shape);
+    let mut out = vec![0.0; o.len()];
     let mut at = 0;
-    for n in 0..s.n {
-        for c in 0..s.c {
-            for oy in 0..o.h {
-                let (y0, y1, wy0, wy1) = taps_ref(oy, s.h, o.h);
-                for ox in 0..o.w {
-                    let (x0, x1, wx0, wx1) = taps_ref(ox, s.w, o.w);
-                    let f = |y, xx| x.at(n, c, y, xx) as f64;
-                    let v = wy0 * (wx0 * f(y0, x0) + wx1 * f(y0, x1))
-                        + wy1 * (wx0 * f(y1, x0) + wx1 * f(y1, x1));
-                    out.data[at] = v as f32;
-                    at += 1;
+    for plane in 0..shape.n * shape.c {
+        let base = plane * shape.plane();
+        for oy in 0..o.h {
+            let ty = taps(oy, shape.h, o.h);
+            for ox in 0..o.w {
+                let tx = taps(ox, shape.w, o.w);
+                let mut v = 0.0;
+                for &(y, wy) in &ty {
+                    for &(xx, wx) in &tx {
+                        v += wy * wx * x[base + y * shape.w + xx];
+                    }
                 }
+                out[at] = v;
+                at += 1;
             }
         }
     }

@@ -11,7 +11,7 @@ use crate::cpu::Rng;
 use crate::error::{Error, Result};
 use crate::gpu::{grid_1d, Access, GpuContext, Recorder, ShaderSpec, Shape, Tensor};
 use crate::gradcheck::{dot, finite_differences, GradCheckRow};
-use crate::ops::upsample::upsample_bilinear2x_output;
+use crate::ops::upsample::{upsample_bilinear2x_output, upsample_bilinear2x_ref};
 
 const SHADER: &str = "upsample_grad.wgsl";
 const WORKGROUP: u32 = 64;
@@ -81,44 +81,6 @@ fn hat(d: usize, g: usize, input: usize, output: usize) -> f64 {
     (1.0 - (src - g as f64).abs()).max(0.0)
 }
 
-/// The two source taps and weights of output `d` (as the forward reference forms them).
-fn taps(d: usize, input: usize, output: usize) -> [(usize, f64); 2] {
-    let src = if output > 1 {
-        d as f64 * (input - 1) as f64 / (output - 1) as f64
-    } else {
-        0.0
-    };
-    let i0 = (src.floor() as usize).min(input - 1);
-    let i1 = (i0 + 1).min(input - 1);
-    let l1 = src - i0 as f64;
-    [(i0, 1.0 - l1), (i1, l1)]
-}
-
-/// f64 CPU forward: `x` is `[N, C, H, W]` as laid out in `shape`; returns `[N, C, 2H, 2W]`.
-pub fn upsample_bilinear2x_ref_f64(shape: Shape, x: &[f64]) -> Vec<f64> {
-    let o = upsample_bilinear2x_output(shape);
-    let mut out = vec![0.0; o.len()];
-    let mut at = 0;
-    for plane in 0..shape.n * shape.c {
-        let base = plane * shape.plane();
-        for oy in 0..o.h {
-            let ty = taps(oy, shape.h, o.h);
-            for ox in 0..o.w {
-                let tx = taps(ox, shape.w, o.w);
-                let mut v = 0.0;
-                for &(y, wy) in &ty {
-                    for &(xx, wx) in &tx {
-                        v += wy * wx * x[base + y * shape.w + xx];
-                    }
-                }
-                out[at] = v;
-                at += 1;
-            }
-        }
-    }
-    out
-}
-
 /// f64 CPU backward: the input gradient (`shape`, the forward's input shape) for the output
 /// gradient `grad_y` (`[N, C, 2H, 2W]`), as a gather with the hat weights.
 pub fn upsample_bilinear2x_backward_ref(shape: Shape, grad_y: &[f64]) -> Vec<f64> {
@@ -173,7 +135,7 @@ pub fn gradcheck(ctx: &GpuContext, rng: &mut Rng) -> Result<Vec<GradCheckRow>> {
         let w32 = uniform(o.len(), rng);
         let w = widen(&w32);
         let analytic = upsample_bilinear2x_backward_ref(s, &w);
-        let numeric = finite_differences(|x| dot(&w, &upsample_bilinear2x_ref_f64(s, x)), &x, 1e-5);
+        let numeric = finite_differences(|x| dot(&w, &upsample_bilinear2x_ref(s, x)), &x, 1e-5);
         rows.push(GradCheckRow::cpu(
             "upsample_bilinear2x / d_input",
             shape.clone(),

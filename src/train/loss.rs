@@ -365,30 +365,6 @@ impl UvLoss {
 // ---------------------------------------------------------------------------------------------
 // f64 CPU references.
 
-/// The bilinear taps (texel, weight) of vertex `v` in f64, weights divided by its sample count
-/// (the f64 twin of [`UvSampler::taps`]).
-pub fn taps_f64(sampler: &UvSampler, v: usize) -> Vec<(usize, f64)> {
-    let res = sampler.res;
-    let (a, b) = (sampler.offsets[v] as usize, sampler.offsets[v + 1] as usize);
-    let inv = 1.0 / (b - a).max(1) as f64;
-    let s = (res - 1) as f64;
-    let mut out = Vec::with_capacity(4 * (b - a));
-    for t in &sampler.uvs[a..b] {
-        let x = (t[0] as f64 * s).clamp(0.0, s);
-        let y = ((1.0 - t[1] as f64) * s).clamp(0.0, s);
-        let x0 = (x.floor() as usize).min(res - 2);
-        let y0 = (y.floor() as usize).min(res - 2);
-        let (fx, fy) = (x - x0 as f64, y - y0 as f64);
-        out.extend([
-            (y0 * res + x0, (1.0 - fx) * (1.0 - fy) * inv),
-            (y0 * res + x0 + 1, fx * (1.0 - fy) * inv),
-            ((y0 + 1) * res + x0, (1.0 - fx) * fy * inv),
-            ((y0 + 1) * res + x0 + 1, fx * fy * inv),
-        ]);
-    }
-    out
-}
-
 fn check_len(op: &str, what: &str, len: usize, want: usize) -> Result<()> {
     if len != want {
         return Err(Error::shape(
@@ -397,42 +373,6 @@ fn check_len(op: &str, what: &str, len: usize, want: usize) -> Result<()> {
         ));
     }
     Ok(())
-}
-
-/// uv_to_mesh in f64: maps [N, 3, R, R] → vertices [N, V, 3].
-pub fn uv_to_mesh_f64(sampler: &UvSampler, maps: &[f64], n: usize) -> Result<Vec<f64>> {
-    let (res, v) = (sampler.res, sampler.vertex_count);
-    let plane = res * res;
-    check_len("uv_to_mesh", "maps", maps.len(), n * 3 * plane)?;
-    let mut out = vec![0.0; n * v * 3];
-    for i in 0..v {
-        let taps = taps_f64(sampler, i);
-        for b in 0..n {
-            for c in 0..3 {
-                let m = &maps[(b * 3 + c) * plane..(b * 3 + c + 1) * plane];
-                out[(b * v + i) * 3 + c] = taps.iter().map(|&(k, w)| w * m[k]).sum();
-            }
-        }
-    }
-    Ok(out)
-}
-
-/// uv_to_mesh backward in f64: ∂L/∂vertices [N, V, 3] → ∂L/∂maps [N, 3, R, R].
-pub fn uv_to_mesh_backward_f64(sampler: &UvSampler, grad: &[f64], n: usize) -> Result<Vec<f64>> {
-    let (res, v) = (sampler.res, sampler.vertex_count);
-    let plane = res * res;
-    check_len("uv_to_mesh_backward", "gradient", grad.len(), n * v * 3)?;
-    let mut out = vec![0.0; n * 3 * plane];
-    for i in 0..v {
-        for (k, w) in taps_f64(sampler, i) {
-            for b in 0..n {
-                for c in 0..3 {
-                    out[(b * 3 + c) * plane + k] += w * grad[(b * v + i) * 3 + c];
-                }
-            }
-        }
-    }
-    Ok(out)
 }
 
 /// `sign` with sign(0) = 0, as WGSL's.
@@ -537,7 +477,7 @@ pub fn verts_term_ref(
         gt_vertices.len(),
         n * v * 3,
     )?;
-    let verts = uv_to_mesh_f64(sampler, pred, n)?;
+    let verts = sampler.uv_to_mesh_ref(pred, n)?;
     let inv = inverse_mean(v as f64, 3 * n);
     let mut value = 0.0;
     let mut dv = vec![0.0; verts.len()];
@@ -545,7 +485,7 @@ pub fn verts_term_ref(
         value += (a - b).abs();
         dv[i] = sgn(a - b) * inv;
     }
-    Ok((value * inv, uv_to_mesh_backward_f64(sampler, &dv, n)?))
+    Ok((value * inv, sampler.uv_to_mesh_backward_ref(&dv, n)?))
 }
 
 /// A level loss in f64: the three unweighted terms, the weighted total and its gradient.
@@ -615,7 +555,8 @@ impl LossInputs {
                 p - s * (margin + margin * rng.next_f64())
             })
             .collect();
-        let gt_vertices = uv_to_mesh_f64(sampler, &pred, n)?
+        let gt_vertices = sampler
+            .uv_to_mesh_ref(&pred, n)?
             .into_iter()
             .map(|x| {
                 let s = if rng.next_f64() < 0.5 { -1.0 } else { 1.0 };
@@ -688,9 +629,13 @@ pub fn gradcheck(ctx: &GpuContext, rng: &mut Rng) -> Result<Vec<GradCheckRow>> {
     let w: Vec<f64> = (0..n * v * 3)
         .map(|_| rng.uniform(-1.0, 1.0) as f64)
         .collect();
-    let a = uv_to_mesh_backward_f64(&sampler, &w, n)?;
+    let a = sampler.uv_to_mesh_backward_ref(&w, n)?;
     let fd = finite_differences(
-        |x| uv_to_mesh_f64(&sampler, x, n).map_or(f64::NAN, |y| dot(&w, &y)),
+        |x| {
+            sampler
+                .uv_to_mesh_ref(x, n)
+                .map_or(f64::NAN, |y| dot(&w, &y))
+        },
         p,
         h,
     );

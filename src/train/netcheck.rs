@@ -179,11 +179,11 @@ pub fn vertices_around(
     rng: &mut Rng,
 ) -> Result<Vec<f32>> {
     Ok(sampler
-        .uv_to_mesh_ref(pred, n)?
+        .uv_to_mesh_ref(&widen(pred), n)?
         .into_iter()
         .map(|x| {
             let s = if rng.next_f64() < 0.5 { -1.0 } else { 1.0 };
-            x + s * (margin + margin * rng.next_f64() as f32)
+            x as f32 + s * (margin + margin * rng.next_f64() as f32)
         })
         .collect())
 }
@@ -481,7 +481,7 @@ pub fn torch_targets(
         let sampler = crate::hand::UvSampler::new(mesh, r)?;
         let (mut vi, mut ti, mut wi) = (Vec::new(), Vec::new(), Vec::new());
         for v in 0..sampler.vertex_count {
-            for (k, w) in crate::train::loss::taps_f64(&sampler, v) {
+            for (k, w) in sampler.taps_ref(v) {
                 vi.push(v as f32);
                 ti.push(k as f32);
                 wi.push(w as f32);
