@@ -75,7 +75,15 @@ fn network_gradients_match_the_f64_cpu_backward() {
     let mut rng = common::rng(21);
     let rows = i2uv::train::netcheck::gradcheck(ctx(), &mut rng).expect("gradcheck");
     let table = i2uv::gradcheck::format_table(&rows);
-    let tensors: Vec<_> = rows.iter().filter(|r| !r.op.contains("/ loss")).collect();
+    // Per stage, three rows of the forward (loss terms, supervised maps, loss), then one per
+    // parameter tensor.
+    let forward = |r: &&i2uv::gradcheck::GradCheckRow| {
+        r.op.ends_with("/ loss")
+            || r.op.ends_with("/ loss terms")
+            || r.op.ends_with("/ supervised maps")
+    };
+    assert_eq!(rows.iter().filter(forward).count(), 6, "{table}");
+    let tensors: Vec<_> = rows.iter().filter(|r| !forward(r)).collect();
     assert!(
         tensors.len() > 40,
         "only {} parameter tensors checked",
@@ -83,11 +91,6 @@ fn network_gradients_match_the_f64_cpu_backward() {
     );
     assert!(tensors.iter().any(|r| r.op.contains("srnet")));
     assert!(tensors.iter().any(|r| r.op.contains("encoder.layer4")));
-    assert_eq!(
-        rows.iter().filter(|r| r.op.contains("/ loss")).count(),
-        4,
-        "loss rows of both stages\n{table}"
-    );
     // One fixed bound for every row.
     assert!(rows
         .iter()

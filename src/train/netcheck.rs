@@ -1,17 +1,23 @@
 //! The whole-network gradient check: on a tiny configuration, in training mode (batch norm on
-//! batch statistics), the GPU gradient of the total loss w.r.t. every parameter tensor against
-//! the same gradient composed on the CPU in f64 ([`crate::model::reference`]: the network's
-//! layers and the losses from the ops' f64 references, each held to finite differences by its
-//! op's own gradient check).
+//! batch statistics), the GPU step against the same step composed on the CPU in f64
+//! ([`crate::model::reference`]: the network's layers and the losses from the ops' f64
+//! references, each held to finite differences by its op's own gradient check).
 //!
-//! The two sides differ only by the GPU's f32 rounding, so one fixed bound,
-//! [`NETWORK_TOLERANCE`] on the relative L2 error per tensor, holds every row; a missing,
-//! doubled or misrouted gradient path shows as O(1). The loss terms themselves are compared too.
-//! What could make f32 and f64 part ways is a decision taken on a value: the sign of an L1
-//! residual, so the ground truth is first moved [`TARGET_MARGIN`] away from the predictions
-//! (no residual sits near its kink); and where the affine connection samples, so the tiny
-//! network's heads start small ([`HEAD_SCALE`]), which keeps the predicted maps, and the
-//! positions sampled from them, well conditioned.
+//! Rows, all within one fixed bound, [`NETWORK_TOLERANCE`] on the relative L2 error:
+//! - the forward: the loss terms, the total loss and the supervised maps of the GPU step
+//!   against those of the f64 forward;
+//! - the backward: the GPU gradient of every parameter tensor against the f64 backward
+//!   evaluated at the GPU's forward (every tensor of the GPU tape, [`Tape::pinned`]). At the
+//!   same point the two differ only by the GPU's f32 rounding: no ReLU, max-pool or sample
+//!   position decides differently because the f32 forward landed a hair away from the f64 one
+//!   (one flipped ReLU in front of a training-mode batch norm moves every gradient upstream of
+//!   it by more than the bound). A missing, doubled or misrouted gradient path shows as O(1).
+//!
+//! The ground truth is first moved [`TARGET_MARGIN`] away from the predictions, so that no L1
+//! residual sits near its kink, and the tiny network's heads start small ([`HEAD_SCALE`]), which
+//! keeps the predicted maps, and the positions sampled from them, well conditioned.
+
+use std::collections::BTreeMap;
 
 use crate::cpu::Rng;
 use crate::error::{Error, Result};
@@ -231,14 +237,22 @@ fn widen(v: &[f32]) -> Vec<f64> {
     v.iter().map(|&x| x as f64).collect()
 }
 
-/// The stage's loss terms (three per supervised level) and parameter gradients, in f64 on the
-/// CPU, from the ground truth and input now on the GPU.
+/// The f64 side of a stage: the loss terms of the f64 forward (three per supervised level), the
+/// supervised maps it predicts, and every parameter's gradient, evaluated at the GPU's forward
+/// (`gpu_tape`, the values of every tensor of the GPU step's tape; see [`Tape::pinned`]).
+struct CpuStep {
+    terms: Vec<f64>,
+    maps: Vec<f64>,
+    grads: BTreeMap<String, Vec<f64>>,
+}
+
 fn cpu_step(
     ctx: &GpuContext,
     weights: &Weights,
     stage: Stage,
     sup: &Supervision,
-) -> Result<(Vec<f64>, std::collections::BTreeMap<String, Vec<f64>>)> {
+    gpu_tape: Vec<(Shape, Vec<f64>)>,
+) -> Result<CpuStep> {
     let mut wanted = vec![sup.input, sup.gt_vertices];
     wanted.extend(&sup.gt);
     wanted.extend(&sup.masks);
@@ -246,38 +260,62 @@ fn cpu_step(
     let levels = sup.gt.len();
     let (input, gt_vertices) = (widen(&host[0]), widen(&host[1]));
     let (gt, masks) = host[2..].split_at(levels);
+    let (gt, masks): (Vec<_>, Vec<_>) = (
+        gt.iter().map(|g| widen(g)).collect(),
+        masks.iter().map(|m| widen(m)).collect(),
+    );
     let net = CpuNet::new(weights);
-    let mut tape = Tape::new(BnMode::Train);
-    let x = tape.input(sup.input.shape(), input)?;
-    let outputs = match stage {
-        Stage::Affine => net.affine(&mut tape, x)?,
-        Stage::Sr => vec![net.sr(&mut tape, x)?],
+    let gpu_tensors = gpu_tape.len();
+    // The same forward twice: in f64 throughout (its loss is compared), and pinned to the GPU's
+    // values (its backward is).
+    let mut out = CpuStep {
+        terms: Vec::new(),
+        maps: Vec::new(),
+        grads: BTreeMap::new(),
     };
-    if outputs.len() < levels {
-        return Err(Error::InvalidArgument(format!(
-            "netcheck: {levels} supervised levels, {} outputs",
-            outputs.len()
-        )));
+    for (pinned, mut tape) in [
+        (false, Tape::new(BnMode::Train)),
+        (true, Tape::pinned(BnMode::Train, gpu_tape)),
+    ] {
+        let x = tape.input(sup.input.shape(), input.clone())?;
+        let outputs = match stage {
+            Stage::Affine => net.affine(&mut tape, x)?,
+            Stage::Sr => vec![net.sr(&mut tape, x)?],
+        };
+        if outputs.len() < levels || (pinned && tape.len() != gpu_tensors) {
+            return Err(Error::InvalidArgument(format!(
+                "netcheck: the f64 forward has {} outputs and {} tensors, the GPU's {levels} \
+                 supervised levels and {gpu_tensors} tensors",
+                outputs.len(),
+                tape.len()
+            )));
+        }
+        let mut seeds = Vec::new();
+        for l in 0..levels {
+            let shape = tape.shape(outputs[l]);
+            let sampler = UvSampler::new(sup.mesh, shape.h)?;
+            let loss = level_loss_ref(
+                &sampler,
+                &masks[l],
+                sup.weights,
+                tape.data(outputs[l]),
+                &gt[l],
+                &gt_vertices,
+                shape.n,
+            )?;
+            if pinned {
+                seeds.push((outputs[l], loss.grad));
+            } else {
+                out.terms.extend(loss.terms);
+                out.maps.extend_from_slice(tape.data(outputs[l]));
+            }
+        }
+        if pinned {
+            let seeds: Vec<_> = seeds.iter().map(|(a, g)| (*a, g.as_slice())).collect();
+            out.grads = net.backward(&tape, &seeds)?;
+        }
     }
-    let mut terms = Vec::new();
-    let mut seeds = Vec::new();
-    for l in 0..levels {
-        let shape = tape.shape(outputs[l]);
-        let sampler = UvSampler::new(sup.mesh, shape.h)?;
-        let loss = level_loss_ref(
-            &sampler,
-            &widen(&masks[l]),
-            sup.weights,
-            tape.data(outputs[l]),
-            &widen(&gt[l]),
-            &gt_vertices,
-            shape.n,
-        )?;
-        terms.extend(loss.terms);
-        seeds.push((outputs[l], loss.grad));
-    }
-    let seeds: Vec<_> = seeds.iter().map(|(a, g)| (*a, g.as_slice())).collect();
-    Ok((terms, net.backward(&tape, &seeds)?))
+    Ok(out)
 }
 
 /// Compares the GPU step's loss terms and parameter gradients with the f64 CPU ones.
@@ -310,7 +348,23 @@ fn check_stage(
     wanted.push(&step.terms);
     let mut gpu = download_many(ctx, &wanted)?;
     let gpu_terms = gpu.pop().unwrap_or_default();
-    let (cpu_terms, cpu_grads) = cpu_step(ctx, weights, stage, &sup)?;
+    let gpu_tape = download_many(ctx, &step.tape.tensors.iter().collect::<Vec<_>>())?;
+    let outputs: Vec<&Tensor> = (0..sup.gt.len())
+        .map(|l| step.tape.get(step.outputs[l]))
+        .collect();
+    let gpu_maps: Vec<f64> = download_many(ctx, &outputs)?
+        .iter()
+        .flat_map(|m| widen(m))
+        .collect();
+    let gpu_tape = step
+        .tape
+        .tensors
+        .iter()
+        .zip(gpu_tape)
+        .map(|(t, v)| (t.shape(), widen(&v)))
+        .collect();
+    let cpu = cpu_step(ctx, weights, stage, &sup, gpu_tape)?;
+    let (cpu_terms, cpu_grads) = (&cpu.terms, &cpu.grads);
     let prefix = format!("network {}", stage.name());
     let levels = format!("{} levels", sup.gt.len());
     rows.push(GradCheckRow::compare(
@@ -318,7 +372,15 @@ fn check_stage(
         &levels,
         "gpu-vs-cpu",
         &widen(&gpu_terms[..cpu_terms.len().min(gpu_terms.len())]),
-        &cpu_terms,
+        cpu_terms,
+        NETWORK_TOLERANCE,
+    ));
+    rows.push(GradCheckRow::compare(
+        format!("{prefix} / supervised maps"),
+        &levels,
+        "gpu-vs-cpu",
+        &gpu_maps,
+        &cpu.maps,
         NETWORK_TOLERANCE,
     ));
     let total = |t: &[f64]| -> f64 {
@@ -332,7 +394,7 @@ fn check_stage(
         &levels,
         "gpu-vs-cpu",
         &[step.total(&gpu_terms) as f64],
-        &[total(&cpu_terms)],
+        &[total(cpu_terms)],
         NETWORK_TOLERANCE,
     ));
     for ((name, _, _), grad) in params.iter().zip(&gpu) {
