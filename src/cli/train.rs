@@ -11,9 +11,10 @@ use crate::gradcheck::{format_table, GradCheckRow};
 use crate::hand::HandModel;
 use crate::model::{ModelConfig, Weights};
 use crate::train::augment::AugmentConfig;
+use crate::train::checkpoint::CHECKPOINT_FILE;
 use crate::train::loss::LossWeights;
 use crate::train::net::Stage;
-use crate::train::trainer::{Event, TrainOptions, Trainer, CHECKPOINT_FILE};
+use crate::train::trainer::{Event, TrainOptions, Trainer};
 
 #[derive(Args, Debug)]
 pub struct TrainArgs {
