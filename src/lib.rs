@@ -13,6 +13,7 @@ pub mod data;
 pub mod error;
 pub mod eval;
 pub mod gpu;
+pub mod gradcheck;
 pub mod hand;
 pub mod infer;
 pub mod io;

@@ -3,7 +3,6 @@
 
 pub mod augment;
 pub mod checkpoint;
-pub mod gradcheck;
 pub mod log;
 pub mod loss;
 pub mod net;
