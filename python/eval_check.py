@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Independent computation of i2uv's evaluation metrics (DESIGN.md section 6) with numpy/scipy.
+"""Independent computation of i2uv's evaluation metrics (docs/conventions.md section 6) with numpy/scipy.
 
 Follows FreiHAND's eval.py / utils/eval_util.py semantics (Procrustes via
 scipy.linalg.orthogonal_procrustes, PCK over linspace(0, 0.05, 100), AUC by trapezoid, F-scores

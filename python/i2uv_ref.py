@@ -1,4 +1,4 @@
-"""PyTorch reference of the I2UV-HandNet network as fixed by shared/DESIGN.md section 2.
+"""PyTorch reference of the I2UV-HandNet network as fixed by docs/conventions.md section 2.
 
 The module's ``state_dict()`` keys are the weight names of the i2uv safetensors format:
 

@@ -5,7 +5,7 @@ Reads a parity fixture's weights and input (tests/fixtures/tiny18) and the groun
 level's uv_to_mesh as a sparse matrix, so that both sides use the same template), and writes
 `grads.safetensors`: the gradient of every trainable parameter of
 
-  * the AffineNet loss: sum over levels l = 0..3 of E_UV + E_grad + E_verts (DESIGN.md §5), with
+  * the AffineNet loss: sum over levels l = 0..3 of E_UV + E_grad + E_verts (docs/conventions.md §5), with
     batch norm frozen (the fixture's running statistics), names `affine.<param>`;
   * the SRNet loss E_UV_SR + E_verts_SR on the fine template, SRNet fed `sr_input`, names
     `sr.<param>`;

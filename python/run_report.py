@@ -1,4 +1,4 @@
-"""Summarises an `i2uv train` run from its RUN/log.jsonl, as Markdown for the README.
+"""Summarises an `i2uv train` run from its RUN/log.jsonl, as Markdown for docs/validation.md.
 
     python3 python/run_report.py RUN [--batch 8] [--window 100]
 

@@ -9,7 +9,7 @@
 //   [14..17) source channel of each output channel (exact small integers as f32)
 //   [17..20) gain, [20..23) bias: out_c = gain_c · in_{src_c} + bias_c (ImageNet re-normalisation)
 //
-// Bilinear taps sit at integer pixel coordinates (pixel centres, DESIGN.md §3); a tap outside
+// Bilinear taps sit at integer pixel coordinates (pixel centres, docs/conventions.md §3); a tap outside
 // the image reads `fill` of its source channel, so borders blend continuously into the fill.
 
 struct WarpParams {

@@ -3,7 +3,7 @@
 //
 // pixels: [N, S, S] u32, bytes R, G, B, M (M: the mask byte, 255 hand seen, 128 hand hidden,
 // 0 other). image: [N, 3, S, S], (x / 255 − mean) / std per channel (torchvision's ImageNet
-// normalisation, DESIGN.md §1). mask: [N, 1, S, S], 1 where M = 255. silhouette: [N, 1, S, S],
+// normalisation, docs/conventions.md §1). mask: [N, 1, S, S], 1 where M = 255. silhouette: [N, 1, S, S],
 // 1 where M ≥ 128.
 
 struct Params {

@@ -370,9 +370,12 @@ fn pointwise_matches_the_reference() {
         };
         let p = folded(d, act, &mut r);
         let layer = Conv2d::new(ctx(), &p).unwrap();
-        assert_eq!(layer.method(), Method::Pointwise, "{d:?}");
         let x = Shape::new(n, cin, hw.0, hw.1);
-        assert_eq!(layer.launch_method(x), Method::Pointwise, "{d:?} {x}");
+        // The CPU profile's choice; the GPU profile runs these shapes on the direct kernel.
+        if cpu_profile() {
+            assert_eq!(layer.method(), Method::Pointwise, "{d:?}");
+            assert_eq!(layer.launch_method(x), Method::Pointwise, "{d:?} {x}");
+        }
         let what = format!("pointwise {d:?} n {n} {hw:?} {act:?} residual {residual}");
         compare(&what, &layer, &p, input(n, &[cin], hw), residual, &mut r);
     }
@@ -754,7 +757,11 @@ fn shared_weight_loads_match_the_reference() {
             compare(&what, &layer, &p, input(n, split, hw), residual, &mut r);
         }
     }
-    // 1×1 layers and tiny dispatches (a decoder head) never share (measured slower).
+    if !cpu_profile() {
+        // What follows is the CPU profile's choice of where to share.
+        return;
+    }
+    // 1×1 layers and tiny dispatches (a decoder head) never share: slower there.
     let p = folded(desc(16, 16, 1, 1), Activation::Relu, &mut r);
     let layer = Conv2d::new(ctx(), &p).unwrap();
     assert!(!layer.shares_weights(Shape::new(1, 16, 64, 64)));
@@ -776,4 +783,10 @@ fn shared_weight_loads_match_the_reference() {
         assert_eq!(layer.launch_tile(x).units, 1, "{what}");
         compare(what, &layer, &p, input(1, &[d.cin], hw), false, &mut r);
     }
+}
+
+/// Whether the tests run the CPU-driver kernel profile (the adapter's own, or forced by
+/// `I2UV_KERNEL_PROFILE`), whose method and sharing choices some tests assert.
+fn cpu_profile() -> bool {
+    ctx().profile == i2uv::gpu::KernelProfile::Cpu
 }

@@ -1,4 +1,4 @@
-//! The hand template, rig, articulated model and fine topology (issue 4, points 1–4 and 6).
+//! The hand template, rig, articulated model and fine topology.
 
 use std::path::Path;
 

@@ -1,4 +1,4 @@
-//! `i2uv hand` and `i2uv uvmap` from the command line (issue 4, point 7).
+//! `i2uv hand` and `i2uv uvmap` from the command line.
 
 use std::process::Command;
 

@@ -1,4 +1,4 @@
-//! The synthetic dataset (issue 5): labels agree with the pictures, crops with intrinsics, a seed
+//! The synthetic dataset: labels agree with the pictures, crops with intrinsics, a seed
 //! with its dataset, the reader with its documented batches.
 
 mod common;
@@ -441,7 +441,7 @@ fn a_reader_batch_has_the_documented_shapes_and_ranges() {
                     "{x} {y}"
                 );
                 // Depth relative to the wrist in crop units: about 0.5 ± 0.75 for a hand seen
-                // end-on (DESIGN.md §3 does not bound it).
+                // end-on (docs/conventions.md §3 does not bound it).
                 assert!((-0.5..1.5).contains(&z), "z {z}");
             } else if texel.triangle == EMPTY {
                 assert_eq!(got[k], 0.0);

@@ -1,5 +1,4 @@
-//! UV position maps: layout, mesh ↔ UV round trip, value convention, GPU against CPU
-//! (issue 4, points 5–6).
+//! UV position maps: layout, mesh ↔ UV round trip, value convention, GPU against CPU.
 
 mod common;
 

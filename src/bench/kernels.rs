@@ -13,7 +13,7 @@ use crate::ops::conv2d::{
     pointwise_vecs, Activation, Conv2d, Conv2dDesc, Conv2dParams, Method, Tile,
 };
 
-/// Arithmetic ceiling of lavapipe for WGSL FMA loops (PERF_NOTES.md), in GFLOP/s.
+/// Arithmetic ceiling of lavapipe for WGSL FMA loops (docs/performance.md), in GFLOP/s.
 pub const LAVAPIPE_CEILING_GFLOPS: f64 = 45.0;
 
 /// One distinct conv of the network.
@@ -40,7 +40,7 @@ impl ConvShape {
     }
 }
 
-/// Widths of the `paper` configuration (DESIGN.md §2).
+/// Widths of the `paper` configuration (docs/conventions.md §2).
 const ENCODER: [usize; 5] = [64, 128, 256, 512, 1024];
 const DECODER: [usize; 5] = [32, 64, 128, 256, 512];
 const SRNET: [usize; 2] = [64, 32];
@@ -411,7 +411,7 @@ fn parse_tile(text: &str) -> anyhow::Result<Tile> {
 /// Options of `i2uv bench kernels`.
 #[derive(Args, Clone, Debug)]
 pub struct KernelBenchArgs {
-    /// Network input size S (shapes follow DESIGN.md §2 at this size).
+    /// Network input size S (shapes follow docs/conventions.md §2 at this size).
     #[arg(long, default_value_t = 256)]
     pub size: usize,
     /// Batch size.

@@ -1,6 +1,6 @@
 //! What a dataset on disk is made of: file names, `meta.json`, and the values stored in masks,
-//! depth maps and side labels. The writer ([`crate::synth::writer`]) and every reader
-//! ([`super::Dataset`], `crate::eval::driver`) take them from here.
+//! depth maps and side labels. The writer (`synth::writer`) and every reader
+//! ([`super::Dataset`], `eval::driver`) take them from here.
 //!
 //! i2uv layout:
 //! ```text

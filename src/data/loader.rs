@@ -2,14 +2,14 @@
 //!
 //! A [`Batch`] holds, for N samples at the network's input size S (images are resized, and K
 //! with them, when the dataset's size differs):
-//! - `image` [N, 3, S, S]: RGB / 255 normalised with ImageNet's mean and std (DESIGN.md §1);
+//! - `image` [N, 3, S, S]: RGB / 255 normalised with ImageNet's mean and std (docs/conventions.md §1);
 //! - `mask` / `silhouette` [N, 1, S, S]: 1 where the hand is seen / where it is at all (0 or 1;
 //!   masks.png's 255 / ≥ 128), when the dataset has masks;
 //! - `uv[l]` [N, 3, R, R] for the four training scales l = 0 … 3, R = S / 2^l: the GT UV position
 //!   maps I^0 … I^3, each rasterised at its own resolution on the GPU ([`MeshToUv`]);
 //!   `uv_fine` [N, 3, S, S] the fine topology's map (SRNet's target) when the dataset has fine
 //!   vertices and the loader a fine template;
-//! - `vertices` [N, V, 3] and `joints` [N, 21, 3] in UV-map units (DESIGN.md §3: x = col / S,
+//! - `vertices` [N, V, 3] and `joints` [N, 21, 3] in UV-map units (docs/conventions.md §3: x = col / S,
 //!   y = row / S, z = 0.5 + (Z − Z_root)·f / (Z_root·S)), the units of E_verts;
 //! - `depth` [N, 1, S, S] (metres, 0 off the hand) when asked for and known;
 //! - `labels`: the same in metres and the camera, on the host, for metrics.
@@ -389,7 +389,7 @@ impl Loader {
     fn shuffle(&mut self) {
         self.order = (0..self.dataset.len()).collect();
         if self.options.shuffle {
-            let mut rng = Rng::new(crate::synth::mix64(self.options.seed) ^ self.epoch);
+            let mut rng = Rng::new(crate::cpu::mix64(self.options.seed) ^ self.epoch);
             for i in (1..self.order.len()).rev() {
                 let j = (rng.next_u64() % (i as u64 + 1)) as usize;
                 self.order.swap(i, j);

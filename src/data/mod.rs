@@ -6,8 +6,8 @@
 //! - [`Dataset`]: the samples of either layout, one at a time;
 //! - [`Loader`]: shuffled batches on the GPU, with UV maps at the four training scales.
 //!
-//! The writer (`crate::synth::writer`) takes its names and header structs from [`format`] and
-//! [`shards`], and `crate::eval` reads through the same [`shards::ShardFile`] and
+//! The writer (`synth::writer`) takes its names and header structs from [`format`] and
+//! [`shards`], and `eval` reads through the same [`shards::ShardFile`] and
 //! [`freihand::FreihandLabels`] as the training loader.
 
 pub mod dataset;

@@ -1,4 +1,4 @@
-//! The metrics of DESIGN.md §6, computed as FreiHAND's evaluation computes them
+//! The metrics of docs/conventions.md §6, computed as FreiHAND's evaluation computes them
 //! (`lmb-freiburg/freihand`, `eval.py` and `utils/eval_util.py`), in f64.
 //!
 //! Per sample, for joints `xyz` [21, 3] and vertices `verts` [V, 3] (metres):

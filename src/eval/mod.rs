@@ -1,4 +1,4 @@
-//! Evaluation: FreiHAND's metrics ([`metrics`], DESIGN.md §6) and the `i2uv eval` driver
+//! Evaluation: FreiHAND's metrics ([`metrics`], docs/conventions.md §6) and the `i2uv eval` driver
 //! ([`driver`]) over a dataset on disk, and the SR depth evaluation of the paper's Table 3 ([`sr`]).
 
 pub mod driver;

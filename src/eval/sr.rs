@@ -1,4 +1,4 @@
-//! The SR evaluation of the paper's Table 3 (DESIGN.md §6): depth maps rendered from the input
+//! The SR evaluation of the paper's Table 3 (docs/conventions.md §6): depth maps rendered from the input
 //! camera for the coarse mesh, the fine (SRNet) mesh, and the fine mesh sampled back to the coarse
 //! topology (its first V_coarse vertices are the coarse ones: the fine topology only adds edge
 //! midpoints), compared with the observed depth.
@@ -7,7 +7,7 @@
 //!   interpolated perspective-correctly (1/Z linear in the image), nearest surface kept;
 //! - pixels: those where all three renderings and the observed depth are valid (> 0);
 //! - RMSE in millimetres; PSNR = 10·log10(peak² / MSE) with peak the largest observed depth over
-//!   those pixels (the usual depth-map PSNR; a choice DESIGN.md leaves open).
+//!   those pixels (the usual depth-map PSNR; see docs/conventions.md §6).
 
 use serde::{Deserialize, Serialize};
 

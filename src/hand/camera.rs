@@ -1,4 +1,4 @@
-//! The value convention of UV maps (DESIGN.md §3): camera-space vertices ↔ UV map values.
+//! The value convention of UV maps (docs/conventions.md §3): camera-space vertices ↔ UV map values.
 //!
 //! Camera frame: OpenCV (x right, y down, z forward), metres. Pixel (u, v) = (fx·X/Z + cx,
 //! fy·Y/Z + cy) with integer pixel coordinates at pixel centres. The network sees a square crop

@@ -1,5 +1,5 @@
 //! The hand: template (topology + UV layout), rig, articulated model, fine topology and UV
-//! position maps (DESIGN.md §3–4).
+//! position maps (docs/conventions.md §3–4).
 //!
 //! The shipped template is the MIT-licensed "generic-hand" of the WebXR input profiles
 //! (`@webxr-input-profiles/assets` 1.0.20), converted by [`importer`] into weights/hand/ and

@@ -1,4 +1,4 @@
-//! Templates as OBJ files: `v`, `vt` and triangles `f v/vt v/vt v/vt` (DESIGN.md §3).
+//! Templates as OBJ files: `v`, `vt` and triangles `f v/vt v/vt v/vt` (docs/conventions.md §3).
 //!
 //! A vertex may own several texture coordinates (a seam): positions and texture coordinates are
 //! indexed separately, exactly as the file does. Reading first scans the file line by line so that
@@ -108,7 +108,7 @@ impl TemplateMesh {
     }
 
     /// A 64-bit FNV-1a hash (16 hex digits) of the UV layout: vertex and texture-coordinate
-    /// counts, triangles and texture coordinates (not the positions). DESIGN.md §2 keeps
+    /// counts, triangles and texture coordinates (not the positions). docs/conventions.md §2 keeps
     /// `template = name + hash` in a weights file so a model is used with the layout it learnt.
     pub fn layout_hash(&self) -> String {
         let mut h: u64 = 0xcbf2_9ce4_8422_2325;

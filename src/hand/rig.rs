@@ -8,7 +8,7 @@
 //! | `bind_frames` | F32 [J, 3, 3] | joint frames at rest, row-major; column k is local axis k (WebXR: −Z along the bone toward the tip, −Y out of the palm) |
 //! | `joint_ray` | I32 [J] | what the shape scales treat the bone as: 0 palm (wrist, finger metacarpals), 1 thumb … 5 little |
 //! | `skin_weights` | F32 [V, J] | linear-blend-skinning weights, rows sum to 1 |
-//! | `keypoint_rest` | F32 [21, 3] | the 21 FreiHAND keypoints at rest (DESIGN.md §4) |
+//! | `keypoint_rest` | F32 [21, 3] | the 21 FreiHAND keypoints at rest (docs/conventions.md §4) |
 //! | `keypoint_joint` | I32 [21] | the joint each keypoint moves with |
 //! | `regressor` | F32 [21, V] | J = R · V: keypoints from vertices |
 //! | `dof_joint` | I32 [D] | joint each degree of freedom rotates, in [`DOF_NAMES`] order |
@@ -28,7 +28,7 @@ use crate::io::write_atomic;
 
 pub const RIG_FORMAT: &str = "i2uv-hand-rig";
 
-/// The 21 keypoints in FreiHAND order (DESIGN.md §4).
+/// The 21 keypoints in FreiHAND order (docs/conventions.md §4).
 pub const KEYPOINT_NAMES: [&str; 21] = [
     "wrist",
     "thumb_cmc",

@@ -1,4 +1,4 @@
-//! UV position maps (DESIGN.md §3): mesh → UV map and UV map → mesh, CPU references and GPU ops.
+//! UV position maps (docs/conventions.md §3): mesh → UV map and UV map → mesh, CPU references and GPU ops.
 //!
 //! Texel (r, c) of an R×R map sits at u = c/(R−1), v = 1 − r/(R−1) (align_corners=True, OBJ v
 //! up). [`UvLayout::build`] rasterises the template's UV triangles once per (template, R): every

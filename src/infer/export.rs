@@ -125,7 +125,7 @@ pub fn units(hand: &Hand) -> &'static str {
     if hand.metric {
         "metres, camera frame (OpenCV: x right, y down, z forward)"
     } else {
-        "crop-normalised UV values (x = column/S, y = row/S, z = 0.5 + relative depth; DESIGN.md §3)"
+        "crop-normalised UV values (x = column/S, y = row/S, z = 0.5 + relative depth; docs/conventions.md §3)"
     }
 }
 

@@ -23,7 +23,7 @@
 //! previous one. The pre-processing kernel writes the network's input buffer in place, so nothing
 //! but the packed photo goes up and nothing but the vertices comes back.
 //!
-//! Output units: [`Hand::uv_coarse`] / [`Hand::uv_fine`] are the raw UV values (DESIGN.md §3:
+//! Output units: [`Hand::uv_coarse`] / [`Hand::uv_fine`] are the raw UV values (docs/conventions.md §3:
 //! crop-normalised x, y and relative depth), un-mirrored for a left hand. [`Hand::vertices`],
 //! [`Hand::vertices_fine`] and [`Hand::joints3d`] are in metres in the camera frame when
 //! intrinsics are given; else they are the crop-normalised values. Without a known root depth the
@@ -418,7 +418,7 @@ impl HandReconstructor {
 }
 
 /// The wrist depth that makes the wrist → middle MCP distance [`HAND_SIZE_PRIOR_M`]: in UV units
-/// a length L at depth Z spans L·fx / (Z·size) (DESIGN.md §3, weak perspective at the root).
+/// a length L at depth Z spans L·fx / (Z·size) (docs/conventions.md §3, weak perspective at the root).
 pub fn root_depth_prior(uv_joints: &[[f32; 3]], fx: f64, crop_size: f64) -> Result<f64> {
     let (a, b) = (uv_joints[0], uv_joints[9]);
     let l = ((a[0] - b[0]) as f64)

@@ -1,4 +1,4 @@
-//! Network configurations (DESIGN.md §2) and their `__metadata__` form.
+//! Network configurations (docs/conventions.md §2) and their `__metadata__` form.
 
 use std::collections::HashMap;
 
@@ -54,7 +54,7 @@ impl Backbone {
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct ModelConfig {
     pub backbone: Backbone,
-    /// Base width of the ResNet (torchvision: 64). Our extension of DESIGN.md's metadata so
+    /// Base width of the ResNet (torchvision: 64). An addition to the paper's configuration so
     /// test-only narrow backbones can be described; absent in a file means 64.
     pub backbone_width: usize,
     /// Input size S, a multiple of 32.

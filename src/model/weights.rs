@@ -1,4 +1,4 @@
-//! The weights file: safetensors with DESIGN.md §2's names, the configuration in `__metadata__`.
+//! The weights file: safetensors with docs/conventions.md §2's names, the configuration in `__metadata__`.
 //!
 //! The names are the PyTorch `state_dict()` of the reference module (python/i2uv_ref.py), so a
 //! model trained in PyTorch loads as is. Loading checks every key and shape against the

@@ -92,7 +92,7 @@ fn lattice(i: [i64; 3]) -> f64 {
     let mut h = (i[0] as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15)
         ^ (i[1] as u64).wrapping_mul(0xc2b2_ae3d_27d4_eb4f)
         ^ (i[2] as u64).wrapping_mul(0x1656_67b1_9e37_79f9);
-    h = crate::synth::mix64(h);
+    h = crate::cpu::mix64(h);
     (h >> 11) as f64 / (1u64 << 53) as f64
 }
 

@@ -1,5 +1,5 @@
 //! Synthetic training and test data: posed hands rendered offscreen on the GPU, with ground truth
-//! for every part of the method (DESIGN.md §3–4).
+//! for every part of the method (docs/conventions.md §3–4).
 //!
 //! One sample is a function of `(seed, index)` alone ([`scene::Scene::sample`]): the side, pose and
 //! shape of the hand; a perspective camera looking at it; a square crop around the projected hand
@@ -15,7 +15,7 @@
 //!   coordinates; `K` is the intrinsics of the S × S crop itself, so `uv = K · X / Z` directly;
 //! - `vertices` (coarse template topology), `vertices_fine` ([`crate::hand::FineHand`], with its
 //!   surface detail, the mesh that is drawn), `joints3d` = the template's regressor applied to
-//!   `vertices` (DESIGN.md §4, FreiHAND order), `joints2d` their projection;
+//!   `vertices` (docs/conventions.md §4, FreiHAND order), `joints2d` their projection;
 //! - `pose` (24 = global axis-angle + 21 joint angles) and `shape` (14 factors, [`shape_vector`])
 //!   with `translation` reproduce the vertices exactly: `vertices = HandModel::pose(pose, shape,
 //!   side).vertices + translation`;
@@ -173,17 +173,11 @@ pub fn template_hash(model: &HandModel) -> Result<String> {
     Ok(format!("{:016x}", h.finish()))
 }
 
-/// SplitMix64's finaliser: a bijective mix of 64 bits.
-pub(crate) fn mix64(mut z: u64) -> u64 {
-    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    z ^ (z >> 31)
-}
-
 /// The random stream for one aspect (`what`) of sample `index` of a dataset with `seed`: each
 /// aspect has its own stream, so changing how one is drawn leaves the others as they were.
 pub(crate) fn stream(seed: u64, index: u64, what: u64) -> crate::cpu::Rng {
-    crate::cpu::Rng::new(mix64(
-        mix64(seed ^ 0x5eed_0000_0000_0000) ^ mix64((index.wrapping_add(1) << 8) | what),
+    crate::cpu::Rng::new(crate::cpu::mix64(
+        crate::cpu::mix64(seed ^ 0x5eed_0000_0000_0000)
+            ^ crate::cpu::mix64((index.wrapping_add(1) << 8) | what),
     ))
 }

@@ -496,7 +496,7 @@ pub fn meta_for(
         depth_unit_m: DEPTH_UNIT,
         mask_visible: MASK_VISIBLE,
         mask_hidden: MASK_HIDDEN,
-        conventions: "camera frame OpenCV (x right, y down, z forward), metres; K maps to pixels of the S × S image with pixel centres at integer coordinates; joints in FreiHAND order (DESIGN.md §4)".into(),
+        conventions: "camera frame OpenCV (x right, y down, z forward), metres; K maps to pixels of the S × S image with pixel centres at integer coordinates; joints in FreiHAND order (docs/conventions.md §4)".into(),
         files,
         tensors,
     })

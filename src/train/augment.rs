@@ -7,7 +7,7 @@
 //! - scale s uniform in `config.scale`, rotation θ uniform in [−`rotation`, `rotation`];
 //! - a permutation uniform over the 6 orders of (R, G, B) when `permute_channels`.
 //!
-//! In position units (DESIGN.md §3: x = col / S, y = row / S, pixel centres at integer col/row)
+//! In position units (docs/conventions.md §3: x = col / S, y = row / S, pixel centres at integer col/row)
 //! with centre c = (0.5, 0.5) and R(θ) = [[cos θ, −sin θ], [sin θ, cos θ]]:
 //! - positions (UV maps I^0 … I^3, the fine map, vertices, joints): (x, y) ↦ c + s·R(θ)·((x, y) − c),
 //!   z ↦ 0.5 + s·(z − 0.5) (relative depth is in the units of x and y, so it scales with them);

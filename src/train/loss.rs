@@ -1,4 +1,4 @@
-//! The paper's losses (§3.3, DESIGN.md §5) on the GPU, with f64 CPU references.
+//! The paper's losses (§3.3, docs/conventions.md §5) on the GPU, with f64 CPU references.
 //!
 //! For one UV map level with prediction P and ground truth G, both [N, 3, R, R], mask M
 //! [1, 1, R, R] (the layout's 0/1 mask, broadcast over N and channels) and d = P − G:
@@ -10,7 +10,7 @@
 //!   |∂(P·M) − ∂(G·M)|; multiplying by M before differencing would also compare pairs that
 //!   straddle the mask border (a jump from the value to 0), so only pairs inside M count here.
 //! - **E_verts** = Σ |uv_to_mesh(P) − V_gt| / (3·N·V), the L1 mean over vertices and xyz, both in
-//!   UV-map units (DESIGN.md §3), `uv_to_mesh` being [`UvToMesh`] (bilinear, align_corners=True).
+//!   UV-map units (docs/conventions.md §3), `uv_to_mesh` being [`UvToMesh`] (bilinear, align_corners=True).
 //! - Level loss = λ_uv·E_UV + λ_grad·E_grad + λ_verts·E_verts ([`LossWeights`], default 1 each).
 //!   The network's loss sums the levels I^0..I^3 with equal weights (the trainer records one
 //!   [`UvLoss`] per level, all with `accumulate = false`, each into its own gradient buffer);
