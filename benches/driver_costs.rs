@@ -1,5 +1,5 @@
 //! What one operation costs on the adapter, per SIMD lane: the cost model behind the kernels'
-//! shapes (README, "What an operation costs on lavapipe").
+//! shapes (docs/performance.md, "What an operation costs on lavapipe").
 //!
 //! `cargo bench --bench driver_costs [-- FILTER]`. Every probe is a compute shader whose
 //! invocations loop `ITERS` times over a body of independent operations of one kind (loads of

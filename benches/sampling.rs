@@ -2,7 +2,7 @@
 //! batch 1: one recording per shape, replayed; median of 7 runs after one that compiles.
 //!
 //! `cargo bench --bench sampling`. Times are per dispatch and per output value (the upsampled
-//! outputs for both kinds), so the kernels of different commits compare (README, "Upsampling and
+//! outputs for both kinds), so the kernels of different commits compare (docs/performance.md, "Upsampling and
 //! the affine connection").
 
 use i2uv::ops::grid_sample::grid_sample_uv;

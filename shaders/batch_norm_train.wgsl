@@ -5,7 +5,7 @@
 // into partials[i] (first sum) and partials[P + i] (second sum, P = C·N·segs). One invocation
 // per channel then adds its N·segs partials in order. No atomics, and no workgroup memory: on
 // a CPU driver a barrier costs far more than a short serial loop (a tree over workgroup memory
-// here ran 20× slower).
+// here was much slower).
 //
 // Statistics are taken about a per-channel shift K = x[n = 0, c, 0, 0] (sums of x − K and
 // (x − K)²), which avoids the cancellation of E[x²] − E[x]² when |mean| ≫ std.

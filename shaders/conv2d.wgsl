@@ -191,7 +191,7 @@ var<private> r3: Win;
 
 // Vec4 e (a literal) of a window of input tensor seg (a literal): a single value where the
 // window uses only one of its positions (the first vec4 with PRE = 3, the last with TAIL = 1),
-// since every load costs a loop over the lanes per component (3×3 convs 1.05× faster, measured).
+// since every load costs a loop over the lanes per component.
 fn part(seg: u32, r: Row, k: i32, e: u32) -> vec4<f32> {
     if e == 0u && PRE == 3u {
         return vec4<f32>(0.0, 0.0, 0.0, ls(seg, r, k, 3u));

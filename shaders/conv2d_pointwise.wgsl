@@ -13,9 +13,8 @@
 // (64 output channels) that is 16 values for 512 multiply-adds.
 //
 // The 512 accumulators do not fit in registers: lavapipe keeps them in its spill area, so the
-// channels go in pairs and each accumulator visit does the multiply-adds of both: about 1.1×
-// faster than one channel per visit on the network's 1×1 convs (paired runs of
-// benches/ab-pairs.sh); four per visit ran no faster than two.
+// channels go in pairs and each accumulator visit does the multiply-adds of both, which halves
+// the spill traffic per multiply-add; four per visit gain nothing more (docs/performance.md).
 //
 // Register block. An invocation owns 8 output pixels, as two quads (4 consecutive pixels of one
 // output row; ow is a multiple of 4, so a quad never straddles rows, while the two quads may
@@ -197,8 +196,7 @@ fn finish_vec(cb: u32, v: u32) {
 }
 
 // Written out for every v: choosing the accumulators of a v computed at run time (a chain of
-// selects) made the kernel 1.15× slower, even with 1024 input channels (measured), at the
-// price of a longer compile on lavapipe (about 9 s against 2 s for NV = 16).
+// selects) is slower, even with 1024 input channels, though it compiles faster on lavapipe.
 fn finish(cb: u32) {
     finish_vec(cb, 0u);
     finish_vec(cb, 1u);

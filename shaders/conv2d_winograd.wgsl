@@ -6,10 +6,9 @@
 //
 // Each 4×4 block of outputs is Aᵀ [ Σ_ci (G g Gᵀ) ⊙ (Bᵀ d B) ] A, where d is the 6×6 input
 // patch and g the 3×3 kernel of (co, ci): 36 multiply-adds per input channel instead of 144.
-// Why it pays on lavapipe: the accumulator updates are most of a Winograd kernel's time (an
-// ablation that dropped half of them ran the earlier F(2×2, 3×3) kernel 1.5× faster), so this
-// kernel trades them for register arithmetic in the transforms. It replaced F(2×2, 3×3), 16
-// multiply-adds per 2×2 outputs, on the same pixel groups: 1.18–1.25× faster (measured).
+// Why it pays on lavapipe: the accumulator updates (in the spill area) are most of a Winograd
+// kernel's time, so this kernel trades them for register arithmetic in the transforms; it beats
+// F(2×2, 3×3), 16 multiply-adds per 2×2 outputs, on the same pixel groups.
 //
 // Weights. The kernel reads the direct packing ([cout/16][cin][3][3][16], as conv2d.wgsl) and
 // transforms each channel's weights itself: U = G g Gᵀ is 36 positions × 16 channels, 144 vec4s,
@@ -26,21 +25,21 @@
 // transformed position k (0..35, row-major 6×6) of tile t for channel vec4 cv, 576·TW floats in
 // lavapipe's spill area. Per input channel it reads 6 input rows of 4·TW + 2 columns,
 // at_ox - 1 .. at_ox + 4·TW, as TW vec4s and two single values. The host takes TW = 2 (the
-// pixel groups of 8 columns × 4 rows that F(2×2, 3×3) had): TW = 4 ran 1.1× faster still on
-// maps of 32×32 and more, but lavapipe took 206 s to compile it against 47 s.
+// pixel groups of 8 columns × 4 rows): TW = 4 is a little faster on large maps but takes
+// lavapipe minutes to compile.
 //
 // Small maps. Where the pixel groups cannot fill subgroups (the 8×8 maps at batch 1 have two
 // per channel block), the host sets OWN = 1: no lane shares anything, each computes G g for all
 // 16 channels (36 loads and 216 multiply-adds in registers per input channel) and each U value
 // from it where it is used, and the groups are not padded. That is more work per lane than the
-// shared transform, but on `lateral.5` and `encoder.layer4.1.conv2` it still ran 1.2–1.45×
-// faster than the direct kernel (measured).
+// shared transform, but on `lateral.5` and `encoder.layer4.1.conv2` it still beats the direct
+// kernel.
 //
 // lavapipe's compile time is why the activation and the residual are run-time parameters
 // (uniform branches, cheap) rather than constants, so that two pipelines serve every layer.
 // Only the concatenation is a constant (CAT): with it the kernel has three copies of the
-// channel loop, one per input tensor, because choosing the tensor per channel at run time cost
-// 20–40% (measured on the F(2×2, 3×3) kernel).
+// channel loop, one per input tensor, because choosing the tensor per channel at run time is
+// markedly slower.
 
 const WG: u32 = 32u;
 // Tiles per invocation, side by side (2 or 4; see above).

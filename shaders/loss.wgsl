@@ -104,7 +104,7 @@ fn loss_verts(@builtin(global_invocation_id) gid: vec3<u32>) {
 
 // ---- loss_grad_map: per (n, texel): ∂L/∂P of the weighted E_UV and E_grad, plus the
 // uv_to_mesh backward of E_verts (map_verts), plus map_grad when accumulating. (Strips of several
-// texels per invocation sharing the neighbour loads were measured slower on lavapipe.)
+// texels per invocation sharing the neighbour loads are slower on lavapipe.)
 
 @group(0) @binding(1) var<storage, read> map_mask: array<f32>;
 @group(0) @binding(2) var<storage, read> map_pred: array<f32>;

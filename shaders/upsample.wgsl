@@ -10,8 +10,8 @@
 // for the run's first output, then additions. The 8 outputs read at most 6 consecutive input
 // columns of two rows: 12 loads, blended vertically first (as PyTorch does), then picked per
 // output by selects. On lavapipe every storage access is a loop over the SIMD lanes and integer
-// division is scalarised, so this runs 1.3–1.8× faster than one invocation per input cell with
-// 1–3 × 1–3 scalar stores and its divisions (`cargo bench --bench sampling`, README).
+// division is scalarised, so this beats one invocation per input cell with 1–3 × 1–3 scalar
+// stores and its divisions (`cargo bench --bench sampling`, docs/performance.md).
 //
 // VEC = 1 (the output width a multiple of 8): the run is stored as two vec4s; VEC = 0: as
 // scalars, the run clipped at the row's end.

@@ -342,7 +342,7 @@ impl Conv2d {
 
     /// Whether the direct kernel with `units` rows per invocation would share weight loads for
     /// `input`: the layer shares, the input takes the vectorised kernel, the kernel is wider
-    /// than 1×1 (a 1×1 row has only CV weight vec4s; sharing them measured up to 1.4× slower),
+    /// than 1×1 (a 1×1 row has only CV weight vec4s; sharing them is slower),
     /// the pixel groups fill whole subgroups ([`fills_subgroups`]), and the dispatch is not
     /// tiny ([`SHARED_MIN_INVOCATIONS`]).
     fn shares_with(&self, input: Shape, units: usize) -> bool {
@@ -460,7 +460,7 @@ impl Conv2d {
     /// A direct layer that shares weight loads across subgroups takes fewer rows per invocation
     /// where that makes its pixel groups fill whole subgroups: the 8×8 maps of the last ResNet
     /// stage at batch 1 have 4 groups of 2 rows but 8 of one row, and sharing the weights there
-    /// gains more (1.2–1.45×, measured) than the shorter rows cost. Strided sharing layers take
+    /// gains more than the shorter rows cost. Strided sharing layers take
     /// one row.
     pub fn launch_tile(&self, input: Shape) -> Tile {
         let (oh, ow) = self.desc.output_hw(input.h, input.w);
@@ -470,7 +470,7 @@ impl Conv2d {
         }
         let mut tile = self.tile;
         // Strided units share no input rows, and with shared weight loads they share nothing
-        // else worth having either: strided sharing layers take one row (1.2–1.45×, measured).
+        // else worth having either: strided sharing layers take one row.
         let most = if self.desc.stride > 1 { 1 } else { tile.units };
         if let Some(units) = (1..=most).rev().find(|&u| self.shares_with(input, u)) {
             tile.units = units;
@@ -488,7 +488,7 @@ impl Conv2d {
     /// for inputs the vectorised kernels do not take. Where its 4-row × 8-column pixel groups
     /// are too few to fill whole subgroups of 8 (padding lanes would be over a fifth of the
     /// work; the 8×8 maps of the last ResNet stage at batch 1 have 2), it runs without shared
-    /// weights (`OWN` in the shader: 1.2–1.45× faster than the direct kernel there, measured) if
+    /// weights (`OWN` in the shader: faster than the direct kernel there) if
     /// the output is at least 8 columns wide, and takes the direct kernel if not.
     ///
     /// A pointwise layer likewise takes the direct kernel where its 8-pixel groups do not fill

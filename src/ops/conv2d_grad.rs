@@ -143,8 +143,8 @@ impl WeightTile {
     pub fn choose(profile: KernelProfile, desc: &Conv2dDesc) -> Self {
         let k = desc.kernel;
         match profile {
-            // All 9 taps: 8 × 4 channels × 9 taps = 288 vec4 accumulators (measured against
-            // 8 × 2: 10% faster on the `small` training step).
+            // All 9 taps: 8 × 4 channels × 9 taps = 288 vec4 accumulators, faster than 8 × 2 on
+            // the `small` training step.
             KernelProfile::Cpu if Self::all_rows(desc) => Self {
                 co: desc.cout.min(8),
                 ci: desc.cin.min(4),
@@ -152,7 +152,7 @@ impl WeightTile {
                 target: 512,
             },
             // lavapipe: 8 × 4 channels (8 × 3 from 7×7 on: the stem and SRNet's 9×9 read 3
-            // channels), 96..216 vec4 accumulators, measured best among 8×{1,2,3,4} and 4×4;
+            // channels), 96..216 vec4 accumulators, the best among 8×{1,2,3,4} and 4×4;
             // a few hundred invocations (16+ workgroups) for two or more cores.
             KernelProfile::Cpu => Self {
                 co: desc.cout.min(8),

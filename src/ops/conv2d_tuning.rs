@@ -34,9 +34,8 @@ pub(crate) fn fills_subgroups(groups: usize) -> bool {
     groups % WINOGRAD_SUBGROUP as usize == 0 || groups >= 32
 }
 
-/// Dispatches smaller than this run the direct kernel without shared weight loads: the decoder
-/// heads (32 and 128 invocations) ran up to 2× slower with them, for no reason we could find,
-/// while every layer of 256 invocations or more gained (measured).
+/// Dispatches smaller than this run the direct kernel without shared weight loads: below it
+/// (the decoder heads) sharing is slower on lavapipe, above it faster (docs/performance.md).
 pub(crate) const SHARED_MIN_INVOCATIONS: usize = 256;
 
 /// Whether the direct kernel on this adapter shares each subgroup's weight loads
@@ -47,9 +46,9 @@ pub fn shares_weights_on(profile: KernelProfile, subgroup_size: Option<u32>) -> 
 }
 
 /// The Winograd kernel's fixed block: 16 channels × 8 columns × 4 rows, two 4×4 tiles side by
-/// side (`TW` = 2 in the shader), 1152 accumulators. Four tiles (16 columns) ran a further 1.1×
-/// faster on maps of 32×32 and more, but lavapipe took 206 s to compile that pipeline against
-/// 47 s (measured), so the kernel has one block and no variants but the workgroup size.
+/// side (`TW` = 2 in the shader), 1152 accumulators. A wider block is a little faster on large
+/// maps but takes lavapipe minutes to compile, so the kernel has one block and no variants but
+/// the workgroup size (docs/performance.md).
 pub const WINOGRAD_TILE: Tile = Tile {
     cv: 4,
     units: 4,
@@ -143,7 +142,7 @@ impl Tile {
             // lavapipe: loads cost far more than FMAs, but every accumulator lives in the spill
             // area, so the block is as large as it pays: 256 accumulators (16 channels × 2 rows
             // × 8 pixels), more rows where the channel block is narrow. Kernels of 5×5 and more
-            // hold longer input windows, and do best with 8 channels × 3 rows (measured).
+            // hold longer input windows, and do best with 8 channels × 3 rows.
             KernelProfile::Cpu if desc.kernel >= 5 && desc.stride == 1 => {
                 let cv = cv.min(2);
                 Tile {

@@ -10,8 +10,7 @@
 //! The decoder upsamples the sampled map ×2 next (`ops::upsample`). A kernel that fused the two
 //! (one invocation per grid cell, 16 feature loads per channel, its 1–3 × 1–3 outputs stored as
 //! scalars) was slower on lavapipe than the two kernels in turn once the upsampling wrote runs of
-//! 8 outputs (`paper`'s four affine connections at batch 1: 60 against 79 ms, 2026-12-14), and
-//! was removed.
+//! 8 outputs, and was removed (docs/performance.md).
 
 use crate::error::{Error, Result};
 use crate::gpu::{grid_1d, Access, KernelProfile, Recorder, ShaderSpec, Shape, Tensor};

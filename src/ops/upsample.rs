@@ -6,9 +6,9 @@
 //! shader runs one invocation per run of 8 outputs of a row, with the taps split into integer
 //! part and fraction exactly, in integers.
 //!
-//! On lavapipe this is 1.3–1.8× faster than one invocation per input cell, which wrote its
-//! 1–3 × 1–3 outputs as scalars and paid four integer divisions per cell (`cargo bench --bench
-//! sampling`, README).
+//! On lavapipe this beats one invocation per input cell, which wrote its 1–3 × 1–3 outputs as
+//! scalars and paid four integer divisions per cell (`cargo bench --bench sampling`,
+//! docs/performance.md).
 
 use crate::error::{Error, Result};
 use crate::gpu::{grid_1d, Access, Recorder, ShaderSpec, Shape, Tensor};

@@ -18,7 +18,7 @@
 //! (computed in f64 on the host) and the EMA decay — sit in a 4-float storage buffer that
 //! [`Adam::set_step`] rewrites (`queue.write_buffer`, ordered before the next submission). One
 //! dispatch per parameter tensor, one invocation per element, or per 4 elements with vec4 loads
-//! when the length is a multiple of 4 (about 2× faster on lavapipe): deterministic.
+//! when the length is a multiple of 4 (fewer loads, which lavapipe pays per lane): deterministic.
 
 use crate::cpu::HostTensor;
 use crate::error::{Error, Result};
