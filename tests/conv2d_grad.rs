@@ -306,7 +306,9 @@ fn forward_activations_and_repack() {
         (wide, &[8, 5, 3], Activation::Sigmoid, (16, 32)),
     ] {
         let c = case(d, split, 2, hw, true, act, &mut r);
-        if d.cout == 16 && ctx().subgroup_size() == Some(8) {
+        // The CPU profile's choice with subgroups of 8; the GPU profile keeps the direct kernel.
+        let cpu_profile = ctx().profile == i2uv::gpu::KernelProfile::Cpu;
+        if d.cout == 16 && cpu_profile && ctx().subgroup_size() == Some(8) {
             let x = c.shapes[0];
             assert_eq!(c.layer.forward_conv().launch_method(x), Method::Winograd);
             let dy = c.layer.output_shape(&c.shapes).unwrap();

@@ -90,6 +90,8 @@ fn top_level_modules_import_each_other_without_cycles() {
     }
 }
 
+/// The engine builds without the `cli` feature: outside `cli` and `bench`, nothing imports
+/// them or the crates only that feature brings.
 #[test]
 fn the_engine_does_not_import_the_command_line() {
     let graph = imports();
@@ -99,6 +101,27 @@ fn the_engine_does_not_import_the_command_line() {
                 !deps.contains("cli") && !deps.contains("bench"),
                 "{m} imports {deps:?}"
             );
+        }
+    }
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let mut files = Vec::new();
+    rust_files(&src, &mut files);
+    let engine: Vec<_> = files
+        .iter()
+        .filter(|f| {
+            let rel = f.strip_prefix(&src).unwrap();
+            !rel.starts_with("cli") && !rel.starts_with("bench") && !rel.ends_with("main.rs")
+        })
+        .collect();
+    assert!(
+        engine.len() > 50,
+        "found only {} engine files",
+        engine.len()
+    );
+    for f in engine {
+        let text = std::fs::read_to_string(f).unwrap();
+        for krate in ["clap::", "indicatif::"] {
+            assert!(!text.contains(krate), "{} uses {krate}", f.display());
         }
     }
 }

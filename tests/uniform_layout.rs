@@ -5,6 +5,7 @@
 mod common;
 
 use common::*;
+use i2uv::cpu::HostTensor;
 use i2uv::gpu::{Access, ShaderSpec};
 use i2uv::ops::pool::{max_pool2d_output, max_pool2d_ref};
 use i2uv::{Recorder, Shape};
@@ -94,7 +95,8 @@ fn a_matching_struct_dispatches_and_computes() {
         .unwrap();
     rec.run().unwrap();
     let got = out.download(ctx()).unwrap();
-    assert_close("max pool", &got, &max_pool2d_ref(&x, 3, 2, 1).data, 1e-6);
+    let want = HostTensor::from_f64(os, &max_pool2d_ref(xs, &x.to_f64(), 3, 2, 1));
+    assert_close("max pool", &got, &want.data, 1e-6);
 }
 
 fn refused<P: i2uv::gpu::UniformLayout>(p: &P) -> String {
