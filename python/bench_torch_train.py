@@ -32,6 +32,7 @@ import torch.nn.functional as F
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from i2uv_ref import CONFIGS, I2UVHandNet, count_conv_macs  # noqa: E402
+from make_grad_fixture import level_loss  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 TEMPLATE = os.path.join(HERE, "..", "weights", "hand", "generic-hand.obj")
@@ -60,19 +61,6 @@ def sample_vertices(maps: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
     out = F.grid_sample(maps, grid.expand(maps.shape[0], -1, -1, -1), mode="bilinear",
                         padding_mode="border", align_corners=True)
     return out[:, :, 0, :].permute(0, 2, 1)
-
-
-def level_loss(p, g, m, grid, verts_gt):
-    n = p.shape[0]
-    e_uv = (m * (p - g).abs()).sum() / (3 * n * m.sum())
-    mu = m[..., :, 1:] * m[..., :, :-1]
-    mv = m[..., 1:, :] * m[..., :-1, :]
-    du = (p[..., :, 1:] - p[..., :, :-1]) - (g[..., :, 1:] - g[..., :, :-1])
-    dv = (p[..., 1:, :] - p[..., :-1, :]) - (g[..., 1:, :] - g[..., :-1, :])
-    e_u = (mu * du.abs()).sum() / (3 * n * mu.sum())
-    e_v = (mv * dv.abs()).sum() / (3 * n * mv.sum())
-    e_verts = (sample_vertices(p, grid) - verts_gt).abs().mean()
-    return e_uv + e_u + e_v + e_verts
 
 
 def main() -> None:
@@ -116,7 +104,10 @@ def main() -> None:
         c = model.encoder(image)
         e = [model.lateral[str(k)](c[k - 1]) for k in range(1, 6)]
         out = model.decoder(e)
-        loss = sum(level_loss(out[f"uv{lv}"], g, m, grid, v) for lv, (g, m, v) in enumerate(targets))
+        loss = sum(
+            level_loss(out[f"uv{lv}"], g, m, sample_vertices(out[f"uv{lv}"], grid), v)
+            for lv, (g, m, v) in enumerate(targets)
+        )
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()

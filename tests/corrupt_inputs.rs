@@ -18,7 +18,7 @@ use i2uv::data::shards::ShardBuilder;
 use i2uv::data::Dataset;
 use i2uv::hand::TemplateMesh;
 use i2uv::infer::preprocess::load_image;
-use i2uv::model::{Backbone, ModelConfig, Weights};
+use i2uv::model::Weights;
 
 struct Variant {
     what: String,
@@ -431,17 +431,6 @@ fn check_loader(
     (ok, err)
 }
 
-fn tiny() -> ModelConfig {
-    let mut c = ModelConfig::small();
-    c.backbone = Backbone::parse("resnet18").unwrap();
-    c.backbone_width = 8;
-    c.input_size = 64;
-    c.encoder_widths = [8; 5];
-    c.decoder_widths = [8; 5];
-    c.sr_widths = [8, 8];
-    c
-}
-
 /// The variants must include real refusals, and the unchanged file must load.
 fn assert_mixed(what: &str, counts: (usize, usize), total: usize) {
     assert!(total >= 200, "{what}: only {total} variants");
@@ -456,7 +445,7 @@ fn assert_mixed(what: &str, counts: (usize, usize), total: usize) {
 fn corrupted_weights_files_are_refused_cleanly() {
     let dir = common::temp_dir("corrupt-weights");
     let good = dir.join("good.safetensors");
-    Weights::init(&tiny(), 3)
+    Weights::init(&common::tiny_config(), 3)
         .unwrap()
         .save(&good, false)
         .unwrap();

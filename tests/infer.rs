@@ -11,20 +11,9 @@ use i2uv::infer::export::{glb_bytes, GlbMesh};
 use i2uv::infer::filter::{OneEuro, OneEuroParams};
 use i2uv::infer::preprocess::{self, crop_for, preprocess_ref, HandBox};
 use i2uv::infer::{Camera, Frame, HandReconstructor};
-use i2uv::model::{Backbone, ModelConfig, Weights};
+use i2uv::model::Weights;
 use i2uv::{Recorder, Shape, Tensor};
 use image::{Rgba, RgbaImage};
-
-fn tiny() -> ModelConfig {
-    let mut c = ModelConfig::small();
-    c.backbone = Backbone::parse("resnet18").unwrap();
-    c.backbone_width = 8;
-    c.input_size = 64;
-    c.encoder_widths = [8; 5];
-    c.decoder_widths = [8; 5];
-    c.sr_widths = [8, 8];
-    c
-}
 
 fn photo(w: u32, h: u32, seed: u32) -> RgbaImage {
     RgbaImage::from_fn(w, h, |x, y| {
@@ -97,7 +86,7 @@ fn crops_and_boxes() {
 #[test]
 fn reconstructor_mirrors_left_hands_and_places_them_in_the_camera() {
     let ctx = common::ctx();
-    let weights = Weights::init(&tiny(), 1).unwrap();
+    let weights = Weights::init(&common::tiny_config(), 1).unwrap();
     let mut rec = HandReconstructor::builder(ctx, &weights).build().unwrap();
     let s = rec.input_size() as u32;
     let img = photo(s, s, 9);
@@ -197,7 +186,7 @@ fn reconstructor_mirrors_left_hands_and_places_them_in_the_camera() {
 #[test]
 fn weights_of_another_template_are_refused() {
     let ctx = common::ctx();
-    let mut c = tiny();
+    let mut c = common::tiny_config();
     c.template = "other-hand:0123456789abcdef".into();
     let weights = Weights::init(&c, 1).unwrap();
     let err = HandReconstructor::builder(ctx, &weights)
@@ -286,7 +275,10 @@ fn infer_command_reports_clear_errors() {
     let bad = dir.join("not-an-image.png");
     std::fs::write(&bad, b"hello").unwrap();
     let w = dir.join("w.safetensors");
-    Weights::init(&tiny(), 0).unwrap().save(&w, false).unwrap();
+    Weights::init(&common::tiny_config(), 0)
+        .unwrap()
+        .save(&w, false)
+        .unwrap();
     let img = dir.join("p.png");
     photo(40, 30, 1).save(&img).unwrap();
     let run = |args: &[&str]| {
@@ -337,7 +329,10 @@ fn infer_command_writes_every_output_for_a_folder_in_batches() {
     let photos = dir.join("photos");
     std::fs::create_dir_all(&photos).unwrap();
     let w = dir.join("w.safetensors");
-    Weights::init(&tiny(), 0).unwrap().save(&w, false).unwrap();
+    Weights::init(&common::tiny_config(), 0)
+        .unwrap()
+        .save(&w, false)
+        .unwrap();
     photo(48, 64, 1).save(photos.join("a.png")).unwrap();
     image::DynamicImage::ImageRgba8(photo(70, 50, 2))
         .to_luma16()
@@ -394,7 +389,10 @@ fn infer_command_reports_bad_images_and_goes_on() {
     let photos = dir.join("photos");
     std::fs::create_dir_all(&photos).unwrap();
     let w = dir.join("w.safetensors");
-    Weights::init(&tiny(), 0).unwrap().save(&w, false).unwrap();
+    Weights::init(&common::tiny_config(), 0)
+        .unwrap()
+        .save(&w, false)
+        .unwrap();
     photo(40, 56, 3).save(photos.join("a.png")).unwrap();
     // Random bytes behind a PNG name, and a JPEG cut off before its scan (a JPEG cut inside
     // the scan decodes, the missing blocks left grey).

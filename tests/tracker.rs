@@ -11,7 +11,6 @@ mod common;
 use i2uv::cpu::Rng;
 use i2uv::hand::{HandPose, HandShape, Placement};
 use i2uv::infer::preprocess::CROP_RATIO;
-use i2uv::model::{Backbone, ModelConfig};
 use i2uv::{CropBox, Frame, Hand, HandModel, HandReconstructor, HandTracker, Side, Weights};
 use i2uv::{Intrinsics, TrackerOptions};
 use image::{Rgba, RgbaImage};
@@ -197,21 +196,10 @@ fn reset_and_start_set_the_next_crop() {
     assert_eq!(tracker.crop(W, H).unwrap(), whole);
 }
 
-fn tiny() -> ModelConfig {
-    let mut c = ModelConfig::small();
-    c.backbone = Backbone::parse("resnet18").unwrap();
-    c.backbone_width = 8;
-    c.input_size = 64;
-    c.encoder_widths = [8; 5];
-    c.decoder_widths = [8; 5];
-    c.sr_widths = [8, 8];
-    c
-}
-
 /// Through the real reconstructor: the next crop is the one placed around the hand it returned.
 #[test]
 fn track_places_the_next_crop_around_the_reconstructed_hand() {
-    let weights = Weights::init(&tiny(), 3).unwrap();
+    let weights = Weights::init(&common::tiny_config(), 3).unwrap();
     let mut rec = HandReconstructor::builder(common::ctx(), &weights)
         .build()
         .unwrap();
