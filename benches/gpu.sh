@@ -17,6 +17,18 @@ mkdir -p "$XDG_RUNTIME_DIR" && chmod 700 "$XDG_RUNTIME_DIR"
 
 step() { printf '\n== %s (%s)\n' "$1" "$(date -u +%H:%M:%S)"; }
 
+# Runs a bench writing JSON to FILE; a bench that fails (a batch too large for the adapter's
+# largest storage binding, say) leaves {"error": ...} there instead, and the script goes on.
+bench_json() {
+    local file="$1"
+    shift
+    if ! "$bin" bench "$@" --json > "$file" 2> "$file.err"; then
+        python3 -c 'import json, sys; print(json.dumps({"error": open(sys.argv[1]).read().strip()}))' \
+            "$file.err" > "$file"
+    fi
+    cat "$file.err" >&2
+}
+
 step build
 cargo build --release --locked
 bin=./target/release/i2uv
@@ -32,13 +44,13 @@ tests_ok=true
 cargo test --release --locked "${args[@]}" 2>&1 | tee "$out/tests.log" || tests_ok=false
 
 step "bench kernels"
-"$bin" bench kernels --warmup 1 --iters 3 --json > "$out/kernels.json"
+bench_json "$out/kernels.json" kernels --warmup 1 --iters 3
 
 for config in small paper; do
     for batch in 1 16; do
         step "bench model $config batch $batch"
-        "$bin" bench model --config "$config" --batch "$batch" --warmup 1 --iters 3 --json \
-            > "$out/model-$config-b$batch.json"
+        bench_json "$out/model-$config-b$batch.json" model --config "$config" --batch "$batch" \
+            --warmup 1 --iters 3
     done
 done
 
@@ -50,8 +62,7 @@ if [ ! -d "$data" ]; then
 fi
 for batch in 8 64; do
     step "bench train batch $batch"
-    "$bin" bench train --data "$data" --batch "$batch" --warmup 1 --iters 3 --json \
-        > "$out/train-b$batch.json"
+    bench_json "$out/train-b$batch.json" train --data "$data" --batch "$batch" --warmup 1 --iters 3
 done
 
 step "one JSON"
