@@ -438,16 +438,17 @@ impl<'a> CpuNet<'a> {
         // AffineNet: D'^4 from Up(E^5), then the affine connection at every level.
         let u = Self::upsample(tape, e[4])?;
         let mut d_prime = up_bn(tape, &[u], "decoder.up.4".into())?;
-        let mut uv = vec![head(tape, d_prime, 4)?];
+        let mut prev = head(tape, d_prime, 4)?;
+        let mut uv = vec![prev];
         for i in (0..4).rev() {
-            let prev = *uv.last().expect("the coarser level comes first");
             let sampled = Self::grid_sample(tape, e[i], prev)?;
             let a = Self::upsample(tape, sampled)?;
             let ud = Self::upsample(tape, d_prime)?;
             let d = up_bn(tape, &[ud], format!("decoder.up.{i}"))?;
             let ui = Self::upsample(tape, prev)?;
             d_prime = up_bn(tape, &[a, d, ui], format!("decoder.fuse.{i}"))?;
-            uv.push(head(tape, d_prime, i)?);
+            prev = head(tape, d_prime, i)?;
+            uv.push(prev);
         }
         uv.reverse();
         Ok(uv)
