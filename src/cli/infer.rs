@@ -88,14 +88,14 @@ pub struct EvalSrArgs {
     pub run: EvalRun,
 }
 
-fn template(dir: &Option<PathBuf>) -> anyhow::Result<HandModel> {
+pub(crate) fn template(dir: &Option<PathBuf>) -> anyhow::Result<HandModel> {
     Ok(match dir {
         Some(d) => HandModel::load_dir(d).with_context(|| format!("template {}", d.display()))?,
         None => HandModel::generic()?,
     })
 }
 
-fn load_weights(path: &Path) -> anyhow::Result<Weights> {
+pub(crate) fn load_weights(path: &Path) -> anyhow::Result<Weights> {
     if !path.exists() {
         bail!("weights {}: no such file", path.display());
     }

@@ -2,6 +2,7 @@
 
 pub mod hand;
 pub mod infer;
+pub mod photos;
 pub mod synth;
 pub mod train;
 
@@ -48,6 +49,9 @@ enum Command {
     Eval(infer::EvalArgs),
     /// The SR evaluation of the paper's Table 3: depth RMSE / PSNR of coarse, fine, fine→coarse.
     EvalSr(infer::EvalSrArgs),
+    /// 2D joints on real photos against MediaPipe's landmarks (python/mediapipe_landmarks.py),
+    /// in hand-box diagonals and PCK@0.2, beside the constant mean-hand predictor.
+    EvalPhotos(photos::EvalPhotosArgs),
     /// Synthetic training data: rendered hands with ground truth (`synth preview DIR`: a contact sheet).
     Synth(synth::SynthArgs),
     /// Train on the GPU kernels: `--stage affine` (encoder + AffineNet) or `--stage sr` (SRNet).
@@ -118,6 +122,7 @@ pub fn main() -> ExitCode {
         Command::Infer(args) => infer::infer(&args),
         Command::Eval(args) => infer::eval(&args),
         Command::EvalSr(args) => infer::eval_sr(&args),
+        Command::EvalPhotos(args) => photos::eval_photos(&args),
         Command::Synth(args) => synth::synth(&args),
         Command::Train(args) => train::train(&args),
         Command::Gradcheck(args) => train::gradcheck(&args),
