@@ -5,13 +5,22 @@
 //
 // One invocation holds CO output channels × CI input channels × the KS taps of one kernel row ky
 // in registers (vec4 accumulators over 4 pixel lanes, summed at the end), for one chunk of the
-// N * OH output rows. It walks its rows in order and each row in runs of 8 output pixels: per run
+// N * OH output rows. It walks its rows in order and each row in runs of 8 output pixels (4 on
+// maps 4 wide, RUN = 4, which would leave half of each run empty): per run
 // it loads 2 vec4s of dy for each of its CO channels, then for each of its CI input channels one
 // window of input row iy (QV aligned vec4s, zero outside the image, exactly as conv2d.wgsl reads
 // it) and does 2 * CO * KS vec4 FMAs with it. The host sums the chunks in order afterwards
 // (reduce in conv2d_grad_util.wgsl), so the result does not depend on scheduling.
 //
 // The input may be split along C over up to three tensors x0, x1, x2 (never concatenated).
+//
+// Shared dy loads (SHARE = 1, chosen by the host for adapters with subgroups of exactly 8, i.e.
+// lavapipe, where every storage load is a loop over the lanes). The 8 lanes of a subgroup then
+// take neighbouring blocks of input channels with the same output channels, kernel row and chunk,
+// so they need the same 2·CO dy vec4s per run: each lane loads at most 2 of them and
+// subgroupBroadcast hands them to the others. The host pads the input-channel blocks to a
+// multiple of 8 so that a subgroup never straddles two output-channel blocks; padding lanes read
+// zeros and store nothing. Without SHARE, neighbouring lanes differ in their output channels.
 //
 // Entry point dw3 (3×3, stride 1, ALL_ROWS = 1) holds all 9 taps instead of one kernel row and
 // walks its output rows in order within each run of 8 columns: output row oy reads input rows
@@ -29,9 +38,13 @@ const WG: u32 = 32u;
 const CAT: u32 = 0u;
 // 1: entry point dw3 (accumulators for every kernel row).
 const ALL_ROWS: u32 = 0u;
+// 1: the lanes of each subgroup of 8 share the dy loads (see above).
+const SHARE: u32 = 0u;
+// Output pixels per run: 8, or 4 for maps 4 wide (the runs would be half empty).
+const RUN: u32 = 8u;
 
 const PRE: u32 = (4u - PAD % 4u) % 4u;
-const QV: u32 = (PRE + KS + 7u * STRIDE + 3u) / 4u;
+const QV: u32 = (PRE + KS + (RUN - 1u) * STRIDE + 3u) / 4u;
 const NACC: u32 = CO * CI * KS * (1u + ALL_ROWS * (KS - 1u));
 
 struct Params {
@@ -192,16 +205,21 @@ fn at(j: u32) -> f32 {
 fn pixels(kx: u32) -> Px {
     let o = PRE + kx;
     let s = STRIDE;
-    return Px(
-        vec4<f32>(at(o), at(o + s), at(o + 2u * s), at(o + 3u * s)),
-        vec4<f32>(at(o + 4u * s), at(o + 5u * s), at(o + 6u * s), at(o + 7u * s)),
-    );
+    let a = vec4<f32>(at(o), at(o + s), at(o + 2u * s), at(o + 3u * s));
+    if RUN == 4u {
+        return Px(a, vec4<f32>(0.0));
+    }
+    return Px(a, vec4<f32>(at(o + 4u * s), at(o + 5u * s), at(o + 6u * s), at(o + 7u * s)));
 }
 
 // acc[co, ci, kx] += dy[co] · x for the 8 pixels (k a literal).
 fn mac1(k: u32, b: u32, x: Px) {
     let i = k * CI * KS + b;
-    acc[i] = fma(dyv[2u * k], x.a, fma(dyv[2u * k + 1u], x.b, acc[i]));
+    if RUN == 4u {
+        acc[i] = fma(dyv[2u * k], x.a, acc[i]);
+    } else {
+        acc[i] = fma(dyv[2u * k], x.a, fma(dyv[2u * k + 1u], x.b, acc[i]));
+    }
 }
 
 // Tap kx of input channel slot ci (literals) for all CO output channels.
@@ -236,11 +254,81 @@ fn load_dy(k: u32, co0: u32, n: u32, oy: u32, ox0: u32) {
     let co = co0 + k;
     let ok = co < p.cout;
     let base = ((n * p.cout + min(co, p.cout - 1u)) * p.oh + oy) * (p.ow / 4u) + ox0 / 4u;
-    let has_b = ox0 + 4u < p.ow;
+    let has_b = RUN == 8u && ox0 + 4u < p.ow;
     let a = dy[base];
-    let b = dy[base + select(0u, 1u, has_b)];
     dyv[2u * k] = select(vec4<f32>(0.0), a, ok);
-    dyv[2u * k + 1u] = select(vec4<f32>(0.0), b, ok && has_b);
+    if RUN == 8u {
+        let b = dy[base + select(0u, 1u, has_b)];
+        dyv[2u * k + 1u] = select(vec4<f32>(0.0), b, ok && has_b);
+    }
+}
+
+// The dy of the run for the CO output channels from co0 (zeros past cout or OW), into dyv.
+// #if SHARE
+var<private> lane: u32;
+
+// #include include/from_lane.wgsl
+
+// dy vec4 v of the run: channel co0 + v / 2, pixels ox0 + 4 (v % 2) .. + 3 (zeros past 2·CO);
+// with RUN = 4, channel co0 + v.
+fn dy_vec(v: u32, co0: u32, n: u32, oy: u32, ox0: u32) -> vec4<f32> {
+    let per = RUN / 4u;
+    let co = co0 + v / per;
+    let second = v % per == 1u;
+    let ok = v < per * CO && co < p.cout && (!second || ox0 + 4u < p.ow);
+    let base = ((n * p.cout + min(co, p.cout - 1u)) * p.oh + oy) * (p.ow / 4u) + ox0 / 4u;
+    let v4 = dy[base + select(0u, 1u, second && ok)];
+    return select(vec4<f32>(0.0), v4, ok);
+}
+
+fn load_dys(co0: u32, n: u32, oy: u32, ox0: u32) {
+    let own0 = dy_vec(lane, co0, n, oy, ox0);
+    if RUN == 4u {
+        dyv[0] = from_lane(own0, 0u);
+        if CO > 1u { dyv[2] = from_lane(own0, 1u); }
+        if CO > 2u { dyv[4] = from_lane(own0, 2u); }
+        if CO > 3u { dyv[6] = from_lane(own0, 3u); }
+        if CO > 4u { dyv[8] = from_lane(own0, 4u); }
+        if CO > 5u { dyv[10] = from_lane(own0, 5u); }
+        if CO > 6u { dyv[12] = from_lane(own0, 6u); }
+        if CO > 7u { dyv[14] = from_lane(own0, 7u); }
+        return;
+    }
+    var own1 = vec4<f32>(0.0);
+    if CO > 4u { own1 = dy_vec(lane + 8u, co0, n, oy, ox0); }
+    dyv[0] = from_lane(own0, 0u);
+    dyv[1] = from_lane(own0, 1u);
+    if CO > 1u { dyv[2] = from_lane(own0, 2u); dyv[3] = from_lane(own0, 3u); }
+    if CO > 2u { dyv[4] = from_lane(own0, 4u); dyv[5] = from_lane(own0, 5u); }
+    if CO > 3u { dyv[6] = from_lane(own0, 6u); dyv[7] = from_lane(own0, 7u); }
+    if CO > 4u { dyv[8] = from_lane(own1, 0u); dyv[9] = from_lane(own1, 1u); }
+    if CO > 5u { dyv[10] = from_lane(own1, 2u); dyv[11] = from_lane(own1, 3u); }
+    if CO > 6u { dyv[12] = from_lane(own1, 4u); dyv[13] = from_lane(own1, 5u); }
+    if CO > 7u { dyv[14] = from_lane(own1, 6u); dyv[15] = from_lane(own1, 7u); }
+}
+// #else
+fn load_dys(co0: u32, n: u32, oy: u32, ox0: u32) {
+    load_dy(0u, co0, n, oy, ox0);
+    if CO > 1u { load_dy(1u, co0, n, oy, ox0); }
+    if CO > 2u { load_dy(2u, co0, n, oy, ox0); }
+    if CO > 3u { load_dy(3u, co0, n, oy, ox0); }
+    if CO > 4u { load_dy(4u, co0, n, oy, ox0); }
+    if CO > 5u { load_dy(5u, co0, n, oy, ox0); }
+    if CO > 6u { load_dy(6u, co0, n, oy, ox0); }
+    if CO > 7u { load_dy(7u, co0, n, oy, ox0); }
+}
+// #endif
+
+// The invocation's first output and input channel, and the rest of its index (kernel row and
+// chunk). With SHARE the input-channel blocks vary fastest (p.cib_blocks is then padded to a
+// multiple of 8), otherwise the output-channel blocks.
+fn block(id: u32) -> vec3<u32> {
+    if SHARE == 1u {
+        let t = id / p.cib_blocks;
+        return vec3<u32>((t % p.cob_blocks) * CO, (id % p.cib_blocks) * CI, t / p.cob_blocks);
+    }
+    let t = id / p.cob_blocks;
+    return vec3<u32>((id % p.cob_blocks) * CO, (t % p.cib_blocks) * CI, t / p.cib_blocks);
 }
 
 // Writes accumulator (k, ci, kx) (literals) of the invocation's block.
@@ -272,20 +360,19 @@ fn store_channel(k: u32, co0: u32, ci0: u32, ky: u32, g: u32) {
     if CI > 3u { store_row(k, 3u, co0, ci0, ky, g); }
 }
 
-@compute @workgroup_size(WG)
-fn dw(@builtin(global_invocation_id) gid: vec3<u32>) {
+// Neighbouring invocations share the kernel row and chunk, so they follow the same control
+// flow. With SHARE, p.invocations is a multiple of 8, so whole subgroups return at the bounds
+// check, or none of their lanes.
+fn dw_one(gid: vec3<u32>) {
     let id = gid.x + gid.y * p.row;
     if id >= p.invocations {
         return;
     }
-    // Neighbouring invocations share the input channels, kernel row and chunk (the same
-    // control flow and windows) and differ in their output channels.
-    let co0 = (id % p.cob_blocks) * CO;
-    var t = id / p.cob_blocks;
-    let ci0 = (t % p.cib_blocks) * CI;
-    t = t / p.cib_blocks;
-    let ky = t % KS;
-    let g = t / KS;
+    let b = block(id);
+    let co0 = b.x;
+    let ci0 = b.y;
+    let ky = b.z % KS;
+    let g = b.z / KS;
     let r0 = g * p.rpc;
     let r1 = min(r0 + p.rpc, p.rows);
     for (var r = r0; r < r1; r++) {
@@ -297,16 +384,9 @@ fn dw(@builtin(global_invocation_id) gid: vec3<u32>) {
         }
         let y = u32(iy);
         for (var col = 0u; col < p.cols; col++) {
-            let ox0 = col * 8u;
+            let ox0 = col * RUN;
             at_col = i32(ox0 * STRIDE / 4u) - i32((PAD + PRE) / 4u);
-            load_dy(0u, co0, n, oy, ox0);
-            if CO > 1u { load_dy(1u, co0, n, oy, ox0); }
-            if CO > 2u { load_dy(2u, co0, n, oy, ox0); }
-            if CO > 3u { load_dy(3u, co0, n, oy, ox0); }
-            if CO > 4u { load_dy(4u, co0, n, oy, ox0); }
-            if CO > 5u { load_dy(5u, co0, n, oy, ox0); }
-            if CO > 6u { load_dy(6u, co0, n, oy, ox0); }
-            if CO > 7u { load_dy(7u, co0, n, oy, ox0); }
+            load_dys(co0, n, oy, ox0);
             q = fetch(n, ci0, y);
             taps(0u);
             if CI > 1u {
@@ -349,18 +429,23 @@ fn fetch_row(n: u32, ci: u32, iy: i32) -> Win {
 
 fn pixels3(slot: u32, kx: u32) -> Px {
     let o = PRE + kx;
-    return Px(
-        vec4<f32>(wq[slot][o / 4u][o % 4u], wq[slot][(o + 1u) / 4u][(o + 1u) % 4u],
-                  wq[slot][(o + 2u) / 4u][(o + 2u) % 4u], wq[slot][(o + 3u) / 4u][(o + 3u) % 4u]),
-        vec4<f32>(wq[slot][(o + 4u) / 4u][(o + 4u) % 4u], wq[slot][(o + 5u) / 4u][(o + 5u) % 4u],
-                  wq[slot][(o + 6u) / 4u][(o + 6u) % 4u], wq[slot][(o + 7u) / 4u][(o + 7u) % 4u]),
-    );
+    let a = vec4<f32>(wq[slot][o / 4u][o % 4u], wq[slot][(o + 1u) / 4u][(o + 1u) % 4u],
+                      wq[slot][(o + 2u) / 4u][(o + 2u) % 4u], wq[slot][(o + 3u) / 4u][(o + 3u) % 4u]);
+    if RUN == 4u {
+        return Px(a, vec4<f32>(0.0));
+    }
+    return Px(a, vec4<f32>(wq[slot][(o + 4u) / 4u][(o + 4u) % 4u], wq[slot][(o + 5u) / 4u][(o + 5u) % 4u],
+                           wq[slot][(o + 6u) / 4u][(o + 6u) % 4u], wq[slot][(o + 7u) / 4u][(o + 7u) % 4u]));
 }
 
 // Accumulator (co, ci, ky, kx) at ((co * CI + ci) * 3 + ky) * 3 + kx; k, b literals.
 fn mac3(k: u32, b: u32, x: Px) {
     let i = k * CI * 9u + b;
-    acc[i] = fma(dyv[2u * k], x.a, fma(dyv[2u * k + 1u], x.b, acc[i]));
+    if RUN == 4u {
+        acc[i] = fma(dyv[2u * k], x.a, acc[i]);
+    } else {
+        acc[i] = fma(dyv[2u * k], x.a, fma(dyv[2u * k + 1u], x.b, acc[i]));
+    }
 }
 
 fn tap3(ci: u32, ky: u32, kx: u32) {
@@ -429,20 +514,19 @@ fn store3_channel(k: u32, co0: u32, ci0: u32, g: u32) {
     if CI > 3u { store3_row(k, 3u, co0, ci0, g); }
 }
 
-@compute @workgroup_size(WG)
-fn dw3(@builtin(global_invocation_id) gid: vec3<u32>) {
+fn dw3_one(gid: vec3<u32>) {
     let id = gid.x + gid.y * p.row;
     if id >= p.invocations {
         return;
     }
-    let co0 = (id % p.cob_blocks) * CO;
-    let t = id / p.cob_blocks;
-    let ci0 = (t % p.cib_blocks) * CI;
-    let g = t / p.cib_blocks;
+    let b = block(id);
+    let co0 = b.x;
+    let ci0 = b.y;
+    let g = b.z;
     let r0 = g * p.rpc;
     let r1 = min(r0 + p.rpc, p.rows);
     for (var col = 0u; col < p.cols; col++) {
-        let ox0 = col * 8u;
+        let ox0 = col * RUN;
         at_col = i32(ox0 / 4u) - i32((PAD + PRE) / 4u);
         for (var r = r0; r < r1; r++) {
             let n = r / p.oh;
@@ -457,14 +541,7 @@ fn dw3(@builtin(global_invocation_id) gid: vec3<u32>) {
             if CI > 1u { wq[5u] = fetch_row(n, ci0 + 1u, i32(oy) + 1); }
             if CI > 2u { wq[8u] = fetch_row(n, ci0 + 2u, i32(oy) + 1); }
             if CI > 3u { wq[11u] = fetch_row(n, ci0 + 3u, i32(oy) + 1); }
-            load_dy(0u, co0, n, oy, ox0);
-            if CO > 1u { load_dy(1u, co0, n, oy, ox0); }
-            if CO > 2u { load_dy(2u, co0, n, oy, ox0); }
-            if CO > 3u { load_dy(3u, co0, n, oy, ox0); }
-            if CO > 4u { load_dy(4u, co0, n, oy, ox0); }
-            if CO > 5u { load_dy(5u, co0, n, oy, ox0); }
-            if CO > 6u { load_dy(6u, co0, n, oy, ox0); }
-            if CO > 7u { load_dy(7u, co0, n, oy, ox0); }
+            load_dys(co0, n, oy, ox0);
             taps3(0u);
             advance(0u);
             if CI > 1u {
@@ -490,3 +567,28 @@ fn dw3(@builtin(global_invocation_id) gid: vec3<u32>) {
     if CO > 6u { store3_channel(6u, co0, ci0, g); }
     if CO > 7u { store3_channel(7u, co0, ci0, g); }
 }
+
+// The entry points.
+// #if SHARE
+@compute @workgroup_size(WG)
+fn dw(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(subgroup_invocation_id) l: u32) {
+    lane = l;
+    dw_one(gid);
+}
+
+@compute @workgroup_size(WG)
+fn dw3(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(subgroup_invocation_id) l: u32) {
+    lane = l;
+    dw3_one(gid);
+}
+// #else
+@compute @workgroup_size(WG)
+fn dw(@builtin(global_invocation_id) gid: vec3<u32>) {
+    dw_one(gid);
+}
+
+@compute @workgroup_size(WG)
+fn dw3(@builtin(global_invocation_id) gid: vec3<u32>) {
+    dw3_one(gid);
+}
+// #endif

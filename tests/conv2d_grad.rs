@@ -253,6 +253,19 @@ fn weight_gradient_every_chunking() {
         ("k3 s1 concat", desc(11, 9, 3, 1, 1), &[5, 4, 2], (8, 16)),
         ("k3 s2", desc(6, 10, 3, 2, 1), &[6], (16, 8)),
         ("k1 s1", desc(6, 10, 1, 1, 0), &[6], (8, 8)),
+        // Input-channel blocks that fill subgroups of 8 (the default shares dy loads on lavapipe).
+        ("k3 s1 32 channels", desc(32, 12, 3, 1, 1), &[32], (8, 8)),
+        (
+            "k3 s1 concat 64",
+            desc(64, 6, 3, 1, 1),
+            &[40, 16, 8],
+            (8, 12),
+        ),
+        ("k3 s2 32 channels", desc(32, 10, 3, 2, 1), &[32], (12, 8)),
+        ("k1 s2 32 channels", desc(32, 9, 1, 2, 0), &[32], (8, 8)),
+        // Maps 4 wide: runs of 4 pixels.
+        ("k3 s1 4x4", desc(36, 10, 3, 1, 1), &[36], (4, 4)),
+        ("k3 s2 8x8", desc(64, 12, 3, 2, 1), &[64], (8, 8)),
     ];
     for &(what, d, split, hw) in cases {
         let c = case(d, split, 3, hw, false, Activation::None, &mut r);
@@ -267,8 +280,15 @@ fn weight_gradient_every_chunking() {
             .collect();
         let (_, want_dw, _) = conv2d_backward_ref(d, &refs, &w, &f64s(&g));
         let default = WeightTile::choose(ctx().profile, &d);
-        for target in [1, 7, 1 << 20] {
-            let tile = WeightTile { target, ..default };
+        let tiles = [1, 7, 1 << 20]
+            .into_iter()
+            .flat_map(|target| [false, true].map(|share| (target, share)));
+        for (target, share) in tiles {
+            let tile = WeightTile {
+                target,
+                share,
+                ..default
+            };
             let layer = TrainConv::new(ctx(), d, &c.w, None, Activation::None)
                 .unwrap()
                 .with_weight_tile(tile)
@@ -281,7 +301,7 @@ fn weight_gradient_every_chunking() {
                 .unwrap();
             rec.run().unwrap();
             check(
-                &format!("{what} d_weight, target {target}"),
+                &format!("{what} d_weight, target {target}, shared dy loads {share}"),
                 &dw.download(ctx()).unwrap(),
                 &want_dw,
             );
@@ -475,6 +495,20 @@ fn bench_conv2d_grad() {
     let mut r = rng(606);
     let cases: &[(&str, Conv2dDesc, &[usize], usize)] = &[
         ("layer1 3x3 64->64 @32", desc(64, 64, 3, 1, 1), &[64], 32),
+        (
+            "layer2 3x3 128->128 @16",
+            desc(128, 128, 3, 1, 1),
+            &[128],
+            16,
+        ),
+        ("layer3 3x3 256->256 @8", desc(256, 256, 3, 1, 1), &[256], 8),
+        ("layer4 3x3 512->512 @4", desc(512, 512, 3, 1, 1), &[512], 4),
+        (
+            "layer4.0 3x3 s2 256->512 @8",
+            desc(256, 512, 3, 2, 1),
+            &[256],
+            8,
+        ),
         ("stem 7x7 s2 3->64 @128", desc(3, 64, 7, 2, 3), &[3], 128),
         (
             "layer2.0 3x3 s2 64->128 @32",
@@ -503,7 +537,7 @@ fn bench_conv2d_grad() {
             continue;
         }
         let mut c = case(d, split, 8, (hw, hw), false, Activation::None, &mut r);
-        // I2UV_DW_TILE=co,ci,wg,target overrides the weight-gradient block.
+        // I2UV_DW_TILE=co,ci,wg,target[,share] overrides the weight-gradient block.
         if let Ok(spec) = std::env::var("I2UV_DW_TILE") {
             let v: Vec<usize> = spec.split(',').map(|x| x.parse().unwrap()).collect();
             let tile = WeightTile {
@@ -511,6 +545,7 @@ fn bench_conv2d_grad() {
                 ci: v[1].min(d.cin),
                 wg: v[2] as u32,
                 target: v[3],
+                share: v.get(4).is_some_and(|&x| x != 0),
             };
             c.layer = c.layer.with_weight_tile(tile).unwrap();
         }
@@ -552,6 +587,12 @@ fn bench_conv2d_grad() {
                 .collect();
             times.sort_by(f64::total_cmp);
             let (t, best) = (times[2], times[0]);
+            // I2UV_BENCH_PROFILE=1 also lists each dispatch's time.
+            if std::env::var("I2UV_BENCH_PROFILE").is_ok() {
+                for d in recording.profile(ctx()).unwrap() {
+                    println!("    {pass} {}::{} {:.2} ms", d.file, d.entry, d.ms);
+                }
+            }
             line.push_str(&format!(
                 "  {pass} {:7.2} ms {:5.1} GFLOP/s (best {:5.1})",
                 t * 1e3,

@@ -24,6 +24,7 @@ use crate::error::{Error, Result};
 use crate::gpu::{grid_1d, Access, GpuContext, KernelProfile, Recorder, ShaderSpec, Shape, Tensor};
 use crate::gradcheck::{dot, finite_differences, GradCheckRow};
 use crate::ops::conv2d::{channel_map, conv2d_ref, for_each_tap, Activation, Conv2d, Conv2dDesc};
+use crate::ops::conv2d_tuning::{fills_subgroups, WINOGRAD_SUBGROUP};
 
 const SHADER: &str = "conv2d_grad.wgsl";
 const UTIL: &str = "conv2d_grad_util.wgsl";
@@ -125,13 +126,15 @@ crate::uniform_struct! {
 
 /// The register block of the weight-gradient kernel: `co` output channels × `ci` input
 /// channels × one kernel row, and the invocations to aim for (chunks of rows are added until
-/// there are that many).
+/// there are that many). `share`: the lanes of each subgroup share their dy loads (`SHARE` in
+/// conv2d_grad.wgsl), where the adapter has subgroups of 8.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct WeightTile {
     pub co: usize,
     pub ci: usize,
     pub wg: u32,
     pub target: usize,
+    pub share: bool,
 }
 
 impl WeightTile {
@@ -141,6 +144,14 @@ impl WeightTile {
     }
 
     pub fn choose(profile: KernelProfile, desc: &Conv2dDesc) -> Self {
+        let mut tile = Self::block(profile, desc);
+        // Sharing pads the input-channel blocks to whole subgroups: worth it where few lanes
+        // are padding (lavapipe, whose storage loads are loops over the lanes).
+        tile.share = profile == KernelProfile::Cpu && fills_subgroups(desc.cin.div_ceil(tile.ci));
+        tile
+    }
+
+    fn block(profile: KernelProfile, desc: &Conv2dDesc) -> Self {
         let k = desc.kernel;
         match profile {
             // All 9 taps: 8 × 4 channels × 9 taps = 288 vec4 accumulators, faster than 8 × 2 on
@@ -150,6 +161,7 @@ impl WeightTile {
                 ci: desc.cin.min(4),
                 wg: 32,
                 target: 512,
+                share: false,
             },
             // lavapipe: 8 × 4 channels (8 × 3 from 7×7 on: the stem and SRNet's 9×9 read 3
             // channels), 96..216 vec4 accumulators, the best among 8×{1,2,3,4} and 4×4;
@@ -159,12 +171,14 @@ impl WeightTile {
                 ci: (if k >= 7 { 3 } else { 4 }).min(desc.cin),
                 wg: 32,
                 target: 512,
+                share: false,
             },
             KernelProfile::Gpu => Self {
                 co: desc.cout.min(4),
                 ci: 1,
                 wg: 64,
                 target: 1 << 16,
+                share: false,
             },
         }
     }
@@ -274,6 +288,7 @@ impl TrainConv {
             || !(1..=4).contains(&tile.ci)
             || tile.wg == 0
             || tile.wg > 256
+            || (tile.share && tile.wg % WINOGRAD_SUBGROUP != 0)
         {
             return Err(Error::InvalidArgument(format!(
                 "{OP}: invalid weight tile {tile:?}"
@@ -527,8 +542,14 @@ impl TrainConv {
                 .weight_tile
                 .unwrap_or_else(|| WeightTile::choose(ctx.profile, d));
             let all_rows = WeightTile::all_rows(d);
+            let share = t.share && ctx.subgroup_size() == Some(WINOGRAD_SUBGROUP);
             let cob_blocks = d.cout.div_ceil(t.co);
-            let cib_blocks = d.cin.div_ceil(t.ci);
+            let mut cib_blocks = d.cin.div_ceil(t.ci);
+            if share {
+                cib_blocks = cib_blocks.next_multiple_of(WINOGRAD_SUBGROUP as usize);
+            }
+            // Runs of 8 output pixels, or 4 where a run of 8 would be half empty.
+            let run = if out.w <= 4 { 4 } else { 8 };
             let base = cob_blocks * cib_blocks * if all_rows { 1 } else { k };
             let (chunks, rpc) = chunking(base, rows, t.target);
             let invocations = base * chunks;
@@ -549,7 +570,7 @@ impl TrainConv {
                 rows: red.rows,
                 rpc: rpc as u32,
                 chunks: chunks as u32,
-                cols: out.w.div_ceil(8) as u32,
+                cols: out.w.div_ceil(run) as u32,
                 cob_blocks: cob_blocks as u32,
                 cib_blocks: cib_blocks as u32,
                 total: total as u32,
@@ -575,7 +596,9 @@ impl TrainConv {
             .with_constant("CI", t.ci as u32)
             .with_constant("WG", t.wg)
             .with_constant("CAT", (inputs.len() > 1) as u32)
-            .with_constant("ALL_ROWS", all_rows as u32);
+            .with_constant("ALL_ROWS", all_rows as u32)
+            .with_constant("SHARE", share as u32)
+            .with_constant("RUN", run as u32);
             let dst = partial_for(chunks, total, grad_weight)?;
             rec.dispatch(&spec, &params, &[x0, x1, x2, grad_out, &dst], grid)?;
             (chunks, dst)
@@ -956,20 +979,61 @@ fn gpu_rows(
 /// Every conv variant of the network: CPU backward vs finite differences on small shapes, and
 /// the GPU forward and backward vs the CPU references at an odd size (13×13, batch 2: the scalar
 /// kernels) and an even one (the vectorised kernels).
+/// GPU-only rows for the weight-gradient kernel's other paths on lavapipe: input-channel blocks
+/// that fill subgroups of 8 (shared dy loads), on maps of 12 and of 4 output columns (runs of 4).
+const WIDE_VARIANTS: &[Variant] = &[
+    Variant {
+        name: "k3 s1, 32 channels",
+        cout: 10,
+        kernel: 3,
+        stride: 1,
+        pad: 1,
+        split: &[32],
+        bias: true,
+    },
+    Variant {
+        name: "k3 s2, 32 channels",
+        cout: 9,
+        kernel: 3,
+        stride: 2,
+        pad: 1,
+        split: &[32],
+        bias: false,
+    },
+    Variant {
+        name: "k3 s1 concat, 40 channels",
+        cout: 8,
+        kernel: 3,
+        stride: 1,
+        pad: 1,
+        split: &[24, 16],
+        bias: false,
+    },
+];
+
+fn desc_of(v: &Variant) -> Conv2dDesc {
+    Conv2dDesc {
+        cin: v.split.iter().sum(),
+        cout: v.cout,
+        kernel: v.kernel,
+        stride: v.stride,
+        pad: v.pad,
+    }
+}
+
 pub fn gradcheck(ctx: &GpuContext, rng: &mut Rng) -> Result<Vec<GradCheckRow>> {
     let mut rows = Vec::new();
     for v in VARIANTS {
-        let desc = Conv2dDesc {
-            cin: v.split.iter().sum(),
-            cout: v.cout,
-            kernel: v.kernel,
-            stride: v.stride,
-            pad: v.pad,
-        };
+        let desc = desc_of(v);
         cpu_rows(v, desc, &mut rows, rng);
         gpu_rows(ctx, v, desc, 2, 13, &mut rows, rng)?;
         let even = if v.stride == 2 { 24 } else { 12 };
         gpu_rows(ctx, v, desc, 2, even, &mut rows, rng)?;
+    }
+    for v in WIDE_VARIANTS {
+        let desc = desc_of(v);
+        gpu_rows(ctx, v, desc, 2, 12 * v.stride, &mut rows, rng)?;
+        gpu_rows(ctx, v, desc, 2, 4 * v.stride, &mut rows, rng)?;
     }
     Ok(rows)
 }
