@@ -5,7 +5,10 @@ use std::path::Path;
 use i2uv::cpu::Rng;
 use i2uv::hand::fine::FineHand;
 use i2uv::hand::skinning::{TEMPLATE_OBJ, TEMPLATE_RIG};
-use i2uv::hand::{HandModel, HandPose, HandShape, Rig, Side, TemplateMesh, NAMED_POSES};
+use i2uv::hand::{
+    HandModel, HandPose, HandShape, Rig, Side, TemplateMesh, GESTURE_WEIGHTS, NAMED_POSES,
+    SYNERGY_SHARE,
+};
 
 fn model() -> HandModel {
     HandModel::generic().expect("the built-in template loads")
@@ -442,4 +445,174 @@ fn fine_topology_splits_every_triangle_and_carries_pose_aware_detail() {
     let j = i2uv::hand::skinning::regress_with(&reg, &base);
     let jc = m.regress(&base[..vc]).unwrap();
     assert!(j.iter().zip(&jc).all(|(a, b)| dist(*a, *b) < 1e-7));
+}
+
+/// Bending of each finger (thumb, index, …, little) in radians: the sum of the angles between
+/// consecutive bones, wrist → knuckle → … → tip, from the posed keypoints.
+fn curls(k: &[[f32; 3]]) -> [f64; 5] {
+    let v = |a: usize, b: usize| {
+        let d = [0, 1, 2].map(|c| (k[b][c] - k[a][c]) as f64);
+        let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+        d.map(|x| x / n)
+    };
+    [0, 1, 2, 3, 4].map(|f| {
+        let chain = [0, 1 + 4 * f, 2 + 4 * f, 3 + 4 * f, 4 + 4 * f];
+        (0..3)
+            .map(|i| {
+                let (a, b) = (v(chain[i], chain[i + 1]), v(chain[i + 1], chain[i + 2]));
+                (a[0] * b[0] + a[1] * b[1] + a[2] * b[2])
+                    .clamp(-1.0, 1.0)
+                    .acos()
+            })
+            .sum()
+    })
+}
+
+#[test]
+fn gestures_bend_the_fingers_they_name() {
+    // Per digit, thumb first. Fingers: E straight (< 0.7 rad of bending), M half-curled
+    // (0.5–2.0), F curled (> 2.2). Thumb: E out (< 1.0), F folded over the palm (> 1.3).
+    let table = [
+        ("open", "EEEEE"),
+        ("flat", "EEEEE"),
+        ("spread", "EEEEE"),
+        ("relaxed", "EMMMM"),
+        ("fist", "FFFFF"),
+        ("point", "FEFFF"),
+        ("victory", "FEEFF"),
+        ("three", "FEEEF"),
+        ("four", "FEEEE"),
+        ("thumbs-up", "EFFFF"),
+        ("call", "EFFFE"),
+        ("rock", "FEFFE"),
+        ("grasp", "-FFFF"),
+        ("sphere", "-MMMM"),
+        ("tripod", "--MFF"),
+        ("hook", "-FFFF"),
+        ("key", "-FFFF"),
+    ];
+    // Tips that touch (thumb 4, index 8, middle 12): within 15 mm.
+    let contacts = [
+        ("pinch", 4, 8),
+        ("ok", 4, 8),
+        ("tripod", 4, 8),
+        ("tripod", 4, 12),
+    ];
+    let m = model();
+    let posed = |name: &str| {
+        m.pose(
+            &HandPose::named(name).unwrap(),
+            &HandShape::default(),
+            Side::Right,
+        )
+        .unwrap()
+    };
+    for name in NAMED_POSES {
+        let c = curls(&posed(name).keypoints);
+        println!(
+            "{name:10} bends {:?}",
+            c.map(|x| (x * 100.0).round() / 100.0)
+        );
+    }
+    for (name, spec) in table {
+        let c = curls(&posed(name).keypoints);
+        for (f, want) in spec.chars().enumerate() {
+            let ok = match (f, want) {
+                (0, 'E') => c[0] < 1.0,
+                (0, 'F') => c[0] > 1.3,
+                (_, 'E') => c[f] < 0.7,
+                (_, 'M') => (0.5..2.0).contains(&c[f]),
+                (_, 'F') => c[f] > 2.2,
+                _ => true,
+            };
+            assert!(
+                ok,
+                "{name}: digit {f} bends {:.2} rad, expected {want}",
+                c[f]
+            );
+        }
+    }
+    for (name, a, b) in contacts {
+        let k = posed(name).keypoints;
+        let d = dist(k[a], k[b]);
+        assert!(
+            d < 0.015,
+            "{name}: keypoints {a} and {b} are {:.1} mm apart",
+            1e3 * d
+        );
+    }
+}
+
+fn pearson(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len() as f64;
+    let (ma, mb) = (a.iter().sum::<f64>() / n, b.iter().sum::<f64>() / n);
+    let cov: f64 = a.iter().zip(b).map(|(x, y)| (x - ma) * (y - mb)).sum();
+    let va: f64 = a.iter().map(|x| (x - ma).powi(2)).sum();
+    let vb: f64 = b.iter().map(|y| (y - mb).powi(2)).sum();
+    cov / (va * vb).sqrt()
+}
+
+#[test]
+fn natural_poses_mix_gestures_and_synergies_deterministically_within_the_limits() {
+    let m = model();
+    let dofs = &m.rig.dofs;
+    let draw = |seed: u64| {
+        let mut rng = Rng::new(seed);
+        (0..2000)
+            .map(|_| HandPose::natural(&mut rng, dofs).unwrap())
+            .collect::<Vec<_>>()
+    };
+    let a = draw(5);
+    assert_eq!(a, draw(5));
+    assert_ne!(a, draw(6));
+    let mut names: Vec<&str> = GESTURE_WEIGHTS.iter().map(|g| g.0).collect();
+    names.sort();
+    let mut all = NAMED_POSES.to_vec();
+    all.sort();
+    assert_eq!(names, all, "every named pose has a weight");
+    for (p, name) in &a {
+        p.check_limits(dofs, 1e-6)
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert_eq!(p.global, [0.0; 3]);
+    }
+    let share = |n: &str| a.iter().filter(|x| x.1 == n).count() as f64 / a.len() as f64;
+    assert!(
+        (share("synergy") - SYNERGY_SHARE).abs() < 0.04,
+        "{}",
+        share("synergy")
+    );
+    let total: f32 = GESTURE_WEIGHTS.iter().map(|g| g.1).sum();
+    for (g, w) in GESTURE_WEIGHTS {
+        let want = (1.0 - SYNERGY_SHARE) * (w / total) as f64;
+        assert!(
+            (share(g) - want).abs() < 0.02,
+            "{g}: {} vs {want}",
+            share(g)
+        );
+    }
+    // The synergy sampler: fingers curl together (ring and little most tightly with their
+    // neighbours), and the thumb opposes as the fingers close.
+    let mut rng = Rng::new(7);
+    let poses: Vec<[f32; 21]> = (0..3000)
+        .map(|_| HandPose::random(&mut rng, dofs, false).dofs())
+        .collect();
+    let curl = |f: usize| -> Vec<f64> {
+        poses
+            .iter()
+            .map(|d| (d[5 + 4 * f] + d[7 + 4 * f] + d[8 + 4 * f]) as f64)
+            .collect()
+    };
+    let (i, mi, r, l) = (curl(0), curl(1), curl(2), curl(3));
+    let (im, mr, rl) = (pearson(&i, &mi), pearson(&mi, &r), pearson(&r, &l));
+    println!("curl correlations: index-middle {im:.2}, middle-ring {mr:.2}, ring-little {rl:.2}");
+    assert!(im > 0.4 && mr > 0.7 && rl > 0.7, "{im} {mr} {rl}");
+    let mean: Vec<f64> = (0..poses.len())
+        .map(|k| (i[k] + mi[k] + r[k] + l[k]) / 4.0)
+        .collect();
+    let thumb: Vec<f64> = poses.iter().map(|d| (d[0] + d[3] + d[4]) as f64).collect();
+    assert!(pearson(&thumb, &mean) > 0.3, "{}", pearson(&thumb, &mean));
+    // DIP follows PIP.
+    let pip: Vec<f64> = poses.iter().map(|d| d[7] as f64).collect();
+    let dip: Vec<f64> = poses.iter().map(|d| d[8] as f64).collect();
+    assert!(pearson(&pip, &dip) > 0.9);
 }

@@ -29,7 +29,9 @@ pub mod uv;
 pub use camera::{CropBox, Intrinsics, Placement, UvFrame};
 pub use fine::FineHand;
 pub use obj::TemplateMesh;
-pub use pose::{FingerPose, HandPose, HandShape, ThumbPose, NAMED_POSES};
+pub use pose::{
+    FingerPose, HandPose, HandShape, ThumbPose, GESTURE_WEIGHTS, NAMED_POSES, SYNERGY_SHARE,
+};
 pub use rig::{Rig, DOF_NAMES, KEYPOINT_NAMES};
 pub use skinning::{HandModel, PosedHand, Side, Skeleton};
 pub use uv::{MeshToUv, UvLayout, UvSampler, UvToMesh};

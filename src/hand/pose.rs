@@ -55,8 +55,9 @@ pub struct HandPose {
     pub little: FingerPose,
 }
 
-/// The named poses of [`HandPose::named`].
-pub const NAMED_POSES: [&str; 9] = [
+/// The named poses of [`HandPose::named`]: counting one to five (`point`, `victory`, `three`,
+/// `four`, `open`/`spread`), signs, grasps and pinches, the relaxed and the flat hand.
+pub const NAMED_POSES: [&str; 19] = [
     "open",
     "relaxed",
     "fist",
@@ -66,7 +67,45 @@ pub const NAMED_POSES: [&str; 9] = [
     "thumbs-up",
     "victory",
     "spread",
+    "three",
+    "four",
+    "call",
+    "rock",
+    "grasp",
+    "sphere",
+    "tripod",
+    "key",
+    "flat",
+    "hook",
 ];
+
+/// How often [`HandPose::natural`] draws each named pose (the rest of the mass, [`SYNERGY_SHARE`],
+/// goes to the synergy sampler). Relaxed and grasping hands are what photos show most.
+pub const GESTURE_WEIGHTS: [(&str, f32); 19] = [
+    ("open", 1.0),
+    ("relaxed", 2.5),
+    ("fist", 1.5),
+    ("pinch", 1.5),
+    ("point", 1.5),
+    ("ok", 1.0),
+    ("thumbs-up", 1.0),
+    ("victory", 1.0),
+    ("spread", 1.0),
+    ("three", 0.7),
+    ("four", 0.6),
+    ("call", 0.5),
+    ("rock", 0.5),
+    ("grasp", 1.5),
+    ("sphere", 1.0),
+    ("tripod", 1.0),
+    ("key", 0.6),
+    ("flat", 0.8),
+    ("hook", 0.5),
+];
+
+/// Share of [`HandPose::natural`]'s poses drawn by the synergy sampler ([`HandPose::random`])
+/// instead of from the gesture library.
+pub const SYNERGY_SHARE: f64 = 0.45;
 
 fn finger(mcp: f32, pip: f32, dip: f32, spread: f32) -> FingerPose {
     FingerPose {
@@ -143,6 +182,15 @@ impl HandPose {
     pub fn named(name: &str) -> Result<Self> {
         let open = FingerPose::default();
         let thumb_rest = ThumbPose::default();
+        let fist_finger = finger(1.5, 1.7, 0.9, 0.0);
+        // The thumb folded over the curled fingers (point, victory, three, rock).
+        let folded_thumb = ThumbPose {
+            cmc_flex: 0.6,
+            cmc_abduct: 0.2,
+            cmc_roll: 0.25,
+            mcp_flex: 0.5,
+            ip_flex: 0.5,
+        };
         let p = match name {
             "open" => Self::default(),
             "relaxed" => Self {
@@ -255,6 +303,138 @@ impl HandPose {
                 little: finger(-0.1, 0.0, 0.0, -0.35),
                 ..Self::default()
             },
+            "three" => Self {
+                thumb: folded_thumb,
+                index: finger(0.0, 0.05, 0.0, 0.15),
+                middle: finger(0.0, 0.05, 0.0, 0.0),
+                ring: finger(0.05, 0.05, 0.0, -0.15),
+                little: fist_finger,
+                ..Self::default()
+            },
+            "four" => Self {
+                // The thumb across the palm.
+                thumb: ThumbPose {
+                    cmc_flex: 0.85,
+                    cmc_abduct: 0.05,
+                    cmc_roll: 0.35,
+                    mcp_flex: 0.6,
+                    ip_flex: 0.4,
+                },
+                index: finger(0.0, 0.05, 0.0, 0.2),
+                middle: finger(0.0, 0.05, 0.0, 0.0),
+                ring: finger(0.0, 0.05, 0.0, -0.15),
+                little: finger(0.05, 0.05, 0.0, -0.3),
+                ..Self::default()
+            },
+            "call" => Self {
+                thumb: ThumbPose {
+                    cmc_flex: -0.25,
+                    cmc_abduct: 0.3,
+                    cmc_roll: 0.0,
+                    mcp_flex: 0.0,
+                    ip_flex: -0.1,
+                },
+                index: fist_finger,
+                middle: fist_finger,
+                ring: fist_finger,
+                little: finger(0.0, 0.05, 0.0, -0.4),
+                ..Self::default()
+            },
+            "rock" => Self {
+                thumb: folded_thumb,
+                index: finger(0.0, 0.05, 0.0, 0.1),
+                middle: fist_finger,
+                ring: fist_finger,
+                little: finger(0.0, 0.05, 0.0, -0.3),
+                ..Self::default()
+            },
+            "grasp" => Self {
+                // A power grasp around a handle about 4 cm across.
+                thumb: ThumbPose {
+                    cmc_flex: 0.45,
+                    cmc_abduct: 0.55,
+                    cmc_roll: 0.35,
+                    mcp_flex: 0.35,
+                    ip_flex: 0.35,
+                },
+                index: finger(0.85, 1.15, 0.6, 0.0),
+                middle: finger(0.9, 1.2, 0.6, 0.0),
+                ring: finger(0.95, 1.2, 0.65, 0.0),
+                little: finger(1.0, 1.2, 0.65, -0.05),
+                ..Self::default()
+            },
+            "sphere" => Self {
+                // Fingers spread around a ball.
+                thumb: ThumbPose {
+                    cmc_flex: 0.3,
+                    cmc_abduct: 0.7,
+                    cmc_roll: 0.4,
+                    mcp_flex: 0.2,
+                    ip_flex: 0.25,
+                },
+                index: finger(0.55, 0.7, 0.4, 0.25),
+                middle: finger(0.55, 0.75, 0.4, 0.05),
+                ring: finger(0.6, 0.75, 0.4, -0.15),
+                little: finger(0.65, 0.75, 0.4, -0.35),
+                ..Self::default()
+            },
+            "tripod" => Self {
+                // Thumb, index and middle tips together (holding a pen).
+                thumb: ThumbPose {
+                    cmc_flex: 0.74,
+                    cmc_abduct: 0.3,
+                    cmc_roll: 0.12,
+                    mcp_flex: 0.03,
+                    ip_flex: 0.05,
+                },
+                index: finger(0.75, 0.85, 0.45, 0.0),
+                middle: finger(0.8, 0.8, 0.4, 0.1),
+                ring: finger(1.2, 1.4, 0.8, 0.0),
+                little: finger(1.25, 1.4, 0.8, 0.0),
+                ..Self::default()
+            },
+            "key" => Self {
+                // Lateral pinch: the thumb pad on the side of the curled index.
+                thumb: ThumbPose {
+                    cmc_flex: 0.35,
+                    cmc_abduct: 0.0,
+                    cmc_roll: 0.05,
+                    mcp_flex: 0.3,
+                    ip_flex: 0.35,
+                },
+                index: finger(0.9, 1.3, 0.6, 0.0),
+                middle: finger(1.2, 1.5, 0.8, 0.0),
+                ring: finger(1.3, 1.55, 0.85, 0.0),
+                little: finger(1.35, 1.55, 0.85, 0.0),
+                ..Self::default()
+            },
+            "flat" => Self {
+                thumb: ThumbPose {
+                    cmc_flex: 0.1,
+                    cmc_abduct: 0.0,
+                    ..thumb_rest
+                },
+                index: finger(0.0, 0.0, 0.0, -0.08),
+                middle: finger(0.0, 0.0, 0.0, 0.0),
+                ring: finger(0.0, 0.0, 0.0, 0.08),
+                little: finger(0.0, 0.0, 0.0, 0.15),
+                ..Self::default()
+            },
+            "hook" => Self {
+                // Carrying a bag: MCPs straight, PIPs and DIPs flexed.
+                thumb: ThumbPose {
+                    cmc_flex: 0.1,
+                    cmc_abduct: 0.2,
+                    cmc_roll: 0.1,
+                    mcp_flex: 0.1,
+                    ip_flex: 0.2,
+                },
+                index: finger(0.1, 1.5, 0.9, 0.0),
+                middle: finger(0.1, 1.55, 0.95, 0.0),
+                ring: finger(0.15, 1.55, 0.95, 0.0),
+                little: finger(0.2, 1.5, 0.9, 0.0),
+                ..Self::default()
+            },
             other => {
                 return Err(Error::InvalidArgument(format!(
                     "unknown pose '{other}': one of {}, a JSON file or 'random'",
@@ -302,19 +482,32 @@ impl HandPose {
         Self::from_dofs(self.global, &d)
     }
 
-    /// A random plausible pose within `dofs`' limits. Fingers curl in a correlated way (a
-    /// curl level per finger, neighbours alike, DIP following PIP as tendons couple them); with
-    /// `random_global` the whole hand takes a uniformly random orientation.
+    /// A random plausible pose within `dofs`' limits, from the hand's synergies: one closure
+    /// level shared by the fingers (ring and little follow the middle finger closely, as their
+    /// tendons couple them; the index breaks away more often), MCP and PIP curling together
+    /// with DIP following PIP, spread fanning out as the fingers open and closing as they curl,
+    /// and the thumb opposing more the more the hand closes. With `random_global` the whole
+    /// hand takes a uniformly random orientation.
     pub fn random(rng: &mut Rng, dofs: &[Dof], random_global: bool) -> Self {
         let mut d = [0.0f32; 21];
-        let base = rng.uniform(0.0, 1.0);
-        let mut prev = base;
+        let closure = rng.uniform(0.0, 1.0);
+        // Chance that a finger takes its own level (index, middle, ring, little).
+        const BREAK: [f32; 4] = [0.3, 0.15, 0.1, 0.15];
+        // How strongly each finger follows the one before it.
+        const FOLLOW: [f32; 4] = [0.0, 0.6, 0.8, 0.8];
+        let fan = rng.uniform(0.0, 1.0);
+        let mut prev = closure;
         for f in 0..4 {
-            // Neighbouring fingers curl alike; sometimes a finger breaks away (pointing, ...).
-            let own = if rng.uniform(0.0, 1.0) < 0.25 {
-                rng.uniform(0.0, 1.0)
+            let own = if rng.uniform(0.0, 1.0) < BREAK[f] {
+                // Departures go to the extremes: a finger pointing out or tucked in.
+                if rng.uniform(0.0, 1.0) < 0.5 {
+                    rng.uniform(0.0, 0.2)
+                } else {
+                    rng.uniform(0.75, 1.0)
+                }
             } else {
-                (0.6 * prev + 0.4 * rng.uniform(0.0, 1.0)).clamp(0.0, 1.0)
+                let base = FOLLOW[f] * prev + (1.0 - FOLLOW[f]) * closure;
+                (base + 0.08 * rng.normal()).clamp(0.0, 1.0)
             };
             prev = own;
             let lim = |k: usize| dofs[5 + 4 * f + k].limits;
@@ -322,21 +515,38 @@ impl HandPose {
                 let [lo, hi] = lim(k);
                 (lo as f32 + (hi - lo) as f32 * t).clamp(lo as f32, hi as f32)
             };
-            let mcp_t = (own + 0.15 * rng.normal()).clamp(0.0, 1.0);
-            let pip_t = (own + 0.15 * rng.normal()).clamp(0.0, 1.0);
-            d[5 + 4 * f] = span(0, 0.15 + 0.85 * mcp_t);
-            // Spread shrinks as the finger curls.
-            let [slo, shi] = lim(1);
-            d[6 + 4 * f] = (rng.uniform(slo as f32, shi as f32) * (1.0 - 0.7 * own))
-                .clamp(slo as f32, shi as f32);
-            d[7 + 4 * f] = span(2, 0.05 + 0.95 * pip_t);
+            // MCP from slight hyperextension (t = 0) to its limit; PIP the same level, jittered.
+            let mcp_t = (own + 0.1 * rng.normal()).clamp(0.0, 1.0);
+            let pip_t = (own + 0.1 * rng.normal()).clamp(0.0, 1.0);
+            d[5 + 4 * f] = span(0, 0.15 + 0.8 * mcp_t);
+            d[7 + 4 * f] = span(2, 0.03 + 0.9 * pip_t);
             let [dlo, dhi] = lim(3);
-            let dip = (0.67 * d[7 + 4 * f] + 0.1 * rng.normal()).clamp(dlo as f32, dhi as f32);
-            d[8 + 4 * f] = dip;
+            d[8 + 4 * f] =
+                (0.67 * d[7 + 4 * f] + 0.06 * rng.normal()).clamp(dlo as f32, dhi as f32);
+            // Spread: a fan (index radial, little ulnar), shrinking as the finger curls.
+            const FAN: [f32; 4] = [0.25, 0.03, -0.15, -0.3];
+            let [slo, shi] = lim(1);
+            let spread = FAN[f] * fan * (1.0 - 0.8 * own) + 0.04 * rng.normal();
+            d[6 + 4 * f] = spread.clamp(slo as f32, shi as f32);
         }
-        for (k, slot) in d.iter_mut().enumerate().take(5) {
+        // The thumb: opposition (abduction, roll, CMC flexion) and its MCP and IP flexion grow
+        // with the hand's closure, each with its own jitter; sometimes it sticks out.
+        let tc = if rng.uniform(0.0, 1.0) < 0.2 {
+            rng.uniform(0.0, 0.15)
+        } else {
+            (closure + 0.15 * rng.normal()).clamp(0.0, 1.0)
+        };
+        let thumb = [
+            (0, 0.2 + 0.55 * tc, 0.12),
+            (1, 0.3 + 0.25 * tc, 0.15),
+            (2, 0.35 + 0.25 * tc, 0.12),
+            (3, 0.25 + 0.45 * tc, 0.12),
+            (4, 0.25 + 0.45 * tc, 0.12),
+        ];
+        for (k, t, sd) in thumb {
             let [lo, hi] = dofs[k].limits;
-            *slot = rng.uniform(lo as f32, hi as f32);
+            let x = lo as f32 + (hi - lo) as f32 * (t + sd * rng.normal());
+            d[k] = x.clamp(lo as f32, hi as f32);
         }
         let global = if random_global {
             random_rotation(rng)
@@ -344,6 +554,31 @@ impl HandPose {
             [0.0; 3]
         };
         Self::from_dofs(global, &d)
+    }
+
+    /// A pose as people make them: with probability [`SYNERGY_SHARE`] one of
+    /// [`HandPose::random`], else a named gesture drawn by [`GESTURE_WEIGHTS`] with every joint
+    /// jittered (σ = 0.08 rad) and clamped into the limits. Returns the gesture's name, or
+    /// `"synergy"`. The global rotation is zero.
+    pub fn natural(rng: &mut Rng, dofs: &[Dof]) -> Result<(Self, &'static str)> {
+        if rng.next_f64() < SYNERGY_SHARE {
+            return Ok((Self::random(rng, dofs, false), "synergy"));
+        }
+        let total: f32 = GESTURE_WEIGHTS.iter().map(|w| w.1).sum();
+        let mut x = rng.uniform(0.0, total);
+        let mut name = GESTURE_WEIGHTS[GESTURE_WEIGHTS.len() - 1].0;
+        for &(g, w) in &GESTURE_WEIGHTS {
+            if x < w {
+                name = g;
+                break;
+            }
+            x -= w;
+        }
+        let mut d = Self::named(name)?.dofs();
+        for a in &mut d {
+            *a += 0.08 * rng.normal();
+        }
+        Ok((Self::from_dofs([0.0; 3], &d).clamped(dofs), name))
     }
 }
 
