@@ -599,3 +599,123 @@ fn the_command_writes_a_dataset_and_a_contact_sheet() {
     assert!(mask.as_raw().contains(&MASK_VISIBLE));
     let _ = std::fs::remove_dir_all(dir);
 }
+
+fn noise_image(seed: u64, size: u32) -> image::RgbImage {
+    let mut rng = i2uv::cpu::Rng::new(seed);
+    // Smooth content plus texture, as a picture has.
+    image::RgbImage::from_fn(size, size, |x, y| {
+        let base = 128.0 + 80.0 * ((x as f32 / 9.0).sin() * (y as f32 / 13.0).cos());
+        image::Rgb([0, 1, 2].map(|_| (base + 20.0 * rng.normal()).clamp(0.0, 255.0) as u8))
+    })
+}
+
+#[test]
+fn motion_blur_streaks_along_its_direction_and_keeps_flat_areas() {
+    use i2uv::synth::camera_fx::motion_blur;
+    let flat = image::RgbImage::from_pixel(32, 32, image::Rgb([90, 140, 200]));
+    assert_eq!(motion_blur(&flat, 5.0, 0.7), flat);
+    // One bright pixel: a horizontal streak spreads it along x only, keeping its energy.
+    let mut dot = image::RgbImage::new(33, 33);
+    dot.put_pixel(16, 16, image::Rgb([255, 255, 255]));
+    let h = motion_blur(&dot, 4.0, 0.0);
+    let lit: Vec<(u32, u32)> = (0..33)
+        .flat_map(|y| (0..33).map(move |x| (x, y)))
+        .filter(|&(x, y)| h.get_pixel(x, y)[0] > 0)
+        .collect();
+    assert!(
+        lit.iter().all(|&(x, y)| y == 16 && (14..=18).contains(&x)),
+        "{lit:?}"
+    );
+    assert_eq!(lit.len(), 5);
+    let energy: u32 = h.pixels().map(|p| p[0] as u32).sum();
+    assert!((energy as i32 - 255).abs() <= 5, "{energy}");
+    // Vertical: along y only.
+    let v = motion_blur(&dot, 4.0, std::f32::consts::FRAC_PI_2);
+    assert!((0..33).all(|x| x == 16 || (0..33).all(|y| v.get_pixel(x, y)[0] == 0)));
+    assert!(v.get_pixel(16, 14)[0] > 0 && v.get_pixel(16, 18)[0] > 0);
+}
+
+#[test]
+fn jpeg_artefacts_grow_as_the_quality_falls() {
+    use i2uv::synth::camera_fx::jpeg_round_trip;
+    let img = noise_image(4, 64);
+    let err = |q: u8| {
+        let back = jpeg_round_trip(&img, q).unwrap();
+        assert_eq!(back.dimensions(), img.dimensions());
+        let se: f64 = img
+            .as_raw()
+            .iter()
+            .zip(back.as_raw())
+            .map(|(&a, &b)| (a as f64 - b as f64).powi(2))
+            .sum();
+        (se / img.as_raw().len() as f64).sqrt()
+    };
+    let (low, high) = (err(30), err(95));
+    assert!(
+        low > 1.5 * high && high > 0.0,
+        "rms {low} at q30, {high} at q95"
+    );
+    // Still the same picture: JPEG drops the pixel noise but keeps each 8 × 8 block's mean.
+    let back = jpeg_round_trip(&img, 30).unwrap();
+    let block = |im: &image::RgbImage, bx: u32, by: u32, c: usize| {
+        let mut s = 0.0;
+        for y in 8 * by..8 * by + 8 {
+            for x in 8 * bx..8 * bx + 8 {
+                s += im.get_pixel(x, y)[c] as f64;
+            }
+        }
+        s / 64.0
+    };
+    // At q30 a block mean moves by up to half a DC quantisation step (about 1.7 levels in
+    // luma and in chroma), and blue carries 1.77 × the Cb error: under 6 levels.
+    let mut total = 0.0;
+    for (bx, by, c) in
+        (0..8).flat_map(|bx| (0..8).flat_map(move |by| (0..3).map(move |c| (bx, by, c))))
+    {
+        let d = (block(&img, bx, by, c) - block(&back, bx, by, c)).abs();
+        assert!(
+            d < 6.0,
+            "block ({bx}, {by}) channel {c}: means differ by {d:.1}"
+        );
+        total += d;
+    }
+    assert!(
+        total / 192.0 < 1.5,
+        "mean block difference {}",
+        total / 192.0
+    );
+    assert_eq!(
+        jpeg_round_trip(&img, 50).unwrap(),
+        jpeg_round_trip(&img, 50).unwrap()
+    );
+}
+
+#[test]
+fn camera_effects_and_gestures_are_drawn_from_seed_and_index() {
+    use i2uv::synth::camera_fx::{CameraFx, JPEG_RATE, MOTION_RATE};
+    let mut rng = i2uv::cpu::Rng::new(1);
+    let fx: Vec<CameraFx> = (0..4000).map(|_| CameraFx::sample(&mut rng, 256)).collect();
+    let share = |f: &dyn Fn(&CameraFx) -> bool| fx.iter().filter(|x| f(x)).count() as f64 / 4000.0;
+    assert!((share(&|x| x.motion_px > 0.0) - MOTION_RATE).abs() < 0.03);
+    assert!((share(&|x| x.jpeg_quality > 0) - JPEG_RATE).abs() < 0.03);
+    assert!(fx.iter().all(|x| x.motion_px <= 0.02 * 256.0
+        && (x.jpeg_quality == 0 || (30..=95).contains(&x.jpeg_quality))));
+
+    let mut a = Generator::generic(ctx(), SynthConfig::new(21, 64)).expect("generator");
+    let mut b = Generator::generic(ctx(), SynthConfig::new(21, 64)).expect("generator");
+    let dofs = a.assets.model.rig.dofs.clone();
+    let mut gestures = std::collections::BTreeSet::new();
+    for i in (0..60).rev() {
+        let (x, y) = (a.scene(i).unwrap(), b.scene(i).unwrap());
+        assert_eq!(
+            (x.pose, x.gesture, x.look.camera_fx),
+            (y.pose, y.gesture, y.look.camera_fx)
+        );
+        x.pose.check_limits(&dofs, 1e-5).unwrap();
+        gestures.insert(x.gesture);
+    }
+    assert!(
+        gestures.contains("synergy") && gestures.len() > 8,
+        "{gestures:?}"
+    );
+}

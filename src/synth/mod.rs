@@ -5,7 +5,8 @@
 //! shape of the hand; a perspective camera looking at it; a square crop around the projected hand
 //! (its larger side about 3/4 of the crop, jittered in size and position); skin tone, one to three
 //! coloured lights plus hemispherical ambient; a procedural or photographic background; a forearm
-//! (sometimes in a sleeve) and random occluders in front of the hand; colour jitter. The
+//! (sometimes in a sleeve) and random occluders in front of the hand; colour jitter; motion blur
+//! and JPEG compression ([`camera_fx`], on the CPU after the readback). The
 //! [`render::Renderer`] draws many samples per submission into an atlas of tiles (a scene pass
 //! writing the picture and the hand's depth and visibility, and a composite pass that blurs,
 //! grades and adds sensor noise), with one readback per batch.
@@ -29,6 +30,7 @@
 //! The formats and their readers are [`crate::data`]; [`preview`] draws contact sheets.
 
 pub mod assets;
+pub mod camera_fx;
 pub mod photos;
 pub mod preview;
 pub mod render;

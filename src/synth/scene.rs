@@ -1,7 +1,7 @@
 //! Scene sampling: everything random about one sample, drawn from (seed, index) alone.
 //!
-//! The hand: side, a plausible random pose (now and then a named gesture with noise), a random
-//! shape. Its view: mostly "upright" (any turn about the finger axis, a moderate tilt, any roll),
+//! The hand: side, a pose as people make them (a named gesture with noise, or one from the hand's
+//! synergies: [`HandPose::natural`]), a random shape. Its view: mostly "upright" (any turn about the finger axis, a moderate tilt, any roll),
 //! sometimes a uniformly random orientation, never with the forearm pointing at the camera. The
 //! camera: a 640 × 480 pinhole with fx in 480–1150 px and a slightly jittered principal point; the
 //! hand centre at 0.28–0.85 m, anywhere in the image (so crops are off-axis as real crops are).
@@ -17,10 +17,11 @@ use crate::cpu::Rng;
 use crate::error::{Error, Result};
 use crate::hand::pose::random_rotation;
 use crate::hand::skinning::mirror_points;
-use crate::hand::{CropBox, HandPose, HandShape, Intrinsics, Side, NAMED_POSES};
+use crate::hand::{CropBox, HandPose, HandShape, Intrinsics, Side};
 use crate::synth::assets::{
     f3, mottle, normals_of, tube_triangles, Assets, Vertex, TUBE_SEGMENTS, TUBE_VERTICES,
 };
+use crate::synth::camera_fx::CameraFx;
 use crate::synth::photos::{mean_linear, PhotoCrop, PhotoLibrary};
 use crate::synth::{stream, SideChoice, SynthConfig};
 
@@ -176,6 +177,8 @@ pub struct Look {
     pub arm_bend: [f32; 2],
     pub sleeve: Option<Material>,
     pub grade: Grade,
+    /// Motion blur and JPEG, applied after the readback.
+    pub camera_fx: CameraFx,
 }
 
 /// One sample's scene: labels (camera frame) and everything the renderer draws.
@@ -186,6 +189,8 @@ pub struct Scene {
     /// Joint angles, and `global` such that [`crate::hand::HandModel::pose`] + `translation`
     /// gives the camera-frame vertices.
     pub pose: HandPose,
+    /// The named gesture the pose was drawn from, or `"synergy"` ([`HandPose::natural`]).
+    pub gesture: &'static str,
     pub shape: HandShape,
     pub translation: [f32; 3],
     /// The full virtual camera and the crop in its pixels.
@@ -314,10 +319,11 @@ fn sample_skin(rng: &mut Rng) -> Skin {
     }
 }
 
-/// A light colour: a colour temperature (warm … cool), sometimes a tint of any hue.
-fn light_colour(rng: &mut Rng, tint_chance: f64) -> [f64; 3] {
+/// A light colour: a colour temperature (warm … cool), sometimes a tint of any hue, at most
+/// `max_tint` saturated (a strongly tinted key light paints the skin green or blue).
+fn light_colour(rng: &mut Rng, tint_chance: f64, max_tint: f64) -> [f64; 3] {
     let c = if chance(rng, tint_chance) {
-        hsv(rng.next_f64(), u(rng, 0.15, 0.6), 1.0)
+        hsv(rng.next_f64(), u(rng, 0.1, max_tint), 1.0)
     } else {
         lerp3([1.0, 0.8, 0.6], [0.8, 0.88, 1.0], rng.next_f64())
     };
@@ -337,7 +343,7 @@ fn sample_lights(rng: &mut Rng) -> Vec<Light> {
     // The key light comes from the camera's side of the hand.
     let key = DVec3::new(0.8 * n(rng), -0.4 + 0.6 * n(rng), -u(rng, 0.3, 1.2));
     let strength = u(rng, 1.1, 2.0);
-    let c = light_colour(rng, 0.12);
+    let c = light_colour(rng, 0.12, 0.3);
     lights.push(Light {
         dir: unit(key),
         colour: to_f32(c.map(|x| x * strength)),
@@ -346,7 +352,7 @@ fn sample_lights(rng: &mut Rng) -> Vec<Light> {
         // Fill and rim lights: any direction.
         let dir = DVec3::new(n(rng), n(rng), n(rng) - 0.3);
         let strength = u(rng, 0.15, 0.8);
-        let c = light_colour(rng, 0.4);
+        let c = light_colour(rng, 0.4, 0.5);
         lights.push(Light {
             dir: unit(dir),
             colour: to_f32(c.map(|x| x * strength)),
@@ -630,19 +636,7 @@ impl Scene {
         };
 
         let mut rng = stream(seed, index, 2);
-        let dofs = &model.rig.dofs;
-        let mut pose = if chance(&mut rng, 0.12) {
-            let name = NAMED_POSES
-                [(rng.next_f64() * NAMED_POSES.len() as f64) as usize % NAMED_POSES.len()];
-            let named = HandPose::named(name)?;
-            let mut d = named.dofs();
-            for a in &mut d {
-                *a += (0.08 * n(&mut rng)) as f32;
-            }
-            HandPose::from_dofs([0.0; 3], &d).clamped(dofs)
-        } else {
-            HandPose::random(&mut rng, dofs, false)
-        };
+        let (mut pose, gesture) = HandPose::natural(&mut rng, &model.rig.dofs)?;
 
         let mut rng = stream(seed, index, 3);
         let shape = HandShape::random(&mut rng);
@@ -778,7 +772,20 @@ impl Scene {
         let sleeve_start = u(&mut rng, 0.015, 0.12);
         let sleeve_radius = u(&mut rng, 1.2, 1.5);
         let sleeve = chance(&mut rng, 0.55).then(|| sample_material(&mut rng, true));
-        let grade = sample_grade(&mut stream(seed, index, 11));
+        let mut grade = sample_grade(&mut stream(seed, index, 11));
+        // Auto-exposure, as a camera meters the subject: the skin's key-lit brightness is kept
+        // below a drawn ceiling, so light skin is not blown out to white.
+        let mut rng = stream(seed, index, 12);
+        let ceiling = u(&mut rng, 0.55, 1.0) as f32;
+        let luma = |c: [f32; 3]| 0.2126 * c[0] + 0.7152 * c[1] + 0.0722 * c[2];
+        let lit = luma(skin.albedo)
+            * (luma(lights[0].colour)
+                + 0.5 * lights[1..].iter().map(|l| luma(l.colour)).sum::<f32>()
+                + luma(ambient[0]));
+        if lit * grade.gain > ceiling {
+            grade.gain = ceiling / lit.max(1e-4);
+        }
+        let camera_fx = CameraFx::sample(&mut rng, config.size);
 
         let look = Look {
             skin,
@@ -789,6 +796,7 @@ impl Scene {
             arm_bend,
             sleeve,
             grade,
+            camera_fx,
         };
 
         let mesh = build_mesh(
@@ -806,6 +814,7 @@ impl Scene {
             index,
             side,
             pose,
+            gesture,
             shape,
             translation: f3(t),
             camera,
@@ -845,6 +854,7 @@ impl Scene {
         serde_json::json!({
             "index": self.index,
             "side": self.side,
+            "pose": self.gesture,
             "skin_tone": round3(l.skin.tone),
             "skin": hex(l.skin.albedo),
             "lights": l.lights.len(),
@@ -853,6 +863,8 @@ impl Scene {
             "occluders": l.occluders.iter().map(|o| crate::synth::assets::OCCLUDER_KINDS[o.kind]).collect::<Vec<_>>(),
             "sleeve": l.sleeve.is_some(),
             "blur": round3(l.grade.blur),
+            "motion": round3(l.camera_fx.motion_px),
+            "jpeg": l.camera_fx.jpeg_quality,
             "hand_depth": round3(self.joints[0][2]),
         })
     }
