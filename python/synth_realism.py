@@ -15,7 +15,8 @@ confidence 0.5; see python/mediapipe_landmarks.py):
 The detection rate is broken down by what the scene had (scenes.jsonl: background kind,
 occluders, sleeve, skin tone, blur, JPEG quality, pose class when recorded) and by the view,
 computed from the GT 3D joints: palm, back or side toward the camera, fingers toward the camera.
-`--compare` prints a second run's JSON beside this one. Needs mediapipe, numpy, pillow
+`--compare` prints a second run's JSON beside this one; `--jpeg Q` re-encodes every image as a
+JPEG of quality Q before detection, a paired test of what compression alone does. Needs mediapipe, numpy, pillow
 (python/requirements-mediapipe.txt); matplotlib for --figure.
 """
 
@@ -81,7 +82,15 @@ def bucket(scene, view, end_on):
     return out
 
 
-def run(root, limit):
+def jpeg(rgb, quality):
+    import io
+
+    buf = io.BytesIO()
+    Image.fromarray(rgb).save(buf, format="JPEG", quality=quality)
+    return np.asarray(Image.open(io.BytesIO(buf.getvalue())).convert("RGB"))
+
+
+def run(root, limit, quality=0):
     import mediapipe as mp
 
     meta, labels, scenes = read_labels(root)
@@ -92,6 +101,8 @@ def run(root, limit):
     ) as det:
         for i in range(n):
             rgb = load_rgb(os.path.join(root, "images", f"{i:08d}.png"))
+            if quality:
+                rgb = jpeg(rgb, quality)
             hands = hands_of(det, rgb)
             gt = labels["joints2d"][i].astype(np.float64)
             lo, hi = gt.min(0), gt.max(0)
@@ -216,10 +227,13 @@ def main():
     ap.add_argument("--json", help="write the summary here")
     ap.add_argument("--compare", help="a summary JSON written earlier, shown beside this one")
     ap.add_argument("--figure", help="a PNG of the detection rates and distances")
+    ap.add_argument(
+        "--jpeg", type=int, default=0, help="re-encode each image as JPEG of this quality first (a paired test)"
+    )
     ap.add_argument("--names", default="this,other", help="legend names for --figure")
     args = ap.parse_args()
 
-    meta, rows = run(args.dataset, args.limit)
+    meta, rows = run(args.dataset, args.limit, args.jpeg)
     s = summarise(meta, rows)
     other = json.load(open(args.compare)) if args.compare else None
     print_report(s, other)
