@@ -57,8 +57,8 @@ pub struct ImportArgs {
 /// What to pose: shared by `hand` and `uvmap`.
 #[derive(Args, Debug, Clone)]
 pub struct PoseArgs {
-    /// A named pose (open, relaxed, fist, pinch, point, ok, thumbs-up, victory, spread), a JSON
-    /// file, or `random`.
+    /// A named pose (open, relaxed, fist, pinch, point, ok, thumbs-up, victory, spread, three,
+    /// four, call, rock, grasp, sphere, tripod, key, flat, hook), a JSON file, or `random`.
     #[arg(long, default_value = "open")]
     pub pose: String,
     /// Shape: a JSON file, `random`, or `default`.
