@@ -102,6 +102,9 @@ pub fn run(args: &TrainBenchArgs) -> anyhow::Result<()> {
         wall.push(t.elapsed().as_secs_f64() * 1e3);
     }
     let ms = median(&mut wall);
+    // Everything the trainer holds (weights, gradients, optimiser state, activations and
+    // scratch of the recorded step), at its most during the steps above.
+    let peak_mib = ctx.peak_memory() as f64 / (1u64 << 20) as f64;
     let flop_per_sample = 2.0 * trainer.macs_per_sample as f64;
     let samples_per_s = args.batch as f64 / (ms * 1e-3);
     let gflops = samples_per_s * flop_per_sample / 1e9;
@@ -137,6 +140,7 @@ pub fn run(args: &TrainBenchArgs) -> anyhow::Result<()> {
                 "input_size": weights.config.input_size,
                 "ms_per_step": ms, "samples_per_s": samples_per_s,
                 "gflop_per_sample": flop_per_sample / 1e9, "gflops": gflops,
+                "peak_tensor_mib": peak_mib,
                 "profile": {"load_ms": load_ms, "dispatches": dispatches.len(),
                             "total_ms": profiled, "parts": parts},
             })
@@ -152,6 +156,7 @@ pub fn run(args: &TrainBenchArgs) -> anyhow::Result<()> {
         args.iters,
         flop_per_sample / 1e9,
     );
+    println!("peak GPU memory of tensors: {peak_mib:.0} MiB");
     println!(
         "\none step, dispatch by dispatch ({} dispatches, {profiled:.0} ms with one submission each):",
         dispatches.len()

@@ -54,6 +54,30 @@ pub struct ContextInner {
     pub profile: KernelProfile,
     pub(crate) pipelines: PipelineCache,
     uncaptured: Arc<Mutex<Vec<String>>>,
+    pub(crate) memory: Arc<TensorMemory>,
+}
+
+/// The bytes of the tensors alive on a context: now, and the most since the last
+/// [`GpuContext::reset_peak_memory`]. Counts tensor buffers only (what the network's
+/// activations, weights, gradients and optimiser state take), not pipelines or the small
+/// uniform and staging buffers.
+#[derive(Default, Debug)]
+pub struct TensorMemory {
+    live: std::sync::atomic::AtomicU64,
+    peak: std::sync::atomic::AtomicU64,
+}
+
+impl TensorMemory {
+    pub(crate) fn allocated(&self, bytes: u64) {
+        use std::sync::atomic::Ordering::Relaxed;
+        let now = self.live.fetch_add(bytes, Relaxed) + bytes;
+        self.peak.fetch_max(now, Relaxed);
+    }
+
+    pub(crate) fn freed(&self, bytes: u64) {
+        self.live
+            .fetch_sub(bytes, std::sync::atomic::Ordering::Relaxed);
+    }
 }
 
 impl std::ops::Deref for GpuContext {
@@ -193,6 +217,7 @@ impl GpuContext {
                 profile,
                 pipelines: PipelineCache::default(),
                 uncaptured,
+                memory: Arc::default(),
             }),
         }
     }
@@ -250,6 +275,24 @@ impl GpuContext {
 
     pub fn has_timestamps(&self) -> bool {
         self.features.contains(wgpu::Features::TIMESTAMP_QUERY)
+    }
+
+    /// Bytes of the tensors alive now.
+    pub fn live_memory(&self) -> u64 {
+        self.memory.live.load(std::sync::atomic::Ordering::Relaxed)
+    }
+
+    /// The most bytes of tensors alive at once since the context was made or the last
+    /// [`GpuContext::reset_peak_memory`].
+    pub fn peak_memory(&self) -> u64 {
+        self.memory.peak.load(std::sync::atomic::Ordering::Relaxed)
+    }
+
+    /// Starts a new peak from what is alive now.
+    pub fn reset_peak_memory(&self) {
+        self.memory
+            .peak
+            .store(self.live_memory(), std::sync::atomic::Ordering::Relaxed);
     }
 
     /// Largest storage binding: a tensor must fit in one.

@@ -11,14 +11,14 @@ use std::sync::Arc;
 use crate::error::{Error, Result};
 use crate::gpu::context::GpuContext;
 use crate::gpu::pipeline::{Access, Pipeline, ShaderSpec};
-use crate::gpu::tensor::Tensor;
+use crate::gpu::tensor::{Tensor, TensorBuffer};
 use crate::gpu::uniform::UniformLayout;
 
 struct PendingDispatch {
     pipeline: Arc<Pipeline>,
     label: Arc<str>,
     uniform: Range<u64>,
-    buffers: Vec<Arc<wgpu::Buffer>>,
+    buffers: Vec<Arc<TensorBuffer>>,
     workgroups: [u32; 3],
 }
 
@@ -161,7 +161,7 @@ impl<'a> Recorder<'a> {
                     for (i, b) in d.buffers.iter().enumerate() {
                         entries.push(wgpu::BindGroupEntry {
                             binding: i as u32 + 1,
-                            resource: b.as_entire_binding(),
+                            resource: b.buffer.as_entire_binding(),
                         });
                     }
                     let bind_group = ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {

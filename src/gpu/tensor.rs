@@ -4,14 +4,28 @@ use std::sync::Arc;
 
 use crate::cpu::HostTensor;
 use crate::error::{Error, Result};
-use crate::gpu::context::GpuContext;
+use crate::gpu::context::{GpuContext, TensorMemory};
 pub use crate::shape::Shape;
 
 /// A GPU buffer holding one f32 tensor. Cloning shares the buffer.
 #[derive(Clone)]
 pub struct Tensor {
-    buffer: Arc<wgpu::Buffer>,
+    buffer: Arc<TensorBuffer>,
     shape: Shape,
+}
+
+/// A tensor's buffer, counted in its context's [`TensorMemory`] while it lives (recordings
+/// keep it alive too).
+pub(crate) struct TensorBuffer {
+    pub(crate) buffer: wgpu::Buffer,
+    bytes: u64,
+    memory: Arc<TensorMemory>,
+}
+
+impl Drop for TensorBuffer {
+    fn drop(&mut self) {
+        self.memory.freed(self.bytes);
+    }
 }
 
 impl std::fmt::Debug for Tensor {
@@ -46,8 +60,13 @@ impl Tensor {
                 mapped_at_creation: false,
             }))
         })?;
+        ctx.memory.allocated(shape.bytes());
         Ok(Self {
-            buffer: Arc::new(buffer),
+            buffer: Arc::new(TensorBuffer {
+                buffer,
+                bytes: shape.bytes(),
+                memory: ctx.memory.clone(),
+            }),
             shape,
         })
     }
@@ -72,10 +91,10 @@ impl Tensor {
     }
 
     pub fn buffer(&self) -> &wgpu::Buffer {
-        &self.buffer
+        &self.buffer.buffer
     }
 
-    pub(crate) fn buffer_arc(&self) -> &Arc<wgpu::Buffer> {
+    pub(crate) fn buffer_arc(&self) -> &Arc<TensorBuffer> {
         &self.buffer
     }
 
@@ -111,7 +130,7 @@ impl Tensor {
         }
         ctx.scoped("uploading a tensor", || {
             ctx.queue
-                .write_buffer(&self.buffer, 0, bytemuck::cast_slice(data));
+                .write_buffer(&self.buffer.buffer, 0, bytemuck::cast_slice(data));
             Ok(())
         })
     }
@@ -142,7 +161,7 @@ pub fn download_many(ctx: &GpuContext, tensors: &[&Tensor]) -> Result<Vec<Vec<f3
             });
         let mut offset = 0;
         for t in tensors {
-            encoder.copy_buffer_to_buffer(&t.buffer, 0, &staging, offset, t.shape.bytes());
+            encoder.copy_buffer_to_buffer(t.buffer(), 0, &staging, offset, t.shape.bytes());
             offset += t.shape.bytes();
         }
         ctx.queue.submit([encoder.finish()]);
