@@ -4,15 +4,17 @@
 #   benches/ab-pairs.sh N A B i2uv-arguments...
 #
 # A and B are each an i2uv binary or `shaders:DIR` (the binary ./target/release/i2uv with
-# I2UV_SHADER_DIR=DIR). The arguments are those of `i2uv bench kernels` or `i2uv bench model`.
+# I2UV_SHADER_DIR=DIR). The arguments are those of `i2uv bench kernels`, `bench model` or
+# `bench train`.
 # Each of the N pairs runs A and B back to back, in the order AB, BA, AB, ... so that a drift
 # within a pair favours neither side; it prints both times (ms: the counted total of
-# `bench kernels`, or ms per frame of `bench model`) and their ratio A/B, then the median ratio.
+# `bench kernels`, ms per frame of `bench model`, ms per step of `bench train`) and their ratio
+# A/B, then the median ratio.
 # On this project's 2-core VM the speed moves by 2–3× within minutes, so medians of unpaired
 # runs can mislead, while the ratio inside a pair is stable to about ±10–20%.
 set -euo pipefail
 if [ $# -lt 4 ]; then
-    sed -n '2,12p' "$0" | sed 's/^# \{0,1\}//' >&2
+    sed -n '2,14p' "$0" | sed 's/^# \{0,1\}//' >&2
     exit 2
 fi
 n=$1 a=$2 b=$3
@@ -28,10 +30,11 @@ run() {
         out=$("$side" "$@" 2>&1)
     fi
     # bench kernels: "all convs of one frame (counts applied): T ms, ..."; bench model:
-    # "median X ms per batch, Y ms per frame, ...".
+    # "median X ms per batch, Y ms per frame, ..."; bench train: "..., batch B: T ms per step".
     local t
     t=$(printf '%s\n' "$out" | sed -n -e 's/^all convs of one frame (counts applied): \([0-9.]*\) ms.*/\1/p' \
-        -e 's/^median [0-9.]* ms per batch, \([0-9.]*\) ms per frame.*/\1/p' | head -n 1)
+        -e 's/^median [0-9.]* ms per batch, \([0-9.]*\) ms per frame.*/\1/p' \
+        -e 's/^.*, batch [0-9]*: \([0-9.]*\) ms per step.*/\1/p' | head -n 1)
     if [ -z "$t" ]; then
         printf 'ab-pairs: no timing in the output of %s %s:\n%s\n' "$side" "$*" "$out" >&2
         exit 1
