@@ -29,32 +29,39 @@ struct PackParams {
 
 @group(0) @binding(0) var<uniform> pk: PackParams;
 @group(0) @binding(1) var<storage, read> pk_w: array<f32>;
-@group(0) @binding(2) var<storage, read_write> pk_out: array<f32>;
+@group(0) @binding(2) var<storage, read_write> pk_out: array<vec4<f32>>;
 
-// One invocation per (channel block, input channel, tap): it writes the block's `cob`
-// consecutive values, so the index arithmetic is paid once per block rather than per value.
+// Weight of packed output channel co (zero past cout), input channel ci, tap t.
+fn pk_weight(co: u32, ci: u32, t: u32) -> f32 {
+    let c = min(co, pk.cout - 1u);
+    var v: f32;
+    if pk.transpose == 1u {
+        v = pk_w[(ci * pk.cout + c) * pk.kk + (pk.kk - 1u - t)];
+    } else {
+        v = pk_w[(c * pk.cin + ci) * pk.kk + t];
+    }
+    return select(0.0, v, co < pk.cout);
+}
+
+// One invocation per 4 consecutive packed values (cob is a multiple of 4): one vec4 store, as
+// every storage access costs a loop over the lanes on lavapipe.
 @compute @workgroup_size(WG)
 fn pack(@builtin(global_invocation_id) gid: vec3<u32>) {
     let g = gid.x + gid.y * pk.row;
     if g >= pk.len {
         return;
     }
-    let t = g % pk.kk;
-    let ci = (g / pk.kk) % pk.cin;
-    let co0 = (g / (pk.kk * pk.cin)) * pk.cob;
-    let n = min(pk.cob, pk.cout - min(co0, pk.cout));
-    let out = g * pk.cob;
-    for (var j = 0u; j < n; j++) {
-        let co = co0 + j;
-        if pk.transpose == 1u {
-            pk_out[out + j] = pk_w[(ci * pk.cout + co) * pk.kk + (pk.kk - 1u - t)];
-        } else {
-            pk_out[out + j] = pk_w[(co * pk.cin + ci) * pk.kk + t];
-        }
-    }
-    for (var j = n; j < pk.cob; j++) {
-        pk_out[out + j] = 0.0;
-    }
+    let quads = pk.cob / 4u;
+    let block = g / quads;
+    let t = block % pk.kk;
+    let ci = (block / pk.kk) % pk.cin;
+    let co = (block / (pk.kk * pk.cin)) * pk.cob + (g % quads) * 4u;
+    pk_out[g] = vec4<f32>(
+        pk_weight(co, ci, t),
+        pk_weight(co + 1u, ci, t),
+        pk_weight(co + 2u, ci, t),
+        pk_weight(co + 3u, ci, t),
+    );
 }
 
 // The bias into the shifts of the forward epilogue (which start at float `at`).

@@ -310,8 +310,8 @@ impl TrainConv {
         let kk = (d.kernel * d.kernel) as u32;
         for (layer, transpose) in [(&self.forward, false), (&self.transposed, true)] {
             let packed = layer.packed_weight();
-            // One invocation per block of `cob` consecutive values.
-            let len = packed.shape().len() / layer.packed_block();
+            // One invocation per 4 consecutive values.
+            let len = packed.shape().len() / 4;
             let grid = grid_1d(len, UTIL_WG);
             let (cout, cin) = if transpose {
                 (d.cin, d.cout)
