@@ -443,19 +443,22 @@ impl TrainConv {
         let mut off = 0;
         for g in grad_inputs {
             let s = g.shape();
-            let len = s.len();
+            // By vec4s where the planes allow.
+            let lanes = if s.plane() % 4 == 0 { 4 } else { 1 };
+            let len = s.len() / lanes;
             let grid = grid_1d(len, UTIL_WG);
             let params = SplitParams {
                 len: len as u32,
                 row: grid[0] * UTIL_WG,
-                plane: s.plane() as u32,
+                plane: (s.plane() / lanes) as u32,
                 c_src: d.cin as u32,
                 c_out: s.c as u32,
                 off: off as u32,
                 accumulate: accumulate as u32,
                 _pad: 0,
             };
-            let spec = ShaderSpec::new(UTIL, "split", &[Access::Read, Access::ReadWrite])
+            let entry = if lanes == 4 { "split4" } else { "split" };
+            let spec = ShaderSpec::new(UTIL, entry, &[Access::Read, Access::ReadWrite])
                 .with_constant("WG", UTIL_WG);
             rec.dispatch(&spec, &params, &[&full, *g], grid)?;
             off += s.c;
