@@ -22,6 +22,33 @@ const WG: u32 = 256u;
 const ACT: u32 = 0u;
 // 1 when the forward adds a residual / the backward writes its gradient.
 const RESIDUAL: u32 = 0u;
+// 1: planes of a multiple of 4 values, which the element-wise passes read and write as vec4s
+// (every storage access is a loop over the lanes on lavapipe); `plane`, `seg_len` and `per_e`
+// then count vec4s.
+const V4: u32 = 0u;
+const LANES: u32 = 1u + 3u * V4;
+
+// #if V4
+alias T = vec4<f32>;
+
+fn hsum(v: T) -> f32 {
+    return (v.x + v.y) + (v.z + v.w);
+}
+
+fn first(v: T) -> f32 {
+    return v.x;
+}
+// #else
+alias T = f32;
+
+fn hsum(v: T) -> f32 {
+    return v;
+}
+
+fn first(v: T) -> f32 {
+    return v;
+}
+// #endif
 
 struct Params {
     batch: u32,
@@ -69,19 +96,19 @@ fn segment(i: u32) -> Segment {
     return Segment(c, (n * params.channels + c) * params.plane, start, min(start + params.seg_len, params.plane));
 }
 
-fn act_grad(y: f32, g: f32) -> f32 {
+fn act_grad(y: T, g: T) -> T {
     if ACT == 1u {
-        return select(0.0, g, y > 0.0);
+        return select(T(0.0), g, y > T(0.0));
     }
     if ACT == 2u {
-        return g * y * (1.0 - y);
+        return g * y * (T(1.0) - y);
     }
     return g;
 }
 
 // ---- forward statistics ---------------------------------------------------------------------
 
-@group(0) @binding(1) var<storage, read> fs_x: array<f32>;
+@group(0) @binding(1) var<storage, read> fs_x: array<T>;
 @group(0) @binding(2) var<storage, read_write> fs_partials: array<f32>;
 
 @compute @workgroup_size(WG)
@@ -91,16 +118,16 @@ fn bn_stats_partial(@builtin(global_invocation_id) gid: vec3<u32>) {
         return;
     }
     let g = segment(i);
-    let shift = fs_x[g.c * params.plane];
-    var a = 0.0;
-    var b = 0.0;
+    let shift = first(fs_x[g.c * params.plane]);
+    var a = T(0.0);
+    var b = T(0.0);
     for (var e = g.base + g.start; e < g.base + g.end; e++) {
-        let d = fs_x[e] - shift;
+        let d = fs_x[e] - T(shift);
         a += d;
         b = fma(d, d, b);
     }
-    fs_partials[i] = a;
-    fs_partials[params.len_r + i] = b;
+    fs_partials[i] = hsum(a);
+    fs_partials[params.len_r + i] = hsum(b);
 }
 
 @group(0) @binding(1) var<storage, read> ff_x: array<f32>;
@@ -125,7 +152,7 @@ fn bn_stats_finalize(@builtin(global_invocation_id) gid: vec3<u32>) {
         b += ff_partials[p + k];
     }
     let d = a / params.count;
-    let mean = ff_x[c * params.plane] + d;
+    let mean = ff_x[c * params.plane * LANES] + d;
     let var_b = max(b / params.count - d * d, 0.0);
     ff_mean[c] = mean;
     ff_invstd[c] = 1.0 / sqrt(var_b + params.eps);
@@ -136,13 +163,13 @@ fn bn_stats_finalize(@builtin(global_invocation_id) gid: vec3<u32>) {
 
 // ---- forward apply: y = act((x − mean)·invstd·gamma + beta (+ residual)) ------------------
 
-@group(0) @binding(1) var<storage, read> fa_x: array<f32>;
-@group(0) @binding(2) var<storage, read> fa_residual: array<f32>;
+@group(0) @binding(1) var<storage, read> fa_x: array<T>;
+@group(0) @binding(2) var<storage, read> fa_residual: array<T>;
 @group(0) @binding(3) var<storage, read> fa_stats: array<f32>;
 @group(0) @binding(4) var<storage, read> fa_stat2: array<f32>;
 @group(0) @binding(5) var<storage, read> fa_gamma: array<f32>;
 @group(0) @binding(6) var<storage, read> fa_beta: array<f32>;
-@group(0) @binding(7) var<storage, read_write> fa_y: array<f32>;
+@group(0) @binding(7) var<storage, read_write> fa_y: array<T>;
 
 fn invstd_of(v: f32) -> f32 {
     if params.frozen != 0u {
@@ -169,14 +196,14 @@ fn bn_apply(@builtin(global_invocation_id) gid: vec3<u32>) {
     for (var j = 0u; j < params.per_e; j++) {
         let e = base + s + j * params.segs_e;
         if s + j * params.segs_e < params.plane {
-            var v = fma(fa_x[e] - mean, scale, beta);
+            var v = fma(fa_x[e] - T(mean), T(scale), T(beta));
             if RESIDUAL != 0u {
                 v += fa_residual[e];
             }
             if ACT == 1u {
-                v = max(v, 0.0);
+                v = max(v, T(0.0));
             } else if ACT == 2u {
-                v = 1.0 / (1.0 + exp(-v));
+                v = T(1.0) / (T(1.0) + exp(-v));
             }
             fa_y[e] = v;
         }
@@ -185,14 +212,14 @@ fn bn_apply(@builtin(global_invocation_id) gid: vec3<u32>) {
 
 // ---- backward reductions: Σ dz and Σ dz·x̂ per channel, dz = dL/d(pre-activation) ----------
 
-@group(0) @binding(1) var<storage, read> bp_x: array<f32>;
-@group(0) @binding(2) var<storage, read> bp_y: array<f32>;
-@group(0) @binding(3) var<storage, read> bp_dy: array<f32>;
+@group(0) @binding(1) var<storage, read> bp_x: array<T>;
+@group(0) @binding(2) var<storage, read> bp_y: array<T>;
+@group(0) @binding(3) var<storage, read> bp_dy: array<T>;
 @group(0) @binding(4) var<storage, read> bp_stats: array<f32>;
 @group(0) @binding(5) var<storage, read> bp_stat2: array<f32>;
 @group(0) @binding(6) var<storage, read_write> bp_partials: array<f32>;
 // dL/dresidual = dz (RESIDUAL = 1 only; otherwise a dummy).
-@group(0) @binding(7) var<storage, read_write> bp_dres: array<f32>;
+@group(0) @binding(7) var<storage, read_write> bp_dres: array<T>;
 
 @compute @workgroup_size(WG)
 fn bn_grad_partial(@builtin(global_invocation_id) gid: vec3<u32>) {
@@ -203,11 +230,11 @@ fn bn_grad_partial(@builtin(global_invocation_id) gid: vec3<u32>) {
     let g = segment(i);
     let mean = bp_stats[g.c];
     let invstd = invstd_of(bp_stat2[g.c]);
-    var a = 0.0;
-    var b = 0.0;
+    var a = T(0.0);
+    var b = T(0.0);
     for (var k = g.base + g.start; k < g.base + g.end; k++) {
         let dz = act_grad(bp_y[k], bp_dy[k]);
-        let xh = (bp_x[k] - mean) * invstd;
+        let xh = (bp_x[k] - T(mean)) * invstd;
         a += dz;
         b = fma(dz, xh, b);
         if RESIDUAL != 0u {
@@ -218,8 +245,8 @@ fn bn_grad_partial(@builtin(global_invocation_id) gid: vec3<u32>) {
             }
         }
     }
-    bp_partials[i] = a;
-    bp_partials[params.len_r + i] = b;
+    bp_partials[i] = hsum(a);
+    bp_partials[params.len_r + i] = hsum(b);
 }
 
 // Per channel: dbeta = Σ dz, dgamma = Σ dz·x̂, and the coefficients of dx:
@@ -259,13 +286,13 @@ fn bn_grad_finalize(@builtin(global_invocation_id) gid: vec3<u32>) {
 }
 
 // dx = coef0·(dz − coef1 − x̂·coef2)
-@group(0) @binding(1) var<storage, read> bi_x: array<f32>;
-@group(0) @binding(2) var<storage, read> bi_y: array<f32>;
-@group(0) @binding(3) var<storage, read> bi_dy: array<f32>;
+@group(0) @binding(1) var<storage, read> bi_x: array<T>;
+@group(0) @binding(2) var<storage, read> bi_y: array<T>;
+@group(0) @binding(3) var<storage, read> bi_dy: array<T>;
 @group(0) @binding(4) var<storage, read> bi_stats: array<f32>;
 @group(0) @binding(5) var<storage, read> bi_stat2: array<f32>;
 @group(0) @binding(6) var<storage, read> bi_coef: array<f32>;
-@group(0) @binding(7) var<storage, read_write> bi_dx: array<f32>;
+@group(0) @binding(7) var<storage, read_write> bi_dx: array<T>;
 
 @compute @workgroup_size(256)
 fn bn_grad_input(@builtin(global_invocation_id) gid: vec3<u32>) {
@@ -287,8 +314,8 @@ fn bn_grad_input(@builtin(global_invocation_id) gid: vec3<u32>) {
         let e = base + s + j * params.segs_e;
         if s + j * params.segs_e < params.plane {
             let dz = act_grad(bi_y[e], bi_dy[e]);
-            let xh = (bi_x[e] - mean) * invstd;
-            var v = k0 * (dz - k1 - xh * k2);
+            let xh = (bi_x[e] - T(mean)) * invstd;
+            var v = k0 * (dz - T(k1) - xh * k2);
             if params.accumulate_x != 0u {
                 v += bi_dx[e];
             }

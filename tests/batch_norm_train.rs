@@ -205,6 +205,8 @@ fn backward_odd_shapes_both_modes() {
         Shape::new(2, 5, 13, 13),
         Shape::new(1, 3, 1, 7),
         Shape::new(2, 8, 70, 65),
+        // Planes of a multiple of 4: the vec4 passes.
+        Shape::new(2, 6, 16, 12),
     ] {
         for mode in [BnMode::Train, BnMode::Frozen] {
             for residual in [false, true] {

@@ -70,6 +70,20 @@ fn reduction_tile(profile: KernelProfile) -> (u32, usize) {
 }
 
 /// Elements per invocation of the element-wise kernels.
+/// Values per storage access of the element-wise passes: 4 where the planes are a multiple of
+/// 4 (`V4` in the shader), else 1.
+fn lanes(x: Shape) -> usize {
+    if x.plane() % 4 == 0 {
+        4
+    } else {
+        1
+    }
+}
+
+fn v4(x: Shape) -> u32 {
+    (lanes(x) == 4) as u32
+}
+
 fn elements_per_invocation(profile: KernelProfile) -> usize {
     match profile {
         KernelProfile::Cpu => 16,
@@ -122,7 +136,8 @@ impl BatchNormTrain {
             running_var: Tensor::from_data(ctx, shape, running_var, "bn running_var")?,
             saved_mean: Tensor::filled(ctx, shape, 0.0, "bn saved mean")?,
             saved_invstd: Tensor::filled(ctx, shape, 1.0, "bn saved invstd")?,
-            dummy: Tensor::filled(ctx, Shape::flat(1), 0.0, "bn dummy")?,
+            // One vec4: the kernels may read it as a vec4 array.
+            dummy: Tensor::filled(ctx, Shape::flat(4), 0.0, "bn dummy")?,
         })
     }
 
@@ -171,11 +186,13 @@ impl BatchNormTrain {
     fn params(&self, rec: &Recorder, x: Shape, mode: BnMode) -> (Params, [u32; 3], [u32; 3], u32) {
         let profile = rec.ctx().profile;
         let (wg, target) = reduction_tile(profile);
+        // The kernels count vec4s where the planes allow (`V4`); as many invocations either way.
         let plane = x.plane();
+        let units = plane / lanes(x);
         let segs = plane.div_ceil(target);
-        let seg_len = plane.div_ceil(segs);
+        let seg_len = units.div_ceil(segs);
         let segs_e = plane.div_ceil(elements_per_invocation(profile));
-        let per_e = plane.div_ceil(segs_e);
+        let per_e = units.div_ceil(segs_e);
         let len_e = x.n * x.c * segs_e;
         let groups = grid_1d(len_e, ELEMENTWISE_GROUP);
         let len_r = x.c * x.n * segs;
@@ -184,7 +201,7 @@ impl BatchNormTrain {
         let params = Params {
             batch: x.n as u32,
             channels: x.c as u32,
-            plane: plane as u32,
+            plane: units as u32,
             segs: segs as u32,
             seg_len: seg_len as u32,
             segs_e: segs_e as u32,
@@ -236,7 +253,8 @@ impl BatchNormTrain {
                 "bn_stats_partial",
                 &[Access::Read, Access::ReadWrite],
             )
-            .with_constant("WG", wg);
+            .with_constant("WG", wg)
+            .with_constant("V4", v4(s));
             rec.dispatch(&spec, &params, &[x, &partials], groups_r)?;
             let spec = ShaderSpec::new(
                 SHADER,
@@ -249,7 +267,8 @@ impl BatchNormTrain {
                     Access::ReadWrite,
                     Access::ReadWrite,
                 ],
-            );
+            )
+            .with_constant("V4", v4(s));
             rec.dispatch(
                 &spec,
                 &params,
@@ -279,7 +298,8 @@ impl BatchNormTrain {
             ],
         )
         .with_constant("ACT", act_code(act))
-        .with_constant("RESIDUAL", residual.is_some() as u32);
+        .with_constant("RESIDUAL", residual.is_some() as u32)
+        .with_constant("V4", v4(s));
         rec.dispatch(
             &spec,
             &params,
@@ -358,7 +378,8 @@ impl BatchNormTrain {
         )
         .with_constant("WG", wg)
         .with_constant("ACT", act)
-        .with_constant("RESIDUAL", grad_residual.is_some() as u32);
+        .with_constant("RESIDUAL", grad_residual.is_some() as u32)
+        .with_constant("V4", v4(s));
         rec.dispatch(
             &spec,
             &params,
@@ -404,7 +425,8 @@ impl BatchNormTrain {
                 Access::ReadWrite,
             ],
         )
-        .with_constant("ACT", act);
+        .with_constant("ACT", act)
+        .with_constant("V4", v4(s));
         rec.dispatch(
             &spec,
             &params,
