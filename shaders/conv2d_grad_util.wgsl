@@ -129,6 +129,36 @@ fn dilate(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
 }
 
+@group(0) @binding(2) var<storage, read_write> dp4_z: array<vec4<f32>>;
+
+// dy at (plane, t, u) of z, or 0 where z holds an inserted zero.
+fn dilated(plane: u32, t: u32, u: u32) -> f32 {
+    let y = t / dp.stride;
+    let x = u / dp.stride;
+    let hit = t % dp.stride == 0u && u % dp.stride == 0u && y < dp.oh && x < dp.ow;
+    let v = dp_dy[(plane * dp.oh + min(y, dp.oh - 1u)) * dp.ow + min(x, dp.ow - 1u)];
+    return select(0.0, v, hit);
+}
+
+// dilate for stride 2 and rows of a multiple of 4 values, by vec4s of z (len counts vec4s):
+// the odd components are always zeros, so two values are read per store.
+@compute @workgroup_size(WG)
+fn dilate4(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = gid.x + gid.y * dp.row;
+    if i >= dp.len {
+        return;
+    }
+    let quads = dp.zw / 4u;
+    let u = (i % quads) * 4u;
+    let t = (i / quads) % dp.zh;
+    let plane = i / (quads * dp.zh);
+    var v = vec4<f32>(dilated(plane, t, u), 0.0, dilated(plane, t, u + 2u), 0.0);
+    if dp.accumulate != 0u {
+        v += dp4_z[i];
+    }
+    dp4_z[i] = v;
+}
+
 // ---------------------------------------------------------------------------------------------
 // Split along C: out[n, c, p] (= or +=) src[n, off + c, p] for the c_out channels of one input.
 

@@ -393,7 +393,9 @@ impl TrainConv {
         let first = shapes[0];
         let spread = |rec: &mut Recorder, src: &Tensor, dst: &Tensor, accumulate: bool| {
             let (s, z) = (src.shape(), dst.shape());
-            let len = z.len();
+            // By vec4s of z where its rows allow (strides are 1 or 2, so only 2 comes here).
+            let lanes = if d.stride == 2 && z.w % 4 == 0 { 4 } else { 1 };
+            let len = z.len() / lanes;
             let grid = grid_1d(len, UTIL_WG);
             let params = DilateParams {
                 len: len as u32,
@@ -405,7 +407,8 @@ impl TrainConv {
                 stride: d.stride as u32,
                 accumulate: accumulate as u32,
             };
-            let spec = ShaderSpec::new(UTIL, "dilate", &[Access::Read, Access::ReadWrite])
+            let entry = if lanes == 4 { "dilate4" } else { "dilate" };
+            let spec = ShaderSpec::new(UTIL, entry, &[Access::Read, Access::ReadWrite])
                 .with_constant("WG", UTIL_WG);
             rec.dispatch(&spec, &params, &[src, dst], grid)
         };
