@@ -174,8 +174,18 @@ struct SplitParams {
 }
 
 @group(0) @binding(0) var<uniform> sp: SplitParams;
-@group(0) @binding(1) var<storage, read> sp_src: array<f32>;
-@group(0) @binding(2) var<storage, read_write> sp_out: array<f32>;
+
+// 1: planes of a multiple of 4 values, split by vec4s (len and plane then count vec4s): a
+// quarter of the storage accesses, each of which is a loop over the lanes on lavapipe.
+const V4: u32 = 0u;
+// #if V4
+alias SplitValue = vec4<f32>;
+// #else
+alias SplitValue = f32;
+// #endif
+
+@group(0) @binding(1) var<storage, read> sp_src: array<SplitValue>;
+@group(0) @binding(2) var<storage, read_write> sp_out: array<SplitValue>;
 
 @compute @workgroup_size(WG)
 fn split(@builtin(global_invocation_id) gid: vec3<u32>) {
@@ -191,27 +201,6 @@ fn split(@builtin(global_invocation_id) gid: vec3<u32>) {
         v += sp_out[i];
     }
     sp_out[i] = v;
-}
-
-@group(0) @binding(1) var<storage, read> sp4_src: array<vec4<f32>>;
-@group(0) @binding(2) var<storage, read_write> sp4_out: array<vec4<f32>>;
-
-// split for planes of a multiple of 4 values, by vec4s (len and plane count vec4s): a quarter
-// of the storage accesses, each of which is a loop over the lanes on lavapipe.
-@compute @workgroup_size(WG)
-fn split4(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let i = gid.x + gid.y * sp.row;
-    if i >= sp.len {
-        return;
-    }
-    let p = i % sp.plane;
-    let c = (i / sp.plane) % sp.c_out;
-    let n = i / (sp.plane * sp.c_out);
-    var v = sp4_src[(n * sp.c_src + sp.off + c) * sp.plane + p];
-    if sp.accumulate == 1u {
-        v += sp4_out[i];
-    }
-    sp4_out[i] = v;
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -107,6 +107,16 @@ pub const GESTURE_WEIGHTS: [(&str, f32); 19] = [
 /// instead of from the gesture library.
 pub const SYNERGY_SHARE: f64 = 0.45;
 
+fn thumb(cmc_flex: f32, cmc_abduct: f32, cmc_roll: f32, mcp_flex: f32, ip_flex: f32) -> ThumbPose {
+    ThumbPose {
+        cmc_flex,
+        cmc_abduct,
+        cmc_roll,
+        mcp_flex,
+        ip_flex,
+    }
+}
+
 fn finger(mcp: f32, pip: f32, dip: f32, spread: f32) -> FingerPose {
     FingerPose {
         mcp_flex: mcp,
@@ -194,13 +204,7 @@ impl HandPose {
         let p = match name {
             "open" => Self::default(),
             "relaxed" => Self {
-                thumb: ThumbPose {
-                    cmc_flex: 0.15,
-                    cmc_abduct: 0.25,
-                    cmc_roll: 0.1,
-                    mcp_flex: 0.15,
-                    ip_flex: 0.2,
-                },
+                thumb: thumb(0.15, 0.25, 0.1, 0.15, 0.2),
                 index: finger(0.2, 0.3, 0.15, 0.0),
                 middle: finger(0.25, 0.4, 0.2, 0.0),
                 ring: finger(0.3, 0.5, 0.25, 0.0),
@@ -208,13 +212,7 @@ impl HandPose {
                 ..Self::default()
             },
             "fist" => Self {
-                thumb: ThumbPose {
-                    cmc_flex: 0.55,
-                    cmc_abduct: 0.25,
-                    cmc_roll: 0.25,
-                    mcp_flex: 0.55,
-                    ip_flex: 0.6,
-                },
+                thumb: thumb(0.55, 0.25, 0.25, 0.55, 0.6),
                 index: finger(1.45, 1.65, 0.9, 0.0),
                 middle: finger(1.5, 1.7, 0.9, 0.0),
                 ring: finger(1.5, 1.7, 0.9, 0.0),
@@ -222,13 +220,7 @@ impl HandPose {
                 ..Self::default()
             },
             "pinch" => Self {
-                thumb: ThumbPose {
-                    cmc_flex: 0.74,
-                    cmc_abduct: 0.3,
-                    cmc_roll: 0.12,
-                    mcp_flex: 0.03,
-                    ip_flex: 0.05,
-                },
+                thumb: thumb(0.74, 0.3, 0.12, 0.03, 0.05),
                 index: finger(0.75, 0.85, 0.45, 0.0),
                 middle: finger(0.35, 0.45, 0.2, 0.0),
                 ring: finger(0.3, 0.4, 0.2, 0.0),
@@ -236,13 +228,7 @@ impl HandPose {
                 ..Self::default()
             },
             "point" => Self {
-                thumb: ThumbPose {
-                    cmc_flex: 0.6,
-                    cmc_abduct: 0.2,
-                    cmc_roll: 0.25,
-                    mcp_flex: 0.5,
-                    ip_flex: 0.5,
-                },
+                thumb: thumb(0.6, 0.2, 0.25, 0.5, 0.5),
                 index: open,
                 middle: finger(1.5, 1.7, 0.9, 0.0),
                 ring: finger(1.5, 1.7, 0.9, 0.0),
@@ -250,13 +236,7 @@ impl HandPose {
                 ..Self::default()
             },
             "ok" => Self {
-                thumb: ThumbPose {
-                    cmc_flex: 0.58,
-                    cmc_abduct: 0.3,
-                    cmc_roll: -0.35,
-                    mcp_flex: 0.19,
-                    ip_flex: 0.05,
-                },
+                thumb: thumb(0.58, 0.3, -0.35, 0.19, 0.05),
                 index: finger(0.8, 1.0, 0.6, 0.05),
                 middle: finger(0.1, 0.1, 0.05, 0.0),
                 ring: finger(0.15, 0.1, 0.05, -0.1),
@@ -264,13 +244,7 @@ impl HandPose {
                 ..Self::default()
             },
             "thumbs-up" => Self {
-                thumb: ThumbPose {
-                    cmc_flex: -0.2,
-                    cmc_abduct: 0.1,
-                    cmc_roll: 0.0,
-                    mcp_flex: 0.0,
-                    ip_flex: -0.1,
-                },
+                thumb: thumb(-0.2, 0.1, 0.0, 0.0, -0.1),
                 index: finger(1.5, 1.7, 0.9, 0.0),
                 middle: finger(1.5, 1.7, 0.9, 0.0),
                 ring: finger(1.5, 1.7, 0.9, 0.0),
@@ -278,13 +252,7 @@ impl HandPose {
                 ..Self::default()
             },
             "victory" => Self {
-                thumb: ThumbPose {
-                    cmc_flex: 0.6,
-                    cmc_abduct: 0.2,
-                    cmc_roll: 0.25,
-                    mcp_flex: 0.5,
-                    ip_flex: 0.5,
-                },
+                thumb: thumb(0.6, 0.2, 0.25, 0.5, 0.5),
                 index: finger(0.0, 0.0, 0.0, 0.2),
                 middle: finger(0.0, 0.0, 0.0, -0.15),
                 ring: finger(1.5, 1.7, 0.9, 0.0),
@@ -313,13 +281,7 @@ impl HandPose {
             },
             "four" => Self {
                 // The thumb across the palm.
-                thumb: ThumbPose {
-                    cmc_flex: 0.85,
-                    cmc_abduct: 0.05,
-                    cmc_roll: 0.35,
-                    mcp_flex: 0.6,
-                    ip_flex: 0.4,
-                },
+                thumb: thumb(0.85, 0.05, 0.35, 0.6, 0.4),
                 index: finger(0.0, 0.05, 0.0, 0.2),
                 middle: finger(0.0, 0.05, 0.0, 0.0),
                 ring: finger(0.0, 0.05, 0.0, -0.15),
@@ -327,13 +289,7 @@ impl HandPose {
                 ..Self::default()
             },
             "call" => Self {
-                thumb: ThumbPose {
-                    cmc_flex: -0.25,
-                    cmc_abduct: 0.3,
-                    cmc_roll: 0.0,
-                    mcp_flex: 0.0,
-                    ip_flex: -0.1,
-                },
+                thumb: thumb(-0.25, 0.3, 0.0, 0.0, -0.1),
                 index: fist_finger,
                 middle: fist_finger,
                 ring: fist_finger,
@@ -350,13 +306,7 @@ impl HandPose {
             },
             "grasp" => Self {
                 // A power grasp around a handle about 4 cm across.
-                thumb: ThumbPose {
-                    cmc_flex: 0.45,
-                    cmc_abduct: 0.55,
-                    cmc_roll: 0.35,
-                    mcp_flex: 0.35,
-                    ip_flex: 0.35,
-                },
+                thumb: thumb(0.45, 0.55, 0.35, 0.35, 0.35),
                 index: finger(0.85, 1.15, 0.6, 0.0),
                 middle: finger(0.9, 1.2, 0.6, 0.0),
                 ring: finger(0.95, 1.2, 0.65, 0.0),
@@ -365,13 +315,7 @@ impl HandPose {
             },
             "sphere" => Self {
                 // Fingers spread around a ball.
-                thumb: ThumbPose {
-                    cmc_flex: 0.3,
-                    cmc_abduct: 0.7,
-                    cmc_roll: 0.4,
-                    mcp_flex: 0.2,
-                    ip_flex: 0.25,
-                },
+                thumb: thumb(0.3, 0.7, 0.4, 0.2, 0.25),
                 index: finger(0.55, 0.7, 0.4, 0.25),
                 middle: finger(0.55, 0.75, 0.4, 0.05),
                 ring: finger(0.6, 0.75, 0.4, -0.15),
@@ -380,13 +324,7 @@ impl HandPose {
             },
             "tripod" => Self {
                 // Thumb, index and middle tips together (holding a pen).
-                thumb: ThumbPose {
-                    cmc_flex: 0.74,
-                    cmc_abduct: 0.3,
-                    cmc_roll: 0.12,
-                    mcp_flex: 0.03,
-                    ip_flex: 0.05,
-                },
+                thumb: thumb(0.74, 0.3, 0.12, 0.03, 0.05),
                 index: finger(0.75, 0.85, 0.45, 0.0),
                 middle: finger(0.8, 0.8, 0.4, 0.1),
                 ring: finger(1.2, 1.4, 0.8, 0.0),
@@ -395,13 +333,7 @@ impl HandPose {
             },
             "key" => Self {
                 // Lateral pinch: the thumb pad on the side of the curled index.
-                thumb: ThumbPose {
-                    cmc_flex: 0.35,
-                    cmc_abduct: 0.0,
-                    cmc_roll: 0.05,
-                    mcp_flex: 0.3,
-                    ip_flex: 0.35,
-                },
+                thumb: thumb(0.35, 0.0, 0.05, 0.3, 0.35),
                 index: finger(0.9, 1.3, 0.6, 0.0),
                 middle: finger(1.2, 1.5, 0.8, 0.0),
                 ring: finger(1.3, 1.55, 0.85, 0.0),
@@ -422,13 +354,7 @@ impl HandPose {
             },
             "hook" => Self {
                 // Carrying a bag: MCPs straight, PIPs and DIPs flexed.
-                thumb: ThumbPose {
-                    cmc_flex: 0.1,
-                    cmc_abduct: 0.2,
-                    cmc_roll: 0.1,
-                    mcp_flex: 0.1,
-                    ip_flex: 0.2,
-                },
+                thumb: thumb(0.1, 0.2, 0.1, 0.1, 0.2),
                 index: finger(0.1, 1.5, 0.9, 0.0),
                 middle: finger(0.1, 1.55, 0.95, 0.0),
                 ring: finger(0.15, 1.55, 0.95, 0.0),

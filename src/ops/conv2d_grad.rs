@@ -460,9 +460,9 @@ impl TrainConv {
                 accumulate: accumulate as u32,
                 _pad: 0,
             };
-            let entry = if lanes == 4 { "split4" } else { "split" };
-            let spec = ShaderSpec::new(UTIL, entry, &[Access::Read, Access::ReadWrite])
-                .with_constant("WG", UTIL_WG);
+            let spec = ShaderSpec::new(UTIL, "split", &[Access::Read, Access::ReadWrite])
+                .with_constant("WG", UTIL_WG)
+                .with_constant("V4", (lanes == 4) as u32);
             rec.dispatch(&spec, &params, &[&full, *g], grid)?;
             off += s.c;
         }
