@@ -18,13 +18,18 @@
 
 use std::sync::mpsc::{channel, Receiver, Sender};
 use std::sync::Arc;
+use std::time::Instant;
 
 use crate::cpu::Rng;
+use crate::data::source::SampleSource;
 use crate::data::{Dataset, SampleData, IMAGENET_MEAN, IMAGENET_STD};
 use crate::error::{Error, Result};
 use crate::gpu::{grid_1d, Access, GpuContext, Recorder, Recording, ShaderSpec, Shape, Tensor};
 use crate::hand::uv::{map_shape, vertex_shape, DEFAULT_PADDING};
 use crate::hand::{CropBox, Intrinsics, MeshToUv, Side, TemplateMesh, UvFrame, UvLayout};
+
+/// Batches decoded ahead on the worker thread unless asked otherwise.
+pub const DEFAULT_PREFETCH: usize = 2;
 
 /// How a [`Loader`] serves batches.
 #[derive(Clone, Debug)]
@@ -41,6 +46,9 @@ pub struct LoaderOptions {
     pub depth: bool,
     /// Mirror left hands into right ones (image, masks, depth, K, vertices, joints).
     pub mirror_left: bool,
+    /// Batches decoded ahead on a worker thread while the caller uses the current one; 0
+    /// decodes each batch in the caller when it is asked for. The batches are the same.
+    pub prefetch: usize,
 }
 
 impl LoaderOptions {
@@ -53,6 +61,7 @@ impl LoaderOptions {
             drop_last: true,
             depth: false,
             mirror_left: false,
+            prefetch: DEFAULT_PREFETCH,
         }
     }
 }
@@ -87,6 +96,14 @@ pub struct UploadPlan {
     _scratch: [Tensor; 2],
 }
 
+impl UploadPlan {
+    /// The preparation (stage `loader`): the written pixels into the normalised image, the
+    /// vertices into the UV maps.
+    pub fn recording(&self) -> &Recording {
+        &self.recording
+    }
+}
+
 /// One batch on the GPU (see the module documentation).
 pub struct Batch {
     pub indices: Vec<usize>,
@@ -117,6 +134,21 @@ struct HostBatch {
     uv_fine: Option<Vec<f32>>,
     uv_joints: Vec<f32>,
     labels: HostLabels,
+    /// Time taken to read (or render) and decode it, ms.
+    work_ms: f64,
+}
+
+/// Where the loader's time went for the last batch it served, in ms.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct LoadTiming {
+    /// The caller waited for the batch to be decoded: the part of the loader on the step's
+    /// critical path, besides the upload (about 0 when the worker keeps ahead).
+    pub wait_ms: f64,
+    /// Reading and decoding it (or rendering it): on the worker thread, overlapping the
+    /// caller's work, or, without prefetch, in the caller (then equal to `wait_ms`).
+    pub work_ms: f64,
+    /// Writing it into the GPU's buffers and submitting its preparation (host side).
+    pub upload_ms: f64,
 }
 
 /// A sample brought to the network's size (and mirrored when asked).
@@ -170,12 +202,13 @@ fn prepare(mut s: SampleData, size: usize, mirror_left: bool) -> Result<SampleDa
 }
 
 fn decode(
-    dataset: &Dataset,
+    source: &mut dyn SampleSource,
     indices: Vec<usize>,
     epoch: u64,
     opts: &LoaderOptions,
     fine: bool,
 ) -> Result<HostBatch> {
+    let start = Instant::now();
     let s = opts.size;
     let n = indices.len();
     let mut pixels = Vec::with_capacity(n * s * s);
@@ -192,8 +225,17 @@ fn decode(
         vertices: Vec::new(),
         vertices_fine: fine.then(Vec::new),
     };
-    for &i in &indices {
-        let d = prepare(dataset.sample(i)?, s, opts.mirror_left)?;
+    let samples = source.samples(&indices)?;
+    if samples.len() != indices.len() {
+        return Err(Error::InvalidArgument(format!(
+            "{}: {} samples for {} indices",
+            source.name(),
+            samples.len(),
+            indices.len()
+        )));
+    }
+    for d in samples {
+        let d = prepare(d, s, opts.mirror_left)?;
         has_mask &= d.mask.is_some();
         let mask = d.mask.as_ref();
         for (p, px) in d.image.pixels().enumerate() {
@@ -240,7 +282,189 @@ fn decode(
         uv_fine,
         uv_joints,
         labels,
+        work_ms: start.elapsed().as_secs_f64() * 1e3,
     })
+}
+
+/// A batch to decode: its indices and epoch.
+type Job = (Vec<usize>, u64);
+
+/// The text of a caught panic.
+fn panic_text(payload: &(dyn std::any::Any + Send)) -> String {
+    payload
+        .downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| payload.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "no message".into())
+}
+
+/// Decodes jobs in order until the loader hangs up; a panic comes back as an error and ends it.
+fn work(
+    mut source: Box<dyn SampleSource>,
+    jobs: Receiver<Job>,
+    results: Sender<Result<HostBatch>>,
+    opts: LoaderOptions,
+    fine: bool,
+) {
+    let name = source.name();
+    for (indices, epoch) in jobs {
+        let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            decode(source.as_mut(), indices, epoch, &opts, fine)
+        }));
+        let (r, stop) = match r {
+            Ok(r) => (r, false),
+            Err(p) => (
+                Err(Error::InvalidArgument(format!(
+                    "the loader's worker panicked reading {name}: {}",
+                    panic_text(p.as_ref())
+                ))),
+                true,
+            ),
+        };
+        if results.send(r).is_err() || stop {
+            break;
+        }
+    }
+}
+
+/// The batches' order: which indices each batch holds, epoch after epoch.
+struct Schedule {
+    len: usize,
+    streams: bool,
+    shuffle: bool,
+    seed: u64,
+    batch: usize,
+    drop_last: bool,
+    order: Vec<usize>,
+    position: usize,
+    epoch: u64,
+    /// Batches handed out so far.
+    issued: u64,
+}
+
+impl Schedule {
+    fn batches_per_epoch(&self) -> usize {
+        let (n, b) = (self.len, self.batch);
+        if self.drop_last {
+            (n / b).max(1)
+        } else {
+            n.div_ceil(b)
+        }
+    }
+
+    /// The order of the current epoch: a reshuffle of the dataset, or a generator's next
+    /// indices.
+    fn start_epoch(&mut self) {
+        let n = self.len;
+        if self.streams {
+            let first = (self.epoch as usize).saturating_mul(n);
+            self.order = (0..n).map(|i| first.saturating_add(i)).collect();
+        } else {
+            self.order = (0..n).collect();
+            if self.shuffle {
+                let mut rng = Rng::new(crate::cpu::mix64(self.seed) ^ self.epoch);
+                for i in (1..self.order.len()).rev() {
+                    let j = (rng.next_u64() % (i as u64 + 1)) as usize;
+                    self.order.swap(i, j);
+                }
+            }
+        }
+        self.position = 0;
+    }
+
+    /// The indices of the next batch, moving to a new epoch when this one is done.
+    fn next(&mut self) -> Job {
+        let (n, b) = (self.order.len(), self.batch);
+        let left = n - self.position;
+        if left == 0 || (self.drop_last && left < b && n >= b) {
+            self.epoch += 1;
+            self.start_epoch();
+        }
+        let take = b.min(self.order.len() - self.position);
+        let idx = self.order[self.position..self.position + take].to_vec();
+        self.position += take;
+        self.issued += 1;
+        (idx, self.epoch)
+    }
+
+    /// As if `batches` batches had been handed out.
+    fn skip(&mut self, batches: u64) {
+        let per_epoch = self.batches_per_epoch() as u64;
+        self.epoch = batches / per_epoch;
+        self.start_epoch();
+        self.position = ((batches % per_epoch) as usize) * self.batch;
+    }
+}
+
+/// The worker thread, `depth` batches ahead.
+struct Worker {
+    requests: Option<Sender<Job>>,
+    results: Option<Receiver<Result<HostBatch>>>,
+    in_flight: usize,
+    depth: usize,
+    thread: Option<std::thread::JoinHandle<()>>,
+    name: String,
+}
+
+impl Worker {
+    /// Tops the queue up to `depth` requests.
+    fn fill(&mut self, schedule: &mut Schedule) -> Result<()> {
+        while self.in_flight < self.depth {
+            let sent = match &self.requests {
+                Some(r) => r.send(schedule.next()).is_ok(),
+                None => false,
+            };
+            if !sent {
+                return Err(self.stopped());
+            }
+            self.in_flight += 1;
+        }
+        Ok(())
+    }
+
+    fn receive(&mut self) -> Result<HostBatch> {
+        let got = self.results.as_ref().map(|r| r.recv());
+        match got {
+            Some(Ok(r)) => {
+                self.in_flight -= 1;
+                r
+            }
+            _ => Err(self.stopped()),
+        }
+    }
+
+    /// Why the worker is gone: its panic, when it panicked outside a batch, or that it stopped.
+    fn stopped(&mut self) -> Error {
+        self.requests = None;
+        if let Some(Err(p)) = self.thread.take().map(|t| t.join()) {
+            return Error::InvalidArgument(format!(
+                "the loader's worker panicked: {}",
+                panic_text(p.as_ref())
+            ));
+        }
+        Error::InvalidArgument(format!(
+            "the loader's worker for {} has stopped (after an earlier error)",
+            self.name
+        ))
+    }
+}
+
+impl Drop for Worker {
+    fn drop(&mut self) {
+        // Hang up both ways: the worker stops after the batch it is on (its send fails).
+        self.requests = None;
+        self.results = None;
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// Who decodes the batches.
+enum Feed {
+    /// The caller, when asked (no prefetch).
+    Inline(Box<dyn SampleSource>),
+    Worker(Worker),
 }
 
 crate::uniform_struct! {
@@ -254,24 +478,20 @@ crate::uniform_struct! {
     }
 }
 
-/// Serves batches of a [`Dataset`] on the GPU, decoding the next batch on a worker thread while
-/// the current one is used.
+/// Serves batches of a [`Dataset`] (or any [`SampleSource`]) on the GPU, decoding the next
+/// batches on a worker thread while the current one is used.
 pub struct Loader {
     pub options: LoaderOptions,
-    dataset: Arc<Dataset>,
+    source_name: String,
     vertex_count: usize,
     fine_count: Option<usize>,
     to_uv: Vec<MeshToUv>,
     to_uv_fine: Option<MeshToUv>,
     uv_masks: Vec<Tensor>,
     uv_mask_fine: Option<Tensor>,
-    order: Vec<usize>,
-    position: usize,
-    epoch: u64,
-    requests: Option<Sender<(Vec<usize>, u64)>>,
-    results: Receiver<Result<HostBatch>>,
-    in_flight: usize,
-    worker: Option<std::thread::JoinHandle<()>>,
+    schedule: Schedule,
+    feed: Feed,
+    timing: LoadTiming,
 }
 
 impl Loader {
@@ -284,6 +504,17 @@ impl Loader {
         fine: Option<&TemplateMesh>,
         options: LoaderOptions,
     ) -> Result<Self> {
+        Self::from_source(ctx, Box::new(dataset), template, fine, options)
+    }
+
+    /// A loader for any [`SampleSource`] (see [`Loader::new`]).
+    pub fn from_source(
+        ctx: &GpuContext,
+        mut source: Box<dyn SampleSource>,
+        template: &TemplateMesh,
+        fine: Option<&TemplateMesh>,
+        options: LoaderOptions,
+    ) -> Result<Self> {
         let s = options.size;
         if s < 16 || s % 8 != 0 || options.batch == 0 {
             return Err(Error::InvalidArgument(format!(
@@ -291,20 +522,21 @@ impl Loader {
                 options.batch
             )));
         }
-        if dataset.is_empty() {
-            return Err(Error::InvalidArgument("loader: empty dataset".into()));
-        }
-        let first = dataset.sample(0)?;
-        if first.vertices.len() != template.vertex_count() {
+        let source_name = source.name();
+        if source.is_empty() {
             return Err(Error::InvalidArgument(format!(
-                "{}: samples have {} vertices, the template {} (give the UV template of the dataset's topology)",
-                dataset.dir.display(),
-                first.vertices.len(),
+                "loader: {source_name} holds no samples"
+            )));
+        }
+        let (vertices, fine_vertices) = source.vertex_counts()?;
+        if vertices != template.vertex_count() {
+            return Err(Error::InvalidArgument(format!(
+                "{source_name}: samples have {vertices} vertices, the template {} (give the UV template of the dataset's topology)",
                 template.vertex_count()
             )));
         }
-        let fine = match (fine, &first.vertices_fine) {
-            (Some(f), Some(v)) if f.vertex_count() == v.len() => Some(f),
+        let fine = match (fine, fine_vertices) {
+            (Some(f), Some(v)) if f.vertex_count() == v => Some(f),
             _ => None,
         };
         let mut to_uv = Vec::new();
@@ -329,42 +561,64 @@ impl Loader {
             }
             None => (None, None),
         };
-        let (req_tx, req_rx) = channel::<(Vec<usize>, u64)>();
-        let (res_tx, res_rx) = channel();
-        let worker_data = dataset.clone();
-        let worker_opts = options.clone();
-        let with_fine = fine.is_some();
-        let worker = std::thread::spawn(move || {
-            for (indices, epoch) in req_rx {
-                let r = decode(&worker_data, indices, epoch, &worker_opts, with_fine);
-                if res_tx.send(r).is_err() {
-                    break;
-                }
-            }
-        });
-        let mut loader = Self {
+        let mut schedule = Schedule {
+            len: source.len(),
+            streams: source.streams(),
+            shuffle: options.shuffle,
+            seed: options.seed,
+            batch: options.batch,
+            drop_last: options.drop_last,
+            order: Vec::new(),
+            position: 0,
+            epoch: 0,
+            issued: 0,
+        };
+        schedule.start_epoch();
+        let feed = if options.prefetch == 0 {
+            Feed::Inline(source)
+        } else {
+            let (req_tx, req_rx) = channel::<Job>();
+            let (res_tx, res_rx) = channel();
+            let worker_opts = options.clone();
+            let with_fine = fine.is_some();
+            let thread = std::thread::Builder::new()
+                .name("i2uv-loader".into())
+                .spawn(move || work(source, req_rx, res_tx, worker_opts, with_fine))
+                .map_err(|e| {
+                    Error::InvalidArgument(format!("cannot start the loader's worker: {e}"))
+                })?;
+            Feed::Worker(Worker {
+                requests: Some(req_tx),
+                results: Some(res_rx),
+                in_flight: 0,
+                depth: options.prefetch,
+                thread: Some(thread),
+                name: source_name.clone(),
+            })
+        };
+        Ok(Self {
             options,
+            source_name,
             vertex_count: template.vertex_count(),
             fine_count: fine.map(|f| f.vertex_count()),
-            dataset,
             to_uv,
             to_uv_fine,
             uv_masks,
             uv_mask_fine,
-            order: Vec::new(),
-            position: 0,
-            epoch: 0,
-            requests: Some(req_tx),
-            results: res_rx,
-            in_flight: 0,
-            worker: Some(worker),
-        };
-        loader.shuffle();
-        Ok(loader)
+            schedule,
+            feed,
+            timing: LoadTiming::default(),
+        })
     }
 
-    pub fn dataset(&self) -> &Dataset {
-        &self.dataset
+    /// What the samples come from (a directory, `synth:SEED:COUNT`).
+    pub fn source_name(&self) -> &str {
+        &self.source_name
+    }
+
+    /// Where the time went for the last batch served.
+    pub fn timing(&self) -> LoadTiming {
+        self.timing
     }
 
     /// The UV mask M [1, 1, R, R] of training scale `level` (0 … 3).
@@ -378,83 +632,53 @@ impl Loader {
 
     /// Batches per epoch.
     pub fn batches_per_epoch(&self) -> usize {
-        let (n, b) = (self.dataset.len(), self.options.batch);
-        if self.options.drop_last {
-            (n / b).max(1)
-        } else {
-            n.div_ceil(b)
-        }
-    }
-
-    fn shuffle(&mut self) {
-        self.order = (0..self.dataset.len()).collect();
-        if self.options.shuffle {
-            let mut rng = Rng::new(crate::cpu::mix64(self.options.seed) ^ self.epoch);
-            for i in (1..self.order.len()).rev() {
-                let j = (rng.next_u64() % (i as u64 + 1)) as usize;
-                self.order.swap(i, j);
-            }
-        }
-        self.position = 0;
-    }
-
-    /// The indices of the next batch, moving to a new (reshuffled) epoch when this one is done.
-    fn next_indices(&mut self) -> (Vec<usize>, u64) {
-        let (n, b) = (self.order.len(), self.options.batch);
-        let left = n - self.position;
-        if left == 0 || (self.options.drop_last && left < b && n >= b) {
-            self.epoch += 1;
-            self.shuffle();
-        }
-        let take = b.min(self.order.len() - self.position);
-        let idx = self.order[self.position..self.position + take].to_vec();
-        self.position += take;
-        (idx, self.epoch)
-    }
-
-    fn request(&mut self) -> Result<()> {
-        let job = self.next_indices();
-        self.requests
-            .as_ref()
-            .and_then(|r| r.send(job).ok())
-            .ok_or_else(|| Error::InvalidArgument("the loader's worker has stopped".into()))?;
-        self.in_flight += 1;
-        Ok(())
+        self.schedule.batches_per_epoch()
     }
 
     /// Positions the loader as if `batches` batches had been served since it was created (the
     /// order of every epoch follows from the seed alone): a resumed training run sees exactly
     /// the batches the interrupted one would have. Only before the first `next_batch`.
     pub fn skip_batches(&mut self, batches: u64) -> Result<()> {
-        if self.in_flight > 0 {
+        if self.schedule.issued > 0 {
             return Err(Error::InvalidArgument(
                 "loader: skip_batches must come before the first batch is requested".into(),
             ));
         }
-        let per_epoch = self.batches_per_epoch() as u64;
-        self.epoch = batches / per_epoch;
-        self.shuffle();
-        self.position = ((batches % per_epoch) as usize) * self.options.batch;
+        self.schedule.skip(batches);
         Ok(())
     }
 
     /// The next batch (endless: epochs follow each other; see [`Batch::epoch`]).
     pub fn next_batch(&mut self, ctx: &GpuContext) -> Result<Batch> {
         let host = self.receive()?;
-        self.upload(ctx, host)
+        let start = Instant::now();
+        let batch = self.upload(ctx, host)?;
+        self.timing.upload_ms = start.elapsed().as_secs_f64() * 1e3;
+        Ok(batch)
     }
 
-    /// The next host batch from the worker, keeping two requests in flight.
+    /// The next host batch: decoded here without prefetch, else from the worker, which is
+    /// asked for the next ones at once so that they are decoded while this one is used.
     fn receive(&mut self) -> Result<HostBatch> {
-        while self.in_flight < 2 {
-            self.request()?;
-        }
-        let host = self
-            .results
-            .recv()
-            .map_err(|_| Error::InvalidArgument("the loader's worker has stopped".into()))??;
-        self.in_flight -= 1;
-        self.request()?;
+        let start = Instant::now();
+        let host = match &mut self.feed {
+            Feed::Inline(source) => {
+                let (indices, epoch) = self.schedule.next();
+                let fine = self.to_uv_fine.is_some();
+                decode(source.as_mut(), indices, epoch, &self.options, fine)?
+            }
+            Feed::Worker(w) => {
+                w.fill(&mut self.schedule)?;
+                let host = w.receive()?;
+                w.fill(&mut self.schedule)?;
+                host
+            }
+        };
+        self.timing = LoadTiming {
+            wait_ms: start.elapsed().as_secs_f64() * 1e3,
+            work_ms: host.work_ms,
+            upload_ms: 0.0,
+        };
         Ok(host)
     }
 
@@ -556,6 +780,7 @@ impl Loader {
         let mask = Tensor::empty(ctx, Shape::new(b, 1, s, s), "mask")?;
         let silhouette = Tensor::empty(ctx, Shape::new(b, 1, s, s), "silhouette")?;
         let mut rec = Recorder::new(ctx);
+        rec.stage("loader");
         self.record_upload(
             &mut rec,
             &pixels,
@@ -579,7 +804,19 @@ impl Loader {
     /// dataset indices it holds. The preparation is submitted, not waited for: later
     /// submissions see its results.
     pub fn next_batch_into(&mut self, ctx: &GpuContext, plan: &UploadPlan) -> Result<Vec<usize>> {
+        let indices = self.write_batch(ctx, plan)?;
+        plan.recording.submit(ctx)?;
+        Ok(indices)
+    }
+
+    /// The next batch's host data written into `plan`'s buffers, its preparation left for the
+    /// caller to submit ([`UploadPlan::recording`], e.g. at the head of a training step's
+    /// submission). The writes reach the GPU at the next submission, after everything
+    /// submitted before: a caller may write batch k + 1 while the submission that reads batch
+    /// k runs.
+    pub fn write_batch(&mut self, ctx: &GpuContext, plan: &UploadPlan) -> Result<Vec<usize>> {
         let h = self.receive()?;
+        let start = Instant::now();
         if h.indices.len() != self.options.batch {
             return Err(Error::InvalidArgument(format!(
                 "the loader gave a batch of {}, the plan is for {} (planned uploads need drop_last)",
@@ -598,7 +835,7 @@ impl Loader {
             }
             _ => {}
         }
-        plan.recording.submit(ctx)?;
+        self.timing.upload_ms = start.elapsed().as_secs_f64() * 1e3;
         Ok(h.indices)
     }
 
@@ -663,18 +900,5 @@ impl Loader {
             depth,
             labels: h.labels,
         })
-    }
-}
-
-impl Drop for Loader {
-    fn drop(&mut self) {
-        self.requests = None;
-        // Drain so the worker's pending sends do not block, then wait for it.
-        while self.in_flight > 0 && self.results.recv().is_ok() {
-            self.in_flight -= 1;
-        }
-        if let Some(w) = self.worker.take() {
-            let _ = w.join();
-        }
     }
 }
