@@ -27,10 +27,12 @@
 //! (16-bit, [`DEPTH_UNIT`] metres per step), label shards `labels/%05d.safetensors`, and
 //! `scenes.jsonl`; or FreiHAND's layout (`--format freihand`). A dataset is written into
 //! `DIR.partial` and renamed when complete, `meta.json` last, so a partial one is never read.
-//! The formats and their readers are [`crate::data`]; [`preview`] draws contact sheets.
+//! The formats and their readers are [`crate::data`]; [`preview`] draws contact sheets;
+//! [`live`] serves samples to the training loader as they are rendered, with no files.
 
 pub mod assets;
 pub mod camera_fx;
+pub mod live;
 pub mod photos;
 pub mod preview;
 pub mod render;

@@ -104,7 +104,8 @@ struct Staging {
 /// A submitted batch, to be passed to [`Renderer::collect`].
 pub struct Pending {
     slot: usize,
-    count: usize,
+    /// The atlas tile of each scene, in order.
+    tiles: Vec<usize>,
     submission: wgpu::SubmissionIndex,
     mapped: std::sync::mpsc::Receiver<std::result::Result<(), wgpu::BufferAsyncError>>,
 }
@@ -626,8 +627,8 @@ impl Renderer {
         ((i % self.cols) * self.size, (i / self.cols) * self.size)
     }
 
-    fn scene_uniform(&self, i: usize, scene: &Scene) -> SceneUniform {
-        let (x, y) = self.tile(i);
+    fn scene_uniform(&self, tile: usize, scene: &Scene) -> SceneUniform {
+        let (x, y) = self.tile(tile);
         let l = &scene.look;
         let mut light_dir = [[0.0; 4]; 3];
         let mut light_col = [[0.0; 4]; 3];
@@ -701,12 +702,37 @@ impl Renderer {
         out
     }
 
-    /// Uploads and submits one batch (at most [`Renderer::batch`] scenes).
+    /// Uploads and submits one batch (at most [`Renderer::batch`] scenes), scene i on tile i.
     pub fn submit(&mut self, ctx: &GpuContext, scenes: &[&Scene]) -> Result<Pending> {
+        let tiles: Vec<usize> = (0..scenes.len()).collect();
+        self.submit_on(ctx, scenes, &tiles)
+    }
+
+    /// Like [`Renderer::submit`], scene i on atlas tile `tiles[i]` (distinct, below
+    /// [`Renderer::batch`]). Where a tile lies moves the rasteriser's interpolation in the last
+    /// bits, so a sample equals the one [`crate::synth::Generator::run`] made with the same
+    /// batch only on the same tile (index mod batch).
+    pub fn submit_on(
+        &mut self,
+        ctx: &GpuContext,
+        scenes: &[&Scene],
+        tiles: &[usize],
+    ) -> Result<Pending> {
         let n = scenes.len();
         if n == 0 || n > self.batch {
             return Err(Error::InvalidArgument(format!(
                 "a render batch holds 1..={} scenes, {n} given",
+                self.batch
+            )));
+        }
+        let mut taken = vec![false; self.batch];
+        let fits = tiles.len() == n
+            && tiles
+                .iter()
+                .all(|&t| t < self.batch && !std::mem::replace(&mut taken[t], true));
+        if !fits {
+            return Err(Error::InvalidArgument(format!(
+                "render tiles {tiles:?} for {n} scenes: one distinct tile below {} each",
                 self.batch
             )));
         }
@@ -729,16 +755,17 @@ impl Renderer {
             }
         }
         let pending = ctx.scoped("rendering synthetic samples", || {
-            self.upload(ctx, scenes);
+            self.upload(ctx, scenes, tiles);
             let mut encoder = ctx
                 .device
                 .create_command_encoder(&wgpu::CommandEncoderDescriptor {
                     label: Some("synth batch"),
                 });
-            self.encode_scene(&mut encoder, scenes);
-            self.encode_composite(&mut encoder, n);
+            self.encode_scene(&mut encoder, scenes, tiles);
+            self.encode_composite(&mut encoder, tiles);
             let staging = &self.staging[slot].buffer;
-            let rows_used = n.div_ceil(self.cols);
+            let last = tiles.iter().max().copied().unwrap_or(0);
+            let rows_used = last / self.cols + 1;
             let extent = wgpu::Extent3d {
                 width: (self.cols * self.size) as u32,
                 height: (rows_used * self.size) as u32,
@@ -774,7 +801,7 @@ impl Renderer {
             });
             Ok(Pending {
                 slot,
-                count: n,
+                tiles: tiles.to_vec(),
                 submission,
                 mapped: rx,
             })
@@ -784,7 +811,7 @@ impl Renderer {
         Ok(pending)
     }
 
-    fn upload(&self, ctx: &GpuContext, scenes: &[&Scene]) {
+    fn upload(&self, ctx: &GpuContext, scenes: &[&Scene], tiles: &[usize]) {
         let n = scenes.len();
         let per_sample = self.hand_vertices + 2 * TUBE_VERTICES;
         let mut scene_bytes = vec![0u8; self.scene_stride as usize * n];
@@ -792,7 +819,7 @@ impl Renderer {
         let mut vertex_bytes: Vec<u8> =
             Vec::with_capacity(n * per_sample * std::mem::size_of::<Vertex>());
         for (i, s) in scenes.iter().enumerate() {
-            let u = self.scene_uniform(i, s);
+            let u = self.scene_uniform(tiles[i], s);
             let at = i * self.scene_stride as usize;
             scene_bytes[at..at + std::mem::size_of::<SceneUniform>()]
                 .copy_from_slice(bytemuck::bytes_of(&u));
@@ -803,7 +830,7 @@ impl Renderer {
             }
             vertex_bytes.extend_from_slice(bytemuck::cast_slice(&s.mesh));
             if let (BackgroundKind::Photo, Some(rgba)) = (s.look.background.kind, &s.photo_rgba) {
-                let (x, y) = self.tile(i);
+                let (x, y) = self.tile(tiles[i]);
                 ctx.queue.write_texture(
                     wgpu::TexelCopyTextureInfo {
                         texture: &self.photo,
@@ -836,7 +863,7 @@ impl Renderer {
         ctx.queue.write_buffer(&self.vertices, 0, &vertex_bytes);
     }
 
-    fn encode_scene(&self, encoder: &mut wgpu::CommandEncoder, scenes: &[&Scene]) {
+    fn encode_scene(&self, encoder: &mut wgpu::CommandEncoder, scenes: &[&Scene], tiles: &[usize]) {
         let clear = |view| {
             Some(wgpu::RenderPassColorAttachment {
                 view,
@@ -868,7 +895,7 @@ impl Renderer {
         let vf = self.hand_vertices as i32;
         let t = self.size;
         for (i, s) in scenes.iter().enumerate() {
-            let (x, y) = self.tile(i);
+            let (x, y) = self.tile(tiles[i]);
             pass.set_viewport(x as f32, y as f32, t as f32, t as f32, 0.0, 1.0);
             pass.set_scissor_rect(x as u32, y as u32, t as u32, t as u32);
             pass.set_bind_group(
@@ -917,7 +944,7 @@ impl Renderer {
         }
     }
 
-    fn encode_composite(&self, encoder: &mut wgpu::CommandEncoder, n: usize) {
+    fn encode_composite(&self, encoder: &mut wgpu::CommandEncoder, tiles: &[usize]) {
         let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
             label: Some("synth composite"),
             color_attachments: &[Some(wgpu::RenderPassColorAttachment {
@@ -936,8 +963,8 @@ impl Renderer {
         });
         pass.set_pipeline(&self.composite);
         let t = self.size;
-        for i in 0..n {
-            let (x, y) = self.tile(i);
+        for (i, &tile) in tiles.iter().enumerate() {
+            let (x, y) = self.tile(tile);
             pass.set_viewport(x as f32, y as f32, t as f32, t as f32, 0.0, 1.0);
             pass.set_scissor_rect(x as u32, y as u32, t as u32, t as u32);
             pass.set_bind_group(
@@ -980,9 +1007,9 @@ impl Renderer {
                 })?;
             let s = self.size;
             let label_offset = self.output_row as usize * self.rows * s;
-            let mut out = Vec::with_capacity(pending.count);
-            for i in 0..pending.count {
-                let (x, y) = self.tile(i);
+            let mut out = Vec::with_capacity(pending.tiles.len());
+            for &tile in &pending.tiles {
+                let (x, y) = self.tile(tile);
                 let mut rgb = Vec::with_capacity(s * s * 3);
                 let mut depth = Vec::with_capacity(s * s);
                 let mut mask = Vec::with_capacity(s * s);

@@ -160,6 +160,45 @@ impl Generator {
         Ok(())
     }
 
+    /// The samples `indices` (distinct, any order), in memory, each rendered on the atlas tile
+    /// [`Generator::run`] gives it (index mod [`Generator::batch`]), so that they equal those
+    /// `run` (and the dataset writer) makes with this batch bit for bit.
+    pub fn samples(&mut self, ctx: &GpuContext, indices: &[u64]) -> Result<Vec<Sample>> {
+        let batch = self.renderer.batch as u64;
+        let mut order: Vec<usize> = (0..indices.len()).collect();
+        order.sort_by_key(|&k| indices[k]);
+        if let Some(w) = order.windows(2).find(|w| indices[w[0]] == indices[w[1]]) {
+            return Err(Error::InvalidArgument(format!(
+                "sample {} asked for twice in one call",
+                indices[w[0]]
+            )));
+        }
+        let mut out: Vec<Option<Sample>> = vec![None; indices.len()];
+        // One submission per block of `batch` consecutive indices.
+        for group in order.chunk_by(|&a, &b| indices[a] / batch == indices[b] / batch) {
+            let scenes = group
+                .iter()
+                .map(|&k| self.scene(indices[k]))
+                .collect::<Result<Vec<_>>>()?;
+            let refs: Vec<&Scene> = scenes.iter().collect();
+            let tiles: Vec<usize> = group
+                .iter()
+                .map(|&k| (indices[k] % batch) as usize)
+                .collect();
+            let pending = self.renderer.submit_on(ctx, &refs, &tiles)?;
+            let rendered = self.renderer.collect(ctx, pending)?;
+            for ((&k, scene), r) in group.iter().zip(scenes).zip(rendered) {
+                out[k] = Some(Sample::new(scene, r)?);
+            }
+        }
+        out.into_iter()
+            .zip(indices)
+            .map(|(s, i)| {
+                s.ok_or_else(|| Error::InvalidArgument(format!("sample {i} was not rendered")))
+            })
+            .collect()
+    }
+
     /// The samples `indices` in memory.
     pub fn generate(&mut self, ctx: &GpuContext, indices: Range<u64>) -> Result<Vec<Sample>> {
         let mut out = Vec::with_capacity((indices.end - indices.start) as usize);
