@@ -47,7 +47,7 @@ fn dataset() -> &'static Path {
 fn options(out: PathBuf, batch: usize, epochs: u64) -> TrainOptions {
     TrainOptions {
         stage: Stage::Affine,
-        data: dataset().to_path_buf(),
+        data: dataset().to_path_buf().into(),
         val: None,
         val_limit: 8,
         epochs,
@@ -67,6 +67,7 @@ fn options(out: PathBuf, batch: usize, epochs: u64) -> TrainOptions {
         out,
         checkpoint_every: 1000,
         max_steps: None,
+        prefetch: i2uv::data::DEFAULT_PREFETCH,
     }
 }
 

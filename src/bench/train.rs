@@ -6,6 +6,12 @@
 //! times are summed by (stage, kernel): in the `backward` stage, `conv2d.wgsl` is the input
 //! gradient (the forward kernel on flipped weights) and `conv2d_grad.wgsl::dw` the weight
 //! gradient. The weights move as in training (these are real steps) but nothing is written.
+//!
+//! The loader's part: per timed step, how long the step waited for its batch to be decoded
+//! (or rendered, `--data synth:SEED`), how long the host took to write it into the GPU's
+//! buffers, and how long the worker thread took to make it (overlapping the step); in the
+//! profile, its preparation kernels as stage `loader`. `--prefetch 0` loads each batch at
+//! the start of its step, with nothing overlapping, for comparison.
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -14,6 +20,7 @@ use std::time::Instant;
 use clap::Args;
 
 use crate::bench::model::median;
+use crate::data::{DataSpec, DEFAULT_PREFETCH};
 use crate::gpu::GpuContext;
 use crate::hand::HandModel;
 use crate::model::{ModelConfig, Weights};
@@ -31,9 +38,10 @@ pub struct TrainBenchArgs {
     /// Start from these weights instead of a random initialisation.
     #[arg(long)]
     pub weights: Option<PathBuf>,
-    /// A training dataset (an `i2uv synth` directory).
+    /// A training dataset (an `i2uv synth` directory), or `synth:SEED[:COUNT]` (rendered in the
+    /// process).
     #[arg(long)]
-    pub data: PathBuf,
+    pub data: DataSpec,
     /// `affine` or `sr`.
     #[arg(long, default_value = "affine")]
     pub stage: String,
@@ -46,6 +54,10 @@ pub struct TrainBenchArgs {
     /// Also list this many of the slowest single dispatches, with their layer.
     #[arg(long, default_value_t = 0)]
     pub top: usize,
+    /// Batches decoded ahead on the loader's worker thread (0: load each batch at the start of
+    /// its step).
+    #[arg(long, default_value_t = DEFAULT_PREFETCH)]
+    pub prefetch: usize,
     #[arg(long)]
     pub json: bool,
 }
@@ -82,13 +94,14 @@ pub fn run(args: &TrainBenchArgs) -> anyhow::Result<()> {
         out: std::env::temp_dir().join("i2uv-bench-train"),
         checkpoint_every: u64::MAX,
         max_steps: None,
+        prefetch: args.prefetch,
     };
     let mut trainer = Trainer::new(&ctx, &weights, HandModel::generic()?, opts)?;
     let steps = args.warmup + args.iters + 1;
     anyhow::ensure!(
         trainer.steps_per_epoch >= steps as u64,
         "{}: {} batches of {} per epoch, the bench needs {steps}",
-        args.data.display(),
+        args.data,
         trainer.steps_per_epoch,
         args.batch
     );
@@ -96,12 +109,18 @@ pub fn run(args: &TrainBenchArgs) -> anyhow::Result<()> {
         trainer.train_step()?;
     }
     let mut wall = Vec::new();
+    let (mut wait, mut upload, mut work) = (Vec::new(), Vec::new(), Vec::new());
     for _ in 0..args.iters {
         let t = Instant::now();
         trainer.train_step()?;
         wall.push(t.elapsed().as_secs_f64() * 1e3);
+        let l = trainer.load_timing();
+        wait.push(l.wait_ms);
+        upload.push(l.upload_ms);
+        work.push(l.work_ms);
     }
     let ms = median(&mut wall);
+    let (wait_ms, upload_ms, work_ms) = (median(&mut wait), median(&mut upload), median(&mut work));
     // Everything the trainer holds (weights, gradients, optimiser state, activations and
     // scratch of the recorded step), at its most during the steps above.
     let peak_mib = ctx.peak_memory() as f64 / (1u64 << 20) as f64;
@@ -109,7 +128,21 @@ pub fn run(args: &TrainBenchArgs) -> anyhow::Result<()> {
     let samples_per_s = args.batch as f64 / (ms * 1e-3);
     let gflops = samples_per_s * flop_per_sample / 1e9;
 
-    let (load_ms, dispatches) = trainer.profile_step()?;
+    let profile = trainer.profile_step()?;
+    let dispatches = profile.dispatches;
+    let load_ms = profile.load.wait_ms + profile.load.upload_ms;
+    let loader_gpu_ms: f64 = dispatches
+        .iter()
+        .filter(|d| d.stage == "loader")
+        .map(|d| d.ms)
+        .sum();
+    // On the step's path: the wait, the host's upload and the preparation kernels (profiled
+    // one submission each, so an upper bound).
+    let loader_share = (wait_ms + upload_ms + loader_gpu_ms) / ms;
+    let making = match args.data {
+        DataSpec::Synth { .. } => "rendering",
+        DataSpec::Dir(_) => "decoding",
+    };
     let mut groups: BTreeMap<(String, String), (usize, f64)> = BTreeMap::new();
     for d in &dispatches {
         let key = (d.stage.clone(), format!("{}::{}", d.file, d.entry));
@@ -141,6 +174,9 @@ pub fn run(args: &TrainBenchArgs) -> anyhow::Result<()> {
                 "ms_per_step": ms, "samples_per_s": samples_per_s,
                 "gflop_per_sample": flop_per_sample / 1e9, "gflops": gflops,
                 "peak_tensor_mib": peak_mib,
+                "data": args.data.to_string(), "prefetch": args.prefetch,
+                "loader": {"wait_ms": wait_ms, "upload_ms": upload_ms, "work_ms": work_ms,
+                           "gpu_ms": loader_gpu_ms, "share": loader_share},
                 "profile": {"load_ms": load_ms, "dispatches": dispatches.len(),
                             "total_ms": profiled, "parts": parts},
             })
@@ -158,6 +194,17 @@ pub fn run(args: &TrainBenchArgs) -> anyhow::Result<()> {
     );
     println!("peak GPU memory of tensors: {peak_mib:.0} MiB");
     println!(
+        "loader ({}, prefetch {}), median of the timed steps: waited {wait_ms:.1} ms for the batch, wrote it to the GPU in {upload_ms:.1} ms, {making} it took {work_ms:.1} ms ({}); with its {loader_gpu_ms:.1} ms of kernels, {:.2}% of the step",
+        args.data,
+        args.prefetch,
+        if args.prefetch > 0 {
+            "on the worker thread, during the step"
+        } else {
+            "in the step"
+        },
+        100.0 * loader_share
+    );
+    println!(
         "\none step, dispatch by dispatch ({} dispatches, {profiled:.0} ms with one submission each):",
         dispatches.len()
     );
@@ -165,14 +212,19 @@ pub fn run(args: &TrainBenchArgs) -> anyhow::Result<()> {
         "{:<10} {:<44} {:>6} {:>9} {:>6}",
         "stage", "kernel", "count", "ms", "share"
     );
-    println!(
-        "{:<10} {:<44} {:>6} {:>9.1} {:>5.1}%",
-        "",
-        "loader + batch upload",
-        1,
-        load_ms,
-        100.0 * load_ms / profiled
-    );
+    for (what, t) in [
+        ("wait for the batch", profile.load.wait_ms),
+        ("write the batch to the GPU (host)", profile.load.upload_ms),
+    ] {
+        println!(
+            "{:<10} {:<44} {:>6} {:>9.1} {:>5.1}%",
+            "loader",
+            what,
+            1,
+            t,
+            100.0 * t / profiled
+        );
+    }
     for ((stage, kernel), (count, t)) in &rows {
         println!(
             "{:<10} {:<44} {:>6} {:>9.1} {:>5.1}%",

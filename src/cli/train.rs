@@ -6,6 +6,7 @@ use anyhow::{bail, Context};
 use clap::Args;
 
 use crate::cpu::Rng;
+use crate::data::{DataSpec, DEFAULT_PREFETCH};
 use crate::gpu::GpuContext;
 use crate::gradcheck::{format_table, GradCheckRow};
 use crate::hand::HandModel;
@@ -25,9 +26,10 @@ pub struct TrainArgs {
     /// `--stage sr`).
     #[arg(long)]
     pub weights: Option<PathBuf>,
-    /// Training dataset (an `i2uv synth` directory).
+    /// Training data: a dataset directory (`i2uv synth`), or `synth:SEED[:COUNT]` to render the
+    /// samples in this process as they are needed, COUNT per epoch (default 10000).
     #[arg(long)]
-    pub data: PathBuf,
+    pub data: DataSpec,
     /// Held-out dataset, validated (PA-MPJPE / PA-MPVPE) at each epoch's end.
     #[arg(long)]
     pub val: Option<PathBuf>,
@@ -78,6 +80,10 @@ pub struct TrainArgs {
     /// Stop after this many steps (resume later with --resume).
     #[arg(long)]
     pub max_steps: Option<u64>,
+    /// Batches decoded (or rendered) ahead on a worker thread, the next one uploaded during the
+    /// step; 0 loads each batch at the start of its step. The batches are the same.
+    #[arg(long, default_value_t = DEFAULT_PREFETCH)]
+    pub prefetch: usize,
 }
 
 pub fn train(args: &TrainArgs) -> anyhow::Result<()> {
@@ -128,6 +134,7 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<()> {
         out: args.out.clone(),
         checkpoint_every: args.checkpoint_every.max(1),
         max_steps: args.max_steps,
+        prefetch: args.prefetch,
     };
     let mut trainer = Trainer::new(&ctx, &weights, HandModel::generic()?, opts)?;
     if args.resume {
@@ -135,9 +142,10 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<()> {
     }
     let total = trainer.total_steps();
     eprintln!(
-        "{}: {} stage, {} steps per epoch, {} steps in all (from step {}); {:.2} GFLOP per sample, {:.0} MiB of activations and gradients",
+        "{}: {} stage, data {}, {} steps per epoch, {} steps in all (from step {}); {:.2} GFLOP per sample, {:.0} MiB of activations and gradients",
         ctx.describe().lines().next().unwrap_or(""),
         stage.name(),
+        args.data,
         trainer.steps_per_epoch,
         total,
         trainer.step,

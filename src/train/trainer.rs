@@ -4,7 +4,10 @@
 //!
 //! A step: the loader's batch is copied into fixed staging buffers, the augmentation draws its
 //! per-sample parameters, the learning rate of the step is written to the optimiser's hyper
-//! buffer, and the recorded step runs. The only readback is the loss terms (a few floats).
+//! buffer, and the batch's preparation and the recorded step run as one submission. The only
+//! readback is the loss terms (a few floats). The loader's worker decodes (or renders) the
+//! next batches meanwhile, and the next batch is written to the staging buffers while the step
+//! runs, so a step waits for no loading, only for its batch's preparation kernels.
 //!
 //! Exact resume: the data order of every epoch follows from the seed, the augmentation's RNG
 //! state, the optimiser's moments, the BN running statistics and the step are all in the
@@ -17,7 +20,9 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use crate::cpu::Rng;
-use crate::data::{Dataset, Loader, LoaderOptions, UploadPlan, UploadTargets};
+use crate::data::{
+    DataSpec, Dataset, LoadTiming, Loader, LoaderOptions, SampleSource, UploadPlan, UploadTargets,
+};
 use crate::error::{Error, Result};
 use crate::gpu::recorder::DispatchTime;
 use crate::gpu::{submit_all, GpuContext, Recorder, Recording, Shape, Tensor};
@@ -26,6 +31,8 @@ use crate::model::weights::Weights;
 use crate::ops::activation_grad::copy;
 use crate::ops::batch_norm_train::BnMode;
 use crate::ops::conv2d::{Activation, Conv2d, Conv2dDesc, Conv2dParams};
+use crate::synth::live::LiveSource;
+use crate::synth::{Assets, SynthConfig};
 use crate::train::augment::{AugmentConfig, Augmenter};
 use crate::train::checkpoint::{
     read_checkpoint, write_checkpoint, ResumePoint, RunIdentity, CHECKPOINT_FILE, EMA_WEIGHTS_FILE,
@@ -43,7 +50,8 @@ use crate::train::tape::{Grads, Tape};
 #[derive(Clone, Debug)]
 pub struct TrainOptions {
     pub stage: Stage,
-    pub data: PathBuf,
+    /// A dataset directory, or `synth:SEED:COUNT` (rendered in the process).
+    pub data: DataSpec,
     pub val: Option<PathBuf>,
     /// Validation samples used each epoch (the first ones of `val`).
     pub val_limit: usize,
@@ -65,6 +73,20 @@ pub struct TrainOptions {
     pub checkpoint_every: u64,
     /// Stop after this many steps in this invocation (the run can be resumed).
     pub max_steps: Option<u64>,
+    /// Batches the loader decodes ahead on its worker thread; above 0 the next batch is also
+    /// written to the GPU while the current step runs. 0: read, decode and write at the start
+    /// of each step, nothing overlapping (for measuring). The batches are the same either way.
+    pub prefetch: usize,
+}
+
+/// The staging buffers' state between steps.
+enum Staged {
+    /// Nothing uploaded ahead: the step loads its batch.
+    Empty,
+    /// The next step's batch is in the staging buffers.
+    Ready,
+    /// Uploading ahead failed; the next step reports it.
+    Failed(Error),
 }
 
 /// The fixed buffers the loader's batches are copied into (recordings bind these).
@@ -87,6 +109,7 @@ pub struct Trainer<'a> {
     /// The staged batch, planned once: the loader writes each batch here, augmentation reads it.
     _staging: Staging,
     upload: UploadPlan,
+    staged: Staged,
     terms: Tensor,
     term_names: Vec<String>,
     term_weights: Vec<f32>,
@@ -131,6 +154,15 @@ fn gaussian_blur(ctx: &GpuContext, kernel: usize, sigma: f64) -> Result<Conv2d> 
         ctx,
         &Conv2dParams::with_bias(desc, w, None, Activation::None),
     )
+}
+
+/// One step run dispatch by dispatch ([`Trainer::profile_step`]).
+pub struct StepProfile {
+    /// The loader's times for the profiled step's batch.
+    pub load: LoadTiming,
+    /// Each dispatch's time, in order: the batch's preparation (stage `loader`), augmentation,
+    /// SR source, the step.
+    pub dispatches: Vec<DispatchTime>,
 }
 
 /// What planning a stage's step needs.
@@ -339,14 +371,13 @@ impl<'a> Setup<'_, 'a> {
 
     /// Augmentation, SRNet's input from one of the paper's two sources (the coarse mesh's UV
     /// map; a Gaussian-smoothed fine map, standing in for a blurry prediction), then the step.
-    fn plan_sr(&self, data: &Path) -> Result<Plan<'a>> {
+    fn plan_sr(&self, data: &DataSpec) -> Result<Plan<'a>> {
         let (ctx, st) = (self.ctx, self.staging);
         let (uv_fine, v_fine) = match (&st.uv_fine, &st.vertices_fine) {
             (Some(u), Some(v)) => (u, v),
             _ => {
                 return Err(Error::InvalidArgument(format!(
-                    "{}: the sr stage needs a dataset with fine vertices",
-                    data.display()
+                    "{data}: the sr stage needs a dataset with fine vertices"
                 )))
             }
         };
@@ -405,14 +436,25 @@ impl<'a> Trainer<'a> {
         let config = weights.config.clone();
         let s = config.input_size;
         let b = opts.batch;
-        let dataset = Arc::new(Dataset::open(&opts.data)?);
+        let source: Box<dyn SampleSource> = match &opts.data {
+            DataSpec::Dir(dir) => Box::new(Arc::new(Dataset::open(dir)?)),
+            // The network's S, the renderer's defaults, the run's hand. The renderer gets a
+            // device of its own: on one device its submissions would queue behind the step's.
+            &DataSpec::Synth { seed, count } => Box::new(LiveSource::new(
+                &GpuContext::new()?,
+                SynthConfig::new(seed, s),
+                Assets::new(model.clone())?,
+                count as usize,
+            )?),
+        };
         let fine = FineHand::new(&model)?;
         let mut lo = LoaderOptions::new(b, s);
         lo.seed = opts.seed;
         lo.mirror_left = true;
-        let loader = Loader::new(
+        lo.prefetch = opts.prefetch;
+        let loader = Loader::from_source(
             ctx,
-            dataset,
+            source,
             &model.template,
             (opts.stage == Stage::Sr).then_some(&fine.mesh),
             lo,
@@ -517,6 +559,7 @@ impl<'a> Trainer<'a> {
             augmenter,
             _staging: staging,
             upload,
+            staged: Staged::Empty,
             terms: graph.terms,
             term_names: graph.term_names,
             term_weights: graph.term_weights,
@@ -557,38 +600,69 @@ impl<'a> Trainer<'a> {
     pub fn train_step(&mut self) -> Result<StepLog> {
         let start = Instant::now();
         let lr = self.prepare_step()?;
-        let mut chain: Vec<&Recording> = vec![&self.augment];
+        let mut chain: Vec<&Recording> = vec![self.upload.recording(), &self.augment];
         if !self.sources.is_empty() {
             chain.push(&self.sources[(self.step % self.sources.len() as u64) as usize]);
         }
         chain.push(&self.step_recording);
         submit_all(self.ctx, &chain)?;
+        self.stage_next();
         self.finish_step(start, lr)
     }
 
     /// Like [`Trainer::train_step`], but every dispatch of the step runs on its own and is
-    /// timed (`i2uv bench train`): returns the time taken by the loader and the batch upload, in
-    /// ms, and each dispatch's time, in order (augmentation and SR source first).
-    pub fn profile_step(&mut self) -> Result<(f64, Vec<DispatchTime>)> {
+    /// timed (`i2uv bench train`): the batch's preparation (stage `loader`), augmentation, SR
+    /// source, then the step.
+    pub fn profile_step(&mut self) -> Result<StepProfile> {
         let start = Instant::now();
         let lr = self.prepare_step()?;
+        let load = self.loader.timing();
         self.ctx.wait()?;
-        let load_ms = start.elapsed().as_secs_f64() * 1e3;
-        let mut times = self.augment.profile(self.ctx)?;
+        let mut times = self.upload.recording().profile(self.ctx)?;
+        times.extend(self.augment.profile(self.ctx)?);
         if !self.sources.is_empty() {
             let source = &self.sources[(self.step % self.sources.len() as u64) as usize];
             times.extend(source.profile(self.ctx)?);
         }
         times.extend(self.step_recording.profile(self.ctx)?);
+        self.stage_next();
         self.finish_step(start, lr)?;
-        Ok((load_ms, times))
+        Ok(StepProfile {
+            load,
+            dispatches: times,
+        })
     }
 
-    /// Loads the next batch into the staging buffers, draws the augmentation and sets the
-    /// optimiser's step; returns the step's learning rate.
+    /// The loader's times for the batch written last: during the last step with prefetch
+    /// (the next step's batch), at its start without.
+    pub fn load_timing(&self) -> LoadTiming {
+        self.loader.timing()
+    }
+
+    /// With prefetch, writes the next batch into the staging buffers while the step just
+    /// submitted runs: the writes reach the GPU at the next submission, after this one has
+    /// read them, and the next step's submission begins with their preparation. An error
+    /// waits for the next step.
+    fn stage_next(&mut self) {
+        if self.opts.prefetch > 0 {
+            self.staged = match self.loader.write_batch(self.ctx, &self.upload) {
+                Ok(_) => Staged::Ready,
+                Err(e) => Staged::Failed(e),
+            };
+        }
+    }
+
+    /// Writes the next batch into the staging buffers (unless it is there already), draws the
+    /// augmentation and sets the optimiser's step; returns the step's learning rate.
     fn prepare_step(&mut self) -> Result<f32> {
-        // Straight into the staging buffers the step's recording reads.
-        self.loader.next_batch_into(self.ctx, &self.upload)?;
+        match std::mem::replace(&mut self.staged, Staged::Empty) {
+            Staged::Ready => {}
+            Staged::Failed(e) => return Err(e),
+            // Straight into the staging buffers the step's recording reads.
+            Staged::Empty => {
+                self.loader.write_batch(self.ctx, &self.upload)?;
+            }
+        }
         if self.opts.augment.is_some() {
             self.augmenter.draw(self.ctx, &mut self.rng)?;
         } else {
