@@ -10,14 +10,13 @@ use std::sync::{Arc, OnceLock};
 use std::time::{Duration, Instant};
 
 use common::ctx;
-use i2uv::data::format::partial_dir;
 use i2uv::data::{
     DataSpec, Dataset, Loader, LoaderOptions, SampleData, SampleSource, DEFAULT_SYNTH_EPOCH,
 };
 use i2uv::hand::HandModel;
 use i2uv::model::weights::read_tensor_file;
 use i2uv::synth::live::LiveSource;
-use i2uv::synth::{write_dataset, Assets, DatasetFormat, Generator, SynthConfig, WriteOptions};
+use i2uv::synth::{Assets, SynthConfig};
 use i2uv::train::augment::AugmentConfig;
 use i2uv::train::checkpoint::CHECKPOINT_FILE;
 use i2uv::train::log::{read_log, LogLine, LOG_FILE};
@@ -32,9 +31,7 @@ const SIZE: usize = 32;
 const COUNT: u64 = 20;
 
 fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("i2uv-loader-test-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
+    common::fresh_path(&format!("loader-test-{name}"))
 }
 
 /// `i2uv synth --seed 7 --size 32 --count 20` (16 samples per render batch, the default).
@@ -42,16 +39,7 @@ fn dataset() -> &'static Path {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
     DIR.get_or_init(|| {
         let dir = temp_dir("data");
-        let _ = std::fs::remove_dir_all(partial_dir(&dir));
-        let mut g = Generator::generic(ctx(), SynthConfig::new(SEED, SIZE)).expect("generator");
-        let opts = WriteOptions {
-            out: dir.clone(),
-            count: COUNT,
-            format: DatasetFormat::I2uv,
-            overwrite: false,
-            shard_size: 4,
-        };
-        write_dataset(ctx(), &mut g, &opts, &mut |_, _| {}).expect("dataset");
+        common::write_synth(&dir, SEED, SIZE, COUNT);
         dir
     })
 }

@@ -7,10 +7,8 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 use common::ctx;
-use i2uv::data::format::partial_dir;
 use i2uv::hand::HandModel;
 use i2uv::model::weights::read_tensor_file;
-use i2uv::synth::{write_dataset, DatasetFormat, Generator, SynthConfig, WriteOptions};
 use i2uv::train::augment::AugmentConfig;
 use i2uv::train::checkpoint::{CHECKPOINT_FILE, WEIGHTS_FILE};
 use i2uv::train::log::{read_log, LogLine, LOG_FILE, PLOT_FILE};
@@ -20,9 +18,7 @@ use i2uv::train::netcheck::{tiny_config, tiny_weights};
 use i2uv::train::trainer::{TrainOptions, Trainer};
 
 fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("i2uv-train-test-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
+    common::fresh_path(&format!("train-test-{name}"))
 }
 
 /// Eight synthetic samples at S = 64 (seed 5), written once per test binary.
@@ -30,16 +26,7 @@ fn dataset() -> &'static Path {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
     DIR.get_or_init(|| {
         let dir = temp_dir("data");
-        let _ = std::fs::remove_dir_all(partial_dir(&dir));
-        let mut g = Generator::generic(ctx(), SynthConfig::new(5, 64)).expect("generator");
-        let opts = WriteOptions {
-            out: dir.clone(),
-            count: 8,
-            format: DatasetFormat::I2uv,
-            overwrite: false,
-            shard_size: 4,
-        };
-        write_dataset(ctx(), &mut g, &opts, &mut |_, _| {}).expect("dataset");
+        common::write_synth(&dir, 5, 64, 8);
         dir
     })
 }

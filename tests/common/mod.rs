@@ -1,6 +1,7 @@
 //! Shared test set-up. GPU tests need an adapter: with none, they fail loudly (never skip).
 #![allow(dead_code)]
 
+use std::path::PathBuf;
 use std::sync::OnceLock;
 
 use i2uv::cpu::{HostTensor, Rng};
@@ -84,4 +85,28 @@ pub fn remove_temp_dir(d: &std::path::Path) {
     if std::env::var_os("I2UV_KEEP").is_none() {
         let _ = std::fs::remove_dir_all(d);
     }
+}
+
+/// A path in the temp dir for this test process, removed if present and not created (for
+/// writers that refuse an existing folder).
+pub fn fresh_path(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("i2uv-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+/// Writes `i2uv synth --seed SEED --size SIZE --count COUNT` (label shards of 4) to `dir`.
+pub fn write_synth(dir: &std::path::Path, seed: u64, size: usize, count: u64) {
+    use i2uv::data::format::partial_dir;
+    use i2uv::synth::{write_dataset, DatasetFormat, Generator, SynthConfig, WriteOptions};
+    let _ = std::fs::remove_dir_all(partial_dir(dir));
+    let mut g = Generator::generic(ctx(), SynthConfig::new(seed, size)).expect("generator");
+    let opts = WriteOptions {
+        out: dir.to_path_buf(),
+        count,
+        format: DatasetFormat::I2uv,
+        overwrite: false,
+        shard_size: 4,
+    };
+    write_dataset(ctx(), &mut g, &opts, &mut |_, _| {}).expect("dataset");
 }
