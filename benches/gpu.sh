@@ -8,6 +8,10 @@
 # It runs to the end on a CPU driver too (lavapipe), where it reports that driver: that is how
 # the script itself is tested. Set I2UV_KERNEL_PROFILE=gpu to run the discrete-GPU kernel
 # variants on a CPU driver.
+#
+# On a machine without a Rust toolchain, set I2UV_PREBUILT=DIR to a folder written by
+# benches/device-pack.sh: the binaries come from its archive, and its Vulkan loader is unpacked
+# when the machine has none.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out="${1:-gpu-figures}"
@@ -29,19 +33,29 @@ bench_json() {
     cat "$file.err" >&2
 }
 
-step build
-cargo build --release --locked
-bin=./target/release/i2uv
+source benches/kernel-tests.sh
+if [ -n "${I2UV_PREBUILT:-}" ]; then
+    step "prebuilt binaries from $I2UV_PREBUILT"
+    source benches/device-unpack.sh "$I2UV_PREBUILT"
+else
+    step build
+    cargo build --release --locked
+    bin=./target/release/i2uv
+fi
 "$bin" info | tee "$out/info.txt"
 
 step "kernel tests against the CPU references"
-kernel_tests=(activation_grad batch_norm batch_norm_train conv2d conv2d_grad elementwise
-    grid_sample grid_sample_grad pool pool_grad upsample upsample_grad loss optim augment
-    recorder uv parity)
-args=()
-for t in "${kernel_tests[@]}"; do args+=(--test "$t"); done
 tests_ok=true
-cargo test --release --locked "${args[@]}" 2>&1 | tee "$out/tests.log" || tests_ok=false
+if [ -n "${I2UV_PREBUILT:-}" ]; then
+    : > "$out/tests.log"
+    for t in "${kernel_tests[@]}"; do
+        "$prebuilt/tests/$t" 2>&1 | tee -a "$out/tests.log" || tests_ok=false
+    done
+else
+    args=()
+    for t in "${kernel_tests[@]}"; do args+=(--test "$t"); done
+    cargo test --release --locked "${args[@]}" 2>&1 | tee "$out/tests.log" || tests_ok=false
+fi
 
 step "bench kernels"
 bench_json "$out/kernels.json" kernels --warmup 1 --iters 3

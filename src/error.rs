@@ -22,11 +22,12 @@ pub enum Error {
     Shape { op: String, message: String },
     #[error("invalid argument: {0}")]
     InvalidArgument(String),
-    #[error("{path}: {source}")]
+    // The message already holds the cause, so it is not also chained as the source (which
+    // `{:#}` would print twice).
+    #[error("{path}: {cause}")]
     Io {
         path: PathBuf,
-        #[source]
-        source: std::io::Error,
+        cause: std::io::Error,
     },
     #[error("{path}: {message}")]
     Format { path: PathBuf, message: String },
@@ -43,7 +44,7 @@ impl Error {
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         Error::Io {
             path: path.into(),
-            source,
+            cause: source,
         }
     }
 

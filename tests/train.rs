@@ -54,6 +54,7 @@ fn options(out: PathBuf, batch: usize, epochs: u64) -> TrainOptions {
         out,
         checkpoint_every: 1000,
         max_steps: None,
+        time_limit: None,
         prefetch: i2uv::data::DEFAULT_PREFETCH,
     }
 }
@@ -130,12 +131,13 @@ fn tensors(path: &Path) -> Vec<(String, Vec<f32>)> {
 fn an_interrupted_and_resumed_run_equals_an_uninterrupted_one() {
     let config = tiny_config(64);
     let weights = tiny_weights(&config, 4).unwrap();
-    let run = |out: PathBuf, max_steps: Option<u64>, resume: bool| {
+    let run_until = |out: PathBuf, max_steps: Option<u64>, time_limit, resume: bool| {
         let mut opts = options(out.clone(), 4, 3);
         opts.augment = Some(AugmentConfig::default());
         opts.ema = Some(0.9);
         opts.weight_decay = 1e-4;
         opts.max_steps = max_steps;
+        opts.time_limit = time_limit;
         let mut t = Trainer::new(ctx(), &weights, HandModel::generic().unwrap(), opts).unwrap();
         if resume {
             t.resume(&out.join(CHECKPOINT_FILE)).unwrap();
@@ -143,14 +145,27 @@ fn an_interrupted_and_resumed_run_equals_an_uninterrupted_one() {
         t.run(|_| {}).unwrap();
         t.step
     };
+    let run = |out: PathBuf, max_steps, resume| run_until(out, max_steps, None, resume);
     let whole = temp_dir("whole");
     assert_eq!(run(whole.clone(), None, false), 6);
     let split = temp_dir("split");
     assert_eq!(run(split.clone(), Some(4), false), 4);
     assert_eq!(run(split.clone(), None, true), 6);
+    let timed = temp_dir("timed");
+    let no_time = Some(std::time::Duration::ZERO);
+    assert_eq!(
+        run_until(timed.clone(), None, no_time, false),
+        1,
+        "stops at the first step end"
+    );
+    assert!(timed.join(CHECKPOINT_FILE).exists());
+    assert_eq!(run(timed.clone(), None, true), 6);
 
-    for file in [CHECKPOINT_FILE, WEIGHTS_FILE] {
-        let (a, b) = (tensors(&whole.join(file)), tensors(&split.join(file)));
+    for (file, other) in [CHECKPOINT_FILE, WEIGHTS_FILE]
+        .into_iter()
+        .flat_map(|f| [(f, &split), (f, &timed)])
+    {
+        let (a, b) = (tensors(&whole.join(file)), tensors(&other.join(file)));
         assert_eq!(a.len(), b.len());
         for ((ka, va), (kb, vb)) in a.iter().zip(&b) {
             assert_eq!(ka, kb);
@@ -169,6 +184,7 @@ fn an_interrupted_and_resumed_run_equals_an_uninterrupted_one() {
             .collect()
     };
     assert_eq!(losses(&whole), losses(&split));
+    assert_eq!(losses(&whole), losses(&timed));
     assert_eq!(losses(&whole).len(), 6);
     assert!(whole.join(PLOT_FILE).exists());
 }
@@ -242,6 +258,24 @@ fn the_train_command_writes_a_run_and_resumes_it() {
     let again = i2uv(&base);
     assert!(!again.status.success());
     assert!(String::from_utf8_lossy(&again.stderr).contains("--resume"));
+    for (bad, says) in [
+        (&["--time-limit", "0"][..], "--time-limit"),
+        (&["--time-limit", "nan"], "--time-limit"),
+        (
+            &["--backbone-width", "16", "--weights", "w.safetensors"],
+            "--weights",
+        ),
+        (&["--backbone-width", "0"], "width"),
+    ] {
+        let elsewhere = temp_dir("cli-bad");
+        let mut args = base.to_vec();
+        let last = args.len() - 1;
+        args[last] = elsewhere.to_str().unwrap();
+        let refused = i2uv(&[&args[..], bad].concat());
+        let stderr = String::from_utf8_lossy(&refused.stderr);
+        assert!(!refused.status.success(), "{bad:?} was accepted");
+        assert!(stderr.contains(says), "{bad:?}: {stderr}");
+    }
 
     let resumed = i2uv(&[&base[..], &["--resume", "--max-steps", "1"]].concat());
     assert!(

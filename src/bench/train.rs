@@ -35,6 +35,9 @@ pub struct TrainBenchArgs {
     /// `small` or `paper` (ignored with --weights).
     #[arg(long, default_value = "small")]
     pub config: String,
+    /// Base width of the ResNet (the configuration's is 64; ignored with --weights).
+    #[arg(long)]
+    pub backbone_width: Option<usize>,
     /// Start from these weights instead of a random initialisation.
     #[arg(long)]
     pub weights: Option<PathBuf>,
@@ -68,7 +71,10 @@ pub fn run(args: &TrainBenchArgs) -> anyhow::Result<()> {
     let stage = Stage::parse(&args.stage)?;
     let weights = match &args.weights {
         Some(path) => Weights::load(path)?,
-        None => Weights::init(&ModelConfig::named(&args.config)?, 0)?,
+        None => Weights::init(
+            &ModelConfig::named_with_width(&args.config, args.backbone_width)?,
+            0,
+        )?,
     };
     let ctx = GpuContext::new()?;
     let opts = TrainOptions {
@@ -94,6 +100,7 @@ pub fn run(args: &TrainBenchArgs) -> anyhow::Result<()> {
         out: std::env::temp_dir().join("i2uv-bench-train"),
         checkpoint_every: u64::MAX,
         max_steps: None,
+        time_limit: None,
         prefetch: args.prefetch,
     };
     let mut trainer = Trainer::new(&ctx, &weights, HandModel::generic()?, opts)?;

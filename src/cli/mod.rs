@@ -35,6 +35,8 @@ enum Command {
     Bench(BenchCommand),
     /// Write weights initialised as PyTorch initialises these layers.
     Init(InitArgs),
+    /// Rewrite a weights file as f16 (for shipping) or f32, with its configuration and template.
+    Convert(ConvertArgs),
     /// Run the network on tensor `image` of a safetensors file; write uv4..uv0 and sr.
     Run(RunArgs),
     /// Pose the hand template: write an OBJ or a picture (`hand import` converts a WebXR GLB).
@@ -70,6 +72,18 @@ struct InitArgs {
     #[arg(long)]
     out: PathBuf,
     /// Store the tensors as f16 (loaded back as f32).
+    #[arg(long)]
+    f16: bool,
+}
+
+#[derive(Args, Debug)]
+struct ConvertArgs {
+    /// The weights file to read (f32, f16 or bf16).
+    weights: PathBuf,
+    /// Where to write it (atomically; may be the same file).
+    #[arg(long)]
+    out: PathBuf,
+    /// Store the tensors as f16 (else f32).
     #[arg(long)]
     f16: bool,
 }
@@ -115,6 +129,7 @@ pub fn main() -> ExitCode {
         Command::Bench(BenchCommand::Model(args)) => crate::bench::model::run(&args),
         Command::Bench(BenchCommand::Train(args)) => crate::bench::train::run(&args),
         Command::Init(args) => init(&args),
+        Command::Convert(args) => convert(&args),
         Command::Run(args) => run(&args),
         Command::Hand(args) => hand::hand(&args),
         Command::Uvmap(args) => hand::uvmap(&args),
@@ -139,6 +154,19 @@ pub fn main() -> ExitCode {
 fn info() -> anyhow::Result<()> {
     let ctx = GpuContext::new()?;
     println!("{}", ctx.describe());
+    Ok(())
+}
+
+fn convert(args: &ConvertArgs) -> anyhow::Result<()> {
+    let weights = Weights::load(&args.weights)?;
+    weights.save(&args.out, args.f16)?;
+    println!(
+        "wrote {} ({} tensors as {}, template {})",
+        args.out.display(),
+        weights.params.len(),
+        if args.f16 { "f16" } else { "f32" },
+        weights.config.template
+    );
     Ok(())
 }
 

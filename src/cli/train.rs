@@ -22,6 +22,10 @@ pub struct TrainArgs {
     /// `small` or `paper` (ignored with --weights or --resume: the file's configuration is used).
     #[arg(long, default_value = "small")]
     pub config: String,
+    /// Base width of the ResNet (the configuration's is 64; with --resume, pass it again); a
+    /// narrower backbone does fewer operations per sample.
+    #[arg(long)]
+    pub backbone_width: Option<usize>,
     /// Start from these weights instead of a fresh initialisation (e.g. the affine run's, for
     /// `--stage sr`).
     #[arg(long)]
@@ -80,6 +84,10 @@ pub struct TrainArgs {
     /// Stop after this many steps (resume later with --resume).
     #[arg(long)]
     pub max_steps: Option<u64>,
+    /// Stop at the first step end after this many minutes, with a checkpoint (resume later with
+    /// --resume).
+    #[arg(long)]
+    pub time_limit: Option<f64>,
     /// Batches decoded (or rendered) ahead on a worker thread, the next one uploaded during the
     /// step; 0 loads each batch at the start of its step. The batches are the same.
     #[arg(long, default_value_t = DEFAULT_PREFETCH)]
@@ -91,6 +99,14 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<()> {
     if args.batch == 0 {
         bail!("--batch must be at least 1");
     }
+    let time_limit = match args.time_limit {
+        None => None,
+        Some(minutes) if minutes > 0.0 => Some(
+            std::time::Duration::try_from_secs_f64(minutes * 60.0)
+                .map_err(|_| anyhow::anyhow!("--time-limit {minutes} is too large"))?,
+        ),
+        Some(minutes) => bail!("--time-limit must be a positive number of minutes, got {minutes}"),
+    };
     if !(args.lr > 0.0 && args.lr.is_finite()) {
         bail!("--lr must be a positive number, got {}", args.lr);
     }
@@ -107,9 +123,16 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<()> {
             args.out.display()
         );
     }
+    if args.backbone_width.is_some() && args.weights.is_some() {
+        bail!("--backbone-width describes a fresh network: it cannot be combined with --weights, whose file gives the width");
+    }
     let weights = match &args.weights {
         Some(p) => Weights::load(p).with_context(|| p.display().to_string())?,
-        None => Weights::init(&ModelConfig::named(&args.config)?, args.seed)?,
+        None => Weights::init(
+            &ModelConfig::named_with_width(&args.config, args.backbone_width)
+                .context("--backbone-width")?,
+            args.seed,
+        )?,
     };
     let ctx = GpuContext::new()?;
     let opts = TrainOptions {
@@ -134,6 +157,7 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<()> {
         out: args.out.clone(),
         checkpoint_every: args.checkpoint_every.max(1),
         max_steps: args.max_steps,
+        time_limit,
         prefetch: args.prefetch,
     };
     let mut trainer = Trainer::new(&ctx, &weights, HandModel::generic()?, opts)?;

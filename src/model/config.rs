@@ -108,6 +108,16 @@ impl ModelConfig {
         }
     }
 
+    /// A named configuration (`small`, `paper`), optionally with another backbone base width.
+    pub fn named_with_width(name: &str, backbone_width: Option<usize>) -> Result<Self> {
+        let mut config = Self::named(name)?;
+        if let Some(width) = backbone_width {
+            config.backbone_width = width;
+            config.validate()?;
+        }
+        Ok(config)
+    }
+
     /// Channels of the taps C1..C5.
     pub fn tap_channels(&self) -> [usize; 5] {
         let b = self.backbone_width;

@@ -73,6 +73,9 @@ pub struct TrainOptions {
     pub checkpoint_every: u64,
     /// Stop after this many steps in this invocation (the run can be resumed).
     pub max_steps: Option<u64>,
+    /// Stop at the first step end after this much wall time in this invocation, with a
+    /// checkpoint (the run can be resumed).
+    pub time_limit: Option<std::time::Duration>,
     /// Batches the loader decodes ahead on its worker thread; above 0 the next batch is also
     /// written to the GPU while the current step runs. 0: read, decode and write at the start
     /// of each step, nothing overlapping (for measuring). The batches are the same either way.
@@ -789,7 +792,8 @@ pub enum Event<'e> {
 }
 
 impl Trainer<'_> {
-    /// Trains until `epochs` are done (or `max_steps` more steps were taken): logs every step
+    /// Trains until `epochs` are done (or `max_steps` more steps were taken, or `time_limit`
+    /// passed): logs every step
     /// to `log.jsonl`, validates at each epoch's end, checkpoints every `checkpoint_every` steps
     /// and at each epoch's end, and redraws the loss plot at each checkpoint.
     pub fn run(&mut self, mut on_event: impl FnMut(Event)) -> Result<()> {
@@ -809,8 +813,13 @@ impl Trainer<'_> {
             .max_steps
             .map_or(total, |m| (self.step + m).min(total));
         let mut since_checkpoint = 0;
+        let started = std::time::Instant::now();
         while self.step < stop {
             let log = self.train_step()?;
+            let out_of_time = self
+                .opts
+                .time_limit
+                .is_some_and(|limit| started.elapsed() >= limit);
             on_event(Event::Step(&log));
             lines.push(LogLine::Step(log));
             since_checkpoint += 1;
@@ -822,12 +831,19 @@ impl Trainer<'_> {
                     lines.push(LogLine::Val { val: v });
                 }
             }
-            if epoch_end || since_checkpoint >= self.opts.checkpoint_every || self.step == stop {
+            if epoch_end
+                || since_checkpoint >= self.opts.checkpoint_every
+                || self.step == stop
+                || out_of_time
+            {
                 write_log(&log_path, &lines)?;
                 self.save_checkpoint()?;
                 plot_log(&dir.join(PLOT_FILE), &lines)?;
                 on_event(Event::Checkpoint(self.step));
                 since_checkpoint = 0;
+            }
+            if out_of_time {
+                break;
             }
         }
         Ok(())
