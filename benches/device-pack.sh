@@ -6,7 +6,7 @@
 #
 #   bash benches/device-pack.sh [DIR]      (default: .device-pack/, ignored by git)
 #
-# On the GPU machine: `I2UV_PREBUILT=DIR bash benches/gpu.sh OUT` (docs/performance.md, "A GPU").
+# On the GPU machine: `I2UV_PREBUILT=DIR bash benches/gpu.sh OUT` (docs/performance.md, "How to measure").
 set -euo pipefail
 cd "$(dirname "$0")/.."
 dir="${1:-.device-pack}"
