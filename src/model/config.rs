@@ -54,8 +54,9 @@ impl Backbone {
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct ModelConfig {
     pub backbone: Backbone,
-    /// Base width of the ResNet (torchvision: 64). An addition to the paper's configuration so
-    /// test-only narrow backbones can be described; absent in a file means 64.
+    /// Base width of the ResNet (torchvision: 64). An addition to the paper's configuration:
+    /// narrower backbones (tests, `train --backbone-width`) keep its structure and names; absent
+    /// in a file means 64.
     pub backbone_width: usize,
     /// Input size S, a multiple of 32.
     pub input_size: usize,
