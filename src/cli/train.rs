@@ -19,7 +19,8 @@ use crate::train::trainer::{Event, TrainOptions, Trainer};
 
 #[derive(Args, Debug)]
 pub struct TrainArgs {
-    /// `small` or `paper` (ignored with --weights or --resume: the file's configuration is used).
+    /// `small` or `paper` (ignored with --weights: the file's configuration is used; with
+    /// --resume, the run's, or the checkpoint is refused).
     #[arg(long, default_value = "small")]
     pub config: String,
     /// Base width of the ResNet (the configuration's is 64; with --resume, pass it again); a
