@@ -352,6 +352,7 @@ fn a_run_on_synth_data_resumes_exactly() {
             out: out.clone(),
             checkpoint_every: 1000,
             max_steps,
+            val_every: None,
             time_limit: None,
             prefetch: 2,
         };

@@ -54,6 +54,7 @@ fn options(out: PathBuf, batch: usize, epochs: u64) -> TrainOptions {
         out,
         checkpoint_every: 1000,
         max_steps: None,
+        val_every: None,
         time_limit: None,
         prefetch: i2uv::data::DEFAULT_PREFETCH,
     }
@@ -239,7 +240,7 @@ fn the_train_command_writes_a_run_and_resumes_it() {
         "--out",
         &out_s,
     ];
-    let first = i2uv(&[&base[..], &["--max-steps", "2"]].concat());
+    let first = i2uv(&[&base[..], &["--max-steps", "2", "--val-every", "1"]].concat());
     assert!(
         first.status.success(),
         "{}",
@@ -249,9 +250,14 @@ fn the_train_command_writes_a_run_and_resumes_it() {
         assert!(out.join(f).exists(), "{f} missing");
     }
     let log = read_log(&out.join(LOG_FILE)).unwrap();
-    assert!(log
+    let vals: Vec<u64> = log
         .iter()
-        .any(|l| matches!(l, LogLine::Val { val } if val.pa_mpjpe_mm.is_finite())));
+        .filter_map(|l| match l {
+            LogLine::Val { val } if val.pa_mpjpe_mm.is_finite() => Some(val.step),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(vals, [1, 2], "--val-every 1: one validation per step");
     // The weights load for inference.
     i2uv::model::Weights::load(&out.join(WEIGHTS_FILE)).unwrap();
 

@@ -100,6 +100,7 @@ pub fn run(args: &TrainBenchArgs) -> anyhow::Result<()> {
         out: std::env::temp_dir().join("i2uv-bench-train"),
         checkpoint_every: u64::MAX,
         max_steps: None,
+        val_every: None,
         time_limit: None,
         prefetch: args.prefetch,
     };

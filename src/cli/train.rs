@@ -38,6 +38,9 @@ pub struct TrainArgs {
     /// Held-out dataset, validated (PA-MPJPE / PA-MPVPE) at each epoch's end.
     #[arg(long)]
     pub val: Option<PathBuf>,
+    /// Also validate every N steps, not only at each epoch's end.
+    #[arg(long)]
+    pub val_every: Option<u64>,
     /// Validation samples used (the first ones).
     #[arg(long, default_value_t = 200)]
     pub val_limit: usize,
@@ -141,6 +144,7 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<()> {
         data: args.data.clone(),
         val: args.val.clone(),
         val_limit: args.val_limit,
+        val_every: args.val_every,
         epochs: args.epochs,
         batch: args.batch,
         lr: args.lr,

@@ -73,6 +73,8 @@ pub struct TrainOptions {
     pub checkpoint_every: u64,
     /// Stop after this many steps in this invocation (the run can be resumed).
     pub max_steps: Option<u64>,
+    /// Also validate every this many steps (besides each epoch's end).
+    pub val_every: Option<u64>,
     /// Stop at the first step end after this much wall time in this invocation, with a
     /// checkpoint (the run can be resumed).
     pub time_limit: Option<std::time::Duration>,
@@ -824,7 +826,11 @@ impl Trainer<'_> {
             lines.push(LogLine::Step(log));
             since_checkpoint += 1;
             let epoch_end = self.step % self.steps_per_epoch == 0;
-            if epoch_end {
+            let val_due = self
+                .opts
+                .val_every
+                .is_some_and(|n| n > 0 && self.step % n == 0);
+            if epoch_end || val_due {
                 if let Some(val) = self.opts.val.clone() {
                     let v = self.validate(&val)?;
                     on_event(Event::Val(&v));
