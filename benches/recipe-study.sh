@@ -56,15 +56,19 @@ variant() {
     echo "$*" > "$dir/options"
     echo "== $name: $* ($(date -u +%H:%M:%S))" >&2
     "$bin" train --config small --stage affine --data "synth:1001:$budget" --val "$val" \
-        --val-limit 200 --epochs 1 --seed 0 --ema 0.99 --checkpoint-every 100000 --out "$dir" "$@" \
+        --val-limit 200 --epochs 1 --ema 0.99 --checkpoint-every 100000 --out "$dir" "$@" \
         > "$dir/train.log" 2>&1
 }
 
+# --seed 0 unless a variant says otherwise (the initialisation and the augmentation).
 variant A-base --batch 8 --lr 1e-3 --warmup 50
 variant D-width32 --batch 8 --lr 1e-3 --warmup 50 --backbone-width 32
 variant B-lr3e-3 --batch 8 --lr 3e-3 --warmup 50
 variant C-lr3e-4 --batch 8 --lr 3e-4 --warmup 50
 variant E-batch16 --batch 16 --lr 1.4e-3 --warmup 25
-variant F-nograd --batch 8 --lr 1e-3 --warmup 50 --lambda-grad 0
 variant G-width16 --batch 8 --lr 1e-3 --warmup 50 --backbone-width 16
+# Around the chosen width 32: another seed (the noise of one run), the loss, the augmentation.
+variant H-width32-seed1 --batch 8 --lr 1e-3 --warmup 50 --backbone-width 32 --seed 1
+variant I-width32-nograd --batch 8 --lr 1e-3 --warmup 50 --backbone-width 32 --lambda-grad 0
+variant J-width32-noaug --batch 8 --lr 1e-3 --warmup 50 --backbone-width 32 --no-augment
 report "$out"
