@@ -30,7 +30,7 @@ else
     cargo build --release --locked
     bin=./target/release/i2uv
 fi
-"$bin" info | head -3
+"$bin" info | sed -n 1,3p
 
 val=/tmp/i2uv-gpu-val
 [ -d "$val" ] || "$bin" synth --count 200 --seed 777 --size "${I2UV_VAL_SIZE:-128}" --out "$val"
