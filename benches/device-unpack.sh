@@ -15,7 +15,8 @@ if [ ! -e "$manifest/Cargo.toml" ]; then
     mkdir -p "$(dirname "$manifest")"
     ln -sfn "$PWD" "$manifest"
 fi
-if ! ldconfig -p | grep -q libvulkan.so.1; then
+# grep -q would close the pipe early, which pipefail counts as a failure.
+if ! ldconfig -p | grep libvulkan.so.1 > /dev/null; then
     for f in "$pack"/gl/*.deb; do dpkg -x "$f" /; done
     ldconfig
 fi
