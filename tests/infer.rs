@@ -518,3 +518,137 @@ fn exif_orientation_is_honoured() {
     assert_eq!(got, want);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn infer_command_takes_hands_from_a_landmark_file() {
+    use i2uv::eval::photos::{LandmarkFile, TrainingFraming};
+    use i2uv::hand::HandModel;
+    use i2uv::synth::assets::Assets;
+
+    let exe = env!("CARGO_BIN_EXE_i2uv");
+    let samples = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/samples/photos");
+    let marks = samples.join("mediapipe_landmarks.json");
+    let dir = std::env::temp_dir().join(format!("i2uv-infer-marks-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let w = dir.join("w.safetensors");
+    let config = common::tiny_config();
+    Weights::init(&config, 0).unwrap().save(&w, false).unwrap();
+    let ws = w.to_str().unwrap();
+    let out = dir.join("out");
+    let o = Command::new(exe)
+        .args([
+            "infer",
+            "--landmarks",
+            marks.to_str().unwrap(),
+            "--weights",
+            ws,
+        ])
+        .args(["--out", out.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+
+    // Every hand of the file, named by its photo (and its index where a photo has several),
+    // cropped as eval-photos crops it, with the file's side and box.
+    let file = LandmarkFile::read(&marks).unwrap();
+    let framing =
+        TrainingFraming::generic(&Assets::new(HandModel::generic().unwrap()).unwrap(), 64).unwrap();
+    let mut hands = 0;
+    for photo in &file.images {
+        let stem = photo.image.rsplit_once('.').unwrap().0;
+        for (k, h) in photo.hands.iter().enumerate() {
+            hands += 1;
+            let name = match photo.hands.len() {
+                1 => stem.to_string(),
+                _ => format!("{stem}.hand{k}"),
+            };
+            for ext in ["coarse.obj", "fine.obj", "glb", "overlay.png"] {
+                let p = out.join(format!("{name}.{ext}"));
+                assert!(p.metadata().is_ok_and(|m| m.len() > 0), "{}", p.display());
+            }
+            let json: serde_json::Value = serde_json::from_str(
+                &std::fs::read_to_string(out.join(format!("{name}.json"))).unwrap(),
+            )
+            .unwrap();
+            assert_eq!(
+                json["side"],
+                serde_json::to_value(h.side).unwrap(),
+                "{name}"
+            );
+            let b = &json["bbox"];
+            let got = [&b["x"], &b["y"], &b["w"], &b["h"]].map(|v| v.as_f64().unwrap());
+            for (g, w) in got.iter().zip(h.bbox) {
+                assert!(
+                    (g - w).abs() <= 1e-9 * w.abs().max(1.0),
+                    "{name}: {got:?} {:?}",
+                    h.bbox
+                );
+            }
+            let want = framing.crop(&h.hand_box(), h.side).unwrap();
+            let c = &json["crop"];
+            let crop = [&c["x0"], &c["y0"], &c["size"]].map(|v| v.as_f64().unwrap());
+            // Equal up to the JSON round trip's last bit.
+            for (g, w) in crop.iter().zip([want.x0, want.y0, want.size]) {
+                assert!(
+                    (g - w).abs() <= 1e-9 * w.abs().max(1.0),
+                    "{name}: {crop:?} {want:?}"
+                );
+            }
+            let ov = image::open(out.join(format!("{name}.overlay.png"))).unwrap();
+            assert_eq!((ov.width(), ov.height()), (photo.width, photo.height));
+        }
+    }
+    assert!(hands >= 2 && file.images.iter().any(|p| p.hands.len() > 1));
+
+    // Errors: the photos' folder is the only input allowed; --bbox does not mix with it; a
+    // photo that is not the one the landmarks were found on is named.
+    let run = |args: &[&str]| {
+        let o = Command::new(exe).args(args).output().unwrap();
+        (
+            o.status.code(),
+            String::from_utf8_lossy(&o.stderr).into_owned(),
+        )
+    };
+    let m = marks.to_str().unwrap();
+    let s = samples.to_str().unwrap();
+    let (code, err) = run(&["infer", s, s, "--landmarks", m, "--weights", ws]);
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("at most one input"), "{err}");
+    let (code, err) = run(&[
+        "infer",
+        "--landmarks",
+        m,
+        "--bbox",
+        "1,1,5,5",
+        "--weights",
+        ws,
+    ]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("--bbox"), "{err}");
+    let other = dir.join("photos");
+    std::fs::create_dir_all(&other).unwrap();
+    for p in &file.images {
+        // The right names, the wrong sizes.
+        image::DynamicImage::ImageRgba8(photo(p.width + 1, p.height, 1))
+            .to_rgb8()
+            .save(other.join(&p.image))
+            .unwrap();
+    }
+    let o2 = out.join("x");
+    let args = [
+        "infer",
+        other.to_str().unwrap(),
+        "--landmarks",
+        m,
+        "--weights",
+        ws,
+    ];
+    let (code, err) = run(&[&args[..], &["--out", o2.to_str().unwrap()]].concat());
+    assert_eq!(code, Some(1), "{err}");
+    assert!(
+        err.contains("but the landmarks were found on") && !err.contains("panicked"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -7,18 +7,21 @@ use anyhow::{bail, Context};
 use clap::Args;
 
 use crate::eval::driver;
+use crate::eval::photos::{LandmarkFile, TrainingFraming};
 use crate::gpu::GpuContext;
-use crate::hand::{HandModel, Intrinsics, Side};
+use crate::hand::{CropBox, HandModel, Intrinsics, Side};
 use crate::infer::export::{self, GlbMesh, HandJson};
 use crate::infer::preprocess::{self, HandBox};
 use crate::infer::{Camera, Frame, HandReconstructor};
 use crate::io::write_atomic;
 use crate::model::Weights;
+use crate::synth::assets::Assets;
 
 #[derive(Args, Debug)]
 pub struct InferArgs {
-    /// Images (PNG, JPEG) or folders of them.
-    #[arg(required = true)]
+    /// Images (PNG, JPEG) or folders of them. With --landmarks: at most one folder, where the
+    /// photos the file names are read from (default: the file's own folder).
+    #[arg(required_unless_present = "landmarks")]
     pub inputs: Vec<PathBuf>,
     /// Weights file (`i2uv init` makes untrained ones).
     #[arg(long)]
@@ -45,6 +48,11 @@ pub struct InferArgs {
     /// Template directory (generic-hand.obj + rig); default: the shipped generic hand.
     #[arg(long)]
     pub template: Option<PathBuf>,
+    /// A landmark file (python/mediapipe_landmarks.py): every hand it holds, with its side, each
+    /// cropped from its landmarks' box as the training crops frame a hand (as eval-photos does).
+    /// Outputs are NAME.* for a photo with one hand, NAME.hand0.*, NAME.hand1.* for several.
+    #[arg(long, conflicts_with_all = ["bbox", "side"])]
+    pub landmarks: Option<PathBuf>,
 }
 
 /// What `eval` and `eval-sr` share.
@@ -211,22 +219,123 @@ fn parse_k(s: &str) -> anyhow::Result<Intrinsics> {
     }
 }
 
-/// One image's outputs: meshes (OBJ, GLB), joints (JSON) and the overlay.
-fn write_outputs(
+/// One hand to reconstruct: a photo, where its crop comes from, and the name of its outputs.
+struct Job {
+    path: PathBuf,
+    /// Output files are `stem.*`.
+    stem: String,
+    /// How failures name it: the path, and the hand where the photo has several.
+    label: String,
+    side: Side,
+    /// The box the crop was made from, as written to the JSON.
+    bbox: Option<HandBox>,
+    /// A crop fixed in advance (from a landmark box), else `preprocess::crop_for` of `bbox`.
+    crop: Option<CropBox>,
+    /// The photo's size the landmarks were found on.
+    size: Option<(u32, u32)>,
+}
+
+fn file_stem(path: &Path) -> String {
+    path.file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "hand".into())
+}
+
+/// The jobs of plain `infer`: every image, one hand each, from `--bbox` and `--side`.
+fn image_jobs(args: &InferArgs) -> anyhow::Result<Vec<Job>> {
+    Ok(collect_inputs(&args.inputs)?
+        .into_iter()
+        .map(|path| Job {
+            stem: file_stem(&path),
+            label: path.display().to_string(),
+            path,
+            side: args.side,
+            bbox: args.bbox,
+            crop: None,
+            size: None,
+        })
+        .collect())
+}
+
+/// The jobs of `infer --landmarks FILE`: every hand of every photo the file names.
+fn landmark_jobs(
     args: &InferArgs,
+    file: &Path,
+    model: &HandModel,
+    size: usize,
+) -> anyhow::Result<Vec<Job>> {
+    let marks = LandmarkFile::read(file)?;
+    let dir = match args.inputs.as_slice() {
+        [] => file.parent().map(Path::to_path_buf).unwrap_or_default(),
+        [d] if d.is_dir() => d.clone(),
+        _ => bail!("with --landmarks, give at most one input: the folder of the photos"),
+    };
+    let framing = TrainingFraming::generic(&Assets::new(model.clone())?, size)
+        .context("measuring the training framing")?;
+    let mut jobs = Vec::new();
+    for photo in &marks.images {
+        let path = dir.join(&photo.image);
+        for (k, h) in photo.hands.iter().enumerate() {
+            let (stem, label) = match photo.hands.len() {
+                1 => (file_stem(&path), path.display().to_string()),
+                _ => (
+                    format!("{}.hand{k}", file_stem(&path)),
+                    format!("{} (hand {k})", path.display()),
+                ),
+            };
+            let bbox = h.hand_box();
+            jobs.push(Job {
+                crop: Some(
+                    framing
+                        .crop(&bbox, h.side)
+                        .with_context(|| format!("{}, hand {k}", photo.image))?,
+                ),
+                bbox: Some(bbox),
+                side: h.side,
+                size: Some((photo.width, photo.height)),
+                stem,
+                label,
+                path: path.clone(),
+            });
+        }
+    }
+    if jobs.is_empty() {
+        bail!("{}: no hand in the landmark file", file.display());
+    }
+    Ok(jobs)
+}
+
+/// The photo of `job` and its crop.
+fn frame_job(job: &Job) -> anyhow::Result<(image::RgbaImage, CropBox)> {
+    let img = preprocess::load_image(&job.path)?;
+    if let Some((w, h)) = job.size {
+        if (img.width(), img.height()) != (w, h) {
+            bail!(
+                "{}×{} pixels, but the landmarks were found on {w}×{h}",
+                img.width(),
+                img.height()
+            );
+        }
+    }
+    let crop = match job.crop {
+        Some(c) => c,
+        None => preprocess::crop_for(img.width(), img.height(), job.bbox)?,
+    };
+    Ok((img, crop))
+}
+
+/// One hand's outputs: meshes (OBJ, GLB), joints (JSON) and the overlay.
+fn write_outputs(
+    out: &Path,
     rec: &HandReconstructor,
-    path: &Path,
+    job: &Job,
     img: &image::RgbaImage,
     hand: &crate::infer::Hand,
     trained: bool,
 ) -> anyhow::Result<()> {
-    let stem = path
-        .file_stem()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "hand".into());
-    let base = |ext: &str| args.out.join(format!("{stem}.{ext}"));
+    let base = |ext: &str| out.join(format!("{}.{ext}", job.stem));
     let note = vec![
-        format!("i2uv infer {}", path.display()),
+        format!("i2uv infer {}", job.path.display()),
         export::units(hand).to_string(),
     ];
     let coarse = rec.model().mesh(hand.vertices.clone(), hand.side)?;
@@ -249,9 +358,9 @@ fn write_outputs(
         ],
     )?;
     let json = HandJson {
-        image: path.display().to_string(),
+        image: job.path.display().to_string(),
         side: hand.side,
-        bbox: args.bbox,
+        bbox: job.bbox,
         crop: hand.crop,
         units: export::units(hand),
         root_depth: hand.root_depth,
@@ -275,12 +384,15 @@ fn reason(path: &Path, e: &anyhow::Error) -> String {
     text.strip_prefix(&prefix).unwrap_or(&text).to_string()
 }
 
-/// Reconstructs every image. One that cannot be read, framed, reconstructed or written is
+/// Reconstructs every hand. One whose photo cannot be read, framed, reconstructed or written is
 /// reported (path and reason) and the others go on; the run then fails with a summary.
 pub fn infer(args: &InferArgs) -> anyhow::Result<()> {
-    let files = collect_inputs(&args.inputs)?;
     let weights = load_weights(&args.weights)?;
     let model = template(&args.template)?;
+    let jobs = match &args.landmarks {
+        Some(file) => landmark_jobs(args, file, &model, weights.config.input_size)?,
+        None => image_jobs(args)?,
+    };
     let trained = weights.config.template != "none";
     let ctx = GpuContext::new()?;
     let mut rec = HandReconstructor::builder(&ctx, &weights)
@@ -289,29 +401,28 @@ pub fn infer(args: &InferArgs) -> anyhow::Result<()> {
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let k_fixed = args.k.as_deref().map(parse_k).transpose()?;
-    let mut bar = Progress::new(files.len(), "images");
-    let mut failed: Vec<PathBuf> = Vec::new();
-    let mut fail = |bar: &mut Progress, path: &Path, e: anyhow::Error| {
-        bar.note(&format!("{}: {}", path.display(), reason(path, &e)));
-        failed.push(path.to_path_buf());
+    let what = if args.landmarks.is_some() {
+        "hands"
+    } else {
+        "images"
     };
-    for chunk in files.chunks(args.batch.max(1)) {
+    let mut bar = Progress::new(jobs.len(), what);
+    let mut failed: Vec<String> = Vec::new();
+    let mut fail = |bar: &mut Progress, job: &Job, e: anyhow::Error| {
+        bar.note(&format!("{}: {}", job.label, reason(&job.path, &e)));
+        failed.push(job.label.clone());
+    };
+    for chunk in jobs.chunks(args.batch.max(1)) {
         let mut loaded = Vec::with_capacity(chunk.len());
-        for p in chunk {
-            let framed = preprocess::load_image(p)
-                .map_err(anyhow::Error::from)
-                .and_then(|img| {
-                    let crop = preprocess::crop_for(img.width(), img.height(), args.bbox)?;
-                    Ok((img, crop))
-                });
-            match framed {
-                Ok((img, crop)) => loaded.push((p.as_path(), img, crop)),
-                Err(e) => fail(&mut bar, p, e),
+        for job in chunk {
+            match frame_job(job) {
+                Ok((img, crop)) => loaded.push((job, img, crop)),
+                Err(e) => fail(&mut bar, job, e),
             }
         }
         let frames: Vec<Frame> = loaded
             .iter()
-            .map(|(_, img, crop)| {
+            .map(|(job, img, crop)| {
                 let intrinsics = k_fixed.or(args.focal.map(|f| Intrinsics {
                     fx: f,
                     fy: f,
@@ -321,7 +432,7 @@ pub fn infer(args: &InferArgs) -> anyhow::Result<()> {
                 Frame {
                     image: img,
                     crop: *crop,
-                    side: args.side,
+                    side: job.side,
                     camera: intrinsics.map(|intrinsics| Camera {
                         intrinsics,
                         root_depth: None,
@@ -331,22 +442,22 @@ pub fn infer(args: &InferArgs) -> anyhow::Result<()> {
             .collect();
         match rec.reconstruct(&frames) {
             Ok(hands) => {
-                for ((path, img, _), hand) in loaded.iter().zip(&hands) {
-                    if let Err(e) = write_outputs(args, &rec, path, img, hand, trained) {
-                        fail(&mut bar, path, e);
+                for ((job, img, _), hand) in loaded.iter().zip(&hands) {
+                    if let Err(e) = write_outputs(&args.out, &rec, job, img, hand, trained) {
+                        fail(&mut bar, job, e);
                     }
                 }
             }
             Err(e) => {
                 let e = anyhow::Error::from(e).context("reconstruction");
-                for (path, _, _) in &loaded {
-                    fail(&mut bar, path, anyhow::anyhow!("{e:#}"));
+                for (job, _, _) in &loaded {
+                    fail(&mut bar, job, anyhow::anyhow!("{e:#}"));
                 }
             }
         }
         bar.step(chunk.len());
     }
-    let written = files.len() - failed.len();
+    let written = jobs.len() - failed.len();
     if written > 0 {
         println!(
             "wrote {written} hand(s) to {} (.coarse.obj, .fine.obj, .glb, .json, .overlay.png)",
@@ -354,12 +465,11 @@ pub fn infer(args: &InferArgs) -> anyhow::Result<()> {
         );
     }
     if !failed.is_empty() {
-        let list: Vec<String> = failed.iter().map(|p| p.display().to_string()).collect();
         bail!(
-            "{} of {} images failed: {}",
+            "{} of {} {what} failed: {}",
             failed.len(),
-            files.len(),
-            list.join(", ")
+            jobs.len(),
+            failed.join(", ")
         );
     }
     Ok(())
