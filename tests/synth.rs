@@ -597,6 +597,68 @@ fn the_command_writes_a_dataset_and_a_contact_sheet() {
     assert!((0..4).all(|i| data.sample(i).unwrap().side == i2uv::hand::Side::Left));
     let mask = data.sample(0).unwrap().mask.unwrap();
     assert!(mask.as_raw().contains(&MASK_VISIBLE));
+
+    // `synth preview --pred`: predictions (here the ground truth, then the same moved 3 cm
+    // along x) drawn instead of the ground truth; too few of them is an error.
+    let preview = |pred: Option<&std::path::Path>, out: &str| {
+        let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_i2uv"));
+        c.args(["synth", "preview"])
+            .arg(&dir)
+            .arg("--out")
+            .arg(dir.join(out));
+        c.args(["--count", "4"]);
+        if let Some(p) = pred {
+            c.arg("--pred").arg(p);
+        }
+        let o = c.output().unwrap();
+        (
+            o.status.code(),
+            String::from_utf8_lossy(&o.stderr).into_owned(),
+        )
+    };
+    let write_pred = |name: &str, shift: f32, count: usize| {
+        let (mut joints, mut verts) = (Vec::new(), Vec::new());
+        for i in 0..count {
+            let s = data.sample(i).unwrap();
+            let moved = |v: &[[f32; 3]]| -> Vec<[f32; 3]> {
+                v.iter().map(|p| [p[0] + shift, p[1], p[2]]).collect()
+            };
+            joints.push(moved(&s.joints3d));
+            verts.push(moved(&s.vertices));
+        }
+        let path = dir.join(name);
+        std::fs::write(&path, serde_json::to_string(&(joints, verts)).unwrap()).unwrap();
+        path
+    };
+    let (same, moved, short) = (
+        write_pred("same.json", 0.0, 4),
+        write_pred("moved.json", 0.03, 4),
+        write_pred("short.json", 0.0, 2),
+    );
+    for (pred, out) in [
+        (None, "truth.png"),
+        (Some(&same), "same.png"),
+        (Some(&moved), "moved.png"),
+    ] {
+        let (code, err) = preview(pred.map(|p| p.as_path()), out);
+        assert_eq!(code, Some(0), "{err}");
+    }
+    let read = |name: &str| image::open(dir.join(name)).unwrap().to_rgb8();
+    let (truth, drawn_same, drawn_moved) =
+        (read("preview.png"), read("same.png"), read("moved.png"));
+    assert_eq!(drawn_same.dimensions(), truth.dimensions());
+    assert_eq!(read("truth.png"), truth, "the sheet is not deterministic");
+    let differing = |a: &image::RgbImage, b: &image::RgbImage| {
+        a.pixels().zip(b.pixels()).filter(|(p, q)| p != q).count()
+    };
+    assert!(differing(&drawn_same, &drawn_moved) > 100);
+    let (code, err) = preview(Some(&short), "short.png");
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("cover 2 samples"), "{err}");
+    std::fs::write(dir.join("bad.json"), "{}").unwrap();
+    let (code, err) = preview(Some(&dir.join("bad.json")), "bad.png");
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("not a prediction file"), "{err}");
     let _ = std::fs::remove_dir_all(dir);
 }
 

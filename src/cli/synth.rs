@@ -5,9 +5,10 @@ use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use anyhow::Context;
+use anyhow::{bail, Context};
 use clap::{Args, Subcommand};
 
+use crate::eval::driver::FreihandPred;
 use crate::gpu::GpuContext;
 use crate::hand::render::write_png;
 use crate::hand::{HandModel, TemplateMesh};
@@ -100,6 +101,10 @@ pub struct PreviewArgs {
     /// The pictures alone, without joints and wireframe.
     #[arg(long)]
     pub plain: bool,
+    /// Draw predictions instead of the ground truth: `i2uv eval --dump-pred FILE` on the same
+    /// dataset (joints and vertices in camera metres, in the dataset's sample order).
+    #[arg(long, conflicts_with = "plain")]
+    pub pred: Option<PathBuf>,
 }
 
 /// A progress bar on stderr (a line per tenth when stderr is not a terminal).
@@ -217,7 +222,7 @@ fn generate(a: &GenerateArgs) -> anyhow::Result<()> {
     );
     if a.preview {
         let sheet = out.join("preview.png");
-        write_sheet(&out, false, "training", None, 16, 4, false, &sheet)?;
+        write_sheet(&Sheet::of(&out), &sheet)?;
         println!("wrote {}", sheet.display());
     }
     Ok(())
@@ -225,51 +230,117 @@ fn generate(a: &GenerateArgs) -> anyhow::Result<()> {
 
 fn preview(p: &PreviewArgs) -> anyhow::Result<()> {
     let out = p.out.clone().unwrap_or_else(|| p.dir.join("preview.png"));
-    write_sheet(
-        &p.dir,
-        p.freihand,
-        &p.set,
-        p.template.as_deref(),
-        p.count,
-        p.cols,
-        p.plain,
-        &out,
-    )?;
+    let pred = match &p.pred {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading predictions {}", path.display()))?;
+            let pred: FreihandPred = serde_json::from_str(&text).with_context(|| {
+                format!(
+                    "{}: not a prediction file ([joints, vertices], as `i2uv eval --dump-pred` writes)",
+                    path.display()
+                )
+            })?;
+            Some(pred)
+        }
+        None => None,
+    };
+    let sheet = Sheet {
+        dir: &p.dir,
+        freihand: p.freihand,
+        set: &p.set,
+        template: p.template.as_deref(),
+        count: p.count,
+        cols: p.cols,
+        plain: p.plain,
+        pred: pred.as_ref(),
+    };
+    write_sheet(&sheet, &out)?;
     println!("wrote {}", out.display());
     Ok(())
 }
 
-/// Draws the first `count` samples of the dataset at `dir` into a contact sheet at `out`, with
-/// their joints and wireframe unless `plain`.
-#[allow(clippy::too_many_arguments)]
-pub fn write_sheet(
-    dir: &Path,
-    freihand: bool,
-    set: &str,
-    template: Option<&Path>,
-    count: usize,
-    cols: usize,
-    plain: bool,
-    out: &Path,
-) -> anyhow::Result<()> {
-    let dataset = if freihand {
-        crate::data::Dataset::open_freihand(dir, set)?
+/// A contact sheet of the first `count` samples of a dataset.
+pub struct Sheet<'a> {
+    pub dir: &'a Path,
+    /// FreiHAND's own layout, set `set`.
+    pub freihand: bool,
+    pub set: &'a str,
+    /// An OBJ with the dataset's topology; default the generic hand.
+    pub template: Option<&'a Path>,
+    pub count: usize,
+    pub cols: usize,
+    /// The pictures without anything drawn on them.
+    pub plain: bool,
+    /// Predictions to draw instead of the ground truth.
+    pub pred: Option<&'a FreihandPred>,
+}
+
+impl<'a> Sheet<'a> {
+    /// 16 samples of an i2uv dataset in 4 columns, with their ground truth.
+    pub fn of(dir: &'a Path) -> Self {
+        Self {
+            dir,
+            freihand: false,
+            set: "training",
+            template: None,
+            count: 16,
+            cols: 4,
+            plain: false,
+            pred: None,
+        }
+    }
+}
+
+/// Draws `sheet` into a PNG at `out`: each sample with its joints and wireframe (the ground
+/// truth's, or the predictions') unless `plain`.
+pub fn write_sheet(sheet: &Sheet, out: &Path) -> anyhow::Result<()> {
+    let dir = sheet.dir;
+    let dataset = if sheet.freihand {
+        crate::data::Dataset::open_freihand(dir, sheet.set)?
     } else {
         crate::data::Dataset::open(dir)?
     };
-    let mesh: TemplateMesh = match template {
+    let mesh: TemplateMesh = match sheet.template {
         Some(obj) => TemplateMesh::read_obj(obj)?,
         None => HandModel::generic()?.template,
     };
     let wire = edges(&mesh.faces);
+    let count = sheet.count.min(dataset.len());
+    if let Some(FreihandPred(joints, vertices)) = sheet.pred {
+        if joints.len() < count || vertices.len() < count {
+            bail!(
+                "the predictions cover {} samples, the sheet shows {count}",
+                joints.len().min(vertices.len())
+            );
+        }
+    }
     let mut tiles = Vec::new();
-    for i in 0..count.min(dataset.len()) {
+    for i in 0..count {
         let s = dataset.sample(i)?;
-        if plain {
+        if sheet.plain {
             tiles.push(s.image);
             continue;
         }
-        let edges_here: &[[u32; 2]] = if s.vertices.len() == mesh.vertex_count() {
+        // The depth map and the mask belong to the ground truth's surface.
+        let (joints, vertices, depth, mask) = match sheet.pred {
+            Some(FreihandPred(j, v)) => {
+                if j[i].len() != s.joints3d.len() {
+                    bail!(
+                        "prediction {i}: {} joints, expected {}",
+                        j[i].len(),
+                        s.joints3d.len()
+                    );
+                }
+                (&j[i], &v[i], None, None)
+            }
+            None => (
+                &s.joints3d,
+                &s.vertices,
+                s.depth.as_deref(),
+                s.mask.as_ref(),
+            ),
+        };
+        let edges_here: &[[u32; 2]] = if vertices.len() == mesh.vertex_count() {
             &wire
         } else {
             &[]
@@ -277,14 +348,14 @@ pub fn write_sheet(
         tiles.push(annotate(&Overlay {
             image: &s.image,
             k: &s.k,
-            joints: &s.joints3d,
-            vertices: &s.vertices,
+            joints,
+            vertices,
             edges: edges_here,
-            depth: s.depth.as_deref(),
-            mask: s.mask.as_ref(),
+            depth,
+            mask,
         }));
     }
     anyhow::ensure!(!tiles.is_empty(), "{}: no samples", dir.display());
-    write_png(out, &contact_sheet(&tiles, cols, 4))?;
+    write_png(out, &contact_sheet(&tiles, sheet.cols, 4))?;
     Ok(())
 }

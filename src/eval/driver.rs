@@ -16,7 +16,7 @@
 
 use std::path::{Path, PathBuf};
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use super::metrics::{to_f64, Evaluator, Report};
 use crate::data::format::{
@@ -265,7 +265,7 @@ pub fn read_location(loc: &DatasetLocation) -> Result<Vec<GtSample>> {
 }
 
 /// Predictions in FreiHAND's submission format: `[xyz_list, verts_list]`.
-#[derive(Serialize, Default)]
+#[derive(Serialize, Deserialize, Default)]
 pub struct FreihandPred(pub Vec<Vec<[f32; 3]>>, pub Vec<Vec<[f32; 3]>>);
 
 /// Evaluates `samples` in batches of `batch`; also returns the predictions.
