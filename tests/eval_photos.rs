@@ -218,11 +218,36 @@ fn eval_photos_command_writes_a_json_report() {
         "--framing-samples".into(),
         "10".into(),
         "--json".into(),
+        "--sheet".into(),
+        dir.join("sheet.png").to_str().unwrap().into(),
     ];
     let (ok, out, err) = common::run_i2uv(&a.iter().map(|s| s.as_str()).collect::<Vec<_>>());
     assert!(ok, "{err}");
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert_eq!(v["hands"].as_array().unwrap().len(), 2);
+    // The sheet: a 256-pixel tile per hand, MediaPipe's joints white where they fall in the crop
+    // (ours, drawn after, may cover a few).
+    let sheet = image::open(dir.join("sheet.png")).unwrap().to_rgb8();
+    assert_eq!(sheet.dimensions(), (2 * 256 + 3 * 4, 256 + 2 * 4));
+    let file = LandmarkFile::read(&lm).unwrap();
+    for (t, hand) in v["hands"].as_array().unwrap().iter().enumerate() {
+        let c = &hand["crop"];
+        let [x0, y0, size] = [&c["x0"], &c["y0"], &c["size"]].map(|x| x.as_f64().unwrap());
+        let k = hand["hand"].as_u64().unwrap() as usize;
+        let white = file.images[0].hands[k]
+            .landmarks
+            .iter()
+            .filter(|q| {
+                let tx = ((q[0] - x0) * 256.0 / size).round() as u32 + 4 + t as u32 * 260;
+                let ty = ((q[1] - y0) * 256.0 / size).round() as u32 + 4;
+                sheet.get_pixel(tx, ty).0 == [255, 255, 255]
+            })
+            .count();
+        assert!(
+            white >= 14,
+            "hand {t}: {white} of 21 reference joints drawn"
+        );
+    }
     assert_eq!(v["photos"], 1);
     assert_eq!(v["framing"]["samples"], 10);
     for key in ["ours", "constant"] {

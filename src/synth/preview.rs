@@ -114,29 +114,44 @@ pub fn annotate(o: &Overlay) -> RgbImage {
             );
         }
     }
-    let joints: Vec<[f64; 3]> = o.joints.iter().map(|&j| project(j)).collect();
+    let joints: Vec<[f64; 2]> = o
+        .joints
+        .iter()
+        .map(|&j| {
+            let p = project(j);
+            [p[0], p[1]]
+        })
+        .collect();
+    skeleton(&mut img, &joints, None, scale);
+    img
+}
+
+/// Draws the 21 joints at `joints` (pixels) with their bones: in the keypoint colours, or all
+/// in `colour`. `scale` sizes the strokes (1 for a 256-pixel picture).
+pub fn skeleton(img: &mut RgbImage, joints: &[[f64; 2]], colour: Option<[u8; 3]>, scale: f64) {
+    let paint = |k: usize| colour.unwrap_or_else(|| keypoint_colour(k));
     for &(a, b) in KEYPOINT_BONES.iter() {
-        let (p, q) = (joints[a], joints[b]);
-        let colour = keypoint_colour(b);
+        let (Some(p), Some(q)) = (joints.get(a), joints.get(b)) else {
+            continue;
+        };
         let len = (q[0] - p[0]).hypot(q[1] - p[1]);
         let steps = (len * 2.0).ceil().max(1.0) as usize;
         for s in 0..=steps {
             let t = s as f64 / steps as f64;
             disc(
-                &mut img,
+                img,
                 p[0] + (q[0] - p[0]) * t,
                 p[1] + (q[1] - p[1]) * t,
                 0.9 * scale,
-                colour,
+                paint(b),
                 0.5,
             );
         }
     }
     for (k, j) in joints.iter().enumerate() {
-        disc(&mut img, j[0], j[1], 2.6 * scale, [255, 255, 255], 1.0);
-        disc(&mut img, j[0], j[1], 1.8 * scale, keypoint_colour(k), 1.0);
+        disc(img, j[0], j[1], 2.6 * scale, [255, 255, 255], 1.0);
+        disc(img, j[0], j[1], 1.8 * scale, paint(k), 1.0);
     }
-    img
 }
 
 /// Tiles in a grid of `cols` columns with `gap` white pixels between them.
