@@ -568,6 +568,280 @@ fn dw3_one(gid: vec3<u32>) {
     if CO > 7u { store3_channel(7u, co0, ci0, g); }
 }
 
+// ---- dw3w: dw3 in the Winograd domain, F(2×2, 3×3) --------------------------------------------
+//
+// Per 2×2 tile of dy and input channel pair, dW = Gᵀ [ Σ_tiles (A dY Aᵀ) ⊙ (Bᵀ d B) ] G with d the
+// 4×4 input patch (rows oy − 1 .. oy + 2, zeros outside the image). An invocation keeps the 16
+// sums of each of its CO × CI channel pairs (64 vec4s for 8 × 4 instead of dw3's 288) and walks
+// its chunk's tile rows (pairs of output rows, so a chunk never splits a tile) within each run of
+// RUN columns (RUN / 2 tiles side by side). Why it pays on lavapipe: dw3 is bound by accumulator
+// updates in the spill area; here a run of 2 rows updates each sum once, a dot product over the
+// run's tiles, 4.5× fewer updates and 2.25× fewer products, for transforms of only adds in
+// registers. The signs of A's last row and the ½ of G are moved into the final transform, which
+// each chunk applies to its own sums (linear), so `reduce` sums the chunks' taps as for dw3.
+// Rows past OH read zero dy; columns past OW read zero dy (load_dys).
+
+// Tiles side by side per run (components of the vec4s below).
+const WT: u32 = RUN / 2u;
+
+// The 4 input rows oy − 1 .. oy + 2 of channel slot s at [4s] .. [4s + 3].
+var<private> wr: array<Win, 16>;
+// Bᵀ d B of slot s: position (a, b) at [16s + 4a + b], over the tiles.
+var<private> vt: array<vec4<f32>, 64>;
+// A' dY A'ᵀ of output channel slot k (A' is A with its last row's sign flipped): [16k + 4a + b].
+var<private> mt: array<vec4<f32>, 128>;
+// The run's dy of row oy (dyv holds row oy + 1), and whether row oy + 1 exists.
+var<private> dy_top: array<vec4<f32>, 16>;
+var<private> below: bool;
+// Pair (k, s): row a of the 4×4 sums at [(k * CI + s) * 4 + a], over b.
+var<private> wacc: array<vec4<f32>, 128>;
+
+struct Four {
+    e0: vec4<f32>,
+    e1: vec4<f32>,
+    e2: vec4<f32>,
+    e3: vec4<f32>,
+}
+
+fn wv(slot: u32, j: u32) -> f32 {
+    return wr[slot][j / 4u][j % 4u];
+}
+
+// Column k of every tile's patch in a row: window position 3 + 2t + k for tile t.
+fn wcol(slot: u32, k: u32) -> vec4<f32> {
+    let o = 3u + k;
+    if WT == 2u {
+        return vec4<f32>(wv(slot, o), wv(slot, o + 2u), 0.0, 0.0);
+    }
+    return vec4<f32>(wv(slot, o), wv(slot, o + 2u), wv(slot, o + 4u), wv(slot, o + 6u));
+}
+
+// Bᵀ applied to four values.
+fn bt2(d0: vec4<f32>, d1: vec4<f32>, d2: vec4<f32>, d3: vec4<f32>) -> Four {
+    return Four(d0 - d2, d1 + d2, d2 - d1, d1 - d3);
+}
+
+fn wrow(slot: u32) -> Four {
+    return bt2(wcol(slot, 0u), wcol(slot, 1u), wcol(slot, 2u), wcol(slot, 3u));
+}
+
+fn put_v(s: u32, b: u32, c: Four) {
+    vt[16u * s + b] = c.e0;
+    vt[16u * s + 4u + b] = c.e1;
+    vt[16u * s + 8u + b] = c.e2;
+    vt[16u * s + 12u + b] = c.e3;
+}
+
+// Bᵀ d B of slot s (a literal) for the run's tiles.
+fn transform_input(s: u32) {
+    let h0 = wrow(4u * s);
+    let h1 = wrow(4u * s + 1u);
+    let h2 = wrow(4u * s + 2u);
+    let h3 = wrow(4u * s + 3u);
+    put_v(s, 0u, bt2(h0.e0, h1.e0, h2.e0, h3.e0));
+    put_v(s, 1u, bt2(h0.e1, h1.e1, h2.e1, h3.e1));
+    put_v(s, 2u, bt2(h0.e2, h1.e2, h2.e2, h3.e2));
+    put_v(s, 3u, bt2(h0.e3, h1.e3, h2.e3, h3.e3));
+}
+
+// dy of the tiles' left (even) and right (odd) columns from the run's pixels 0..3 and 4..7.
+fn evens(a: vec4<f32>, b: vec4<f32>) -> vec4<f32> {
+    if WT == 2u {
+        return vec4<f32>(a.x, a.z, 0.0, 0.0);
+    }
+    return vec4<f32>(a.x, a.z, b.x, b.z);
+}
+
+fn odds(a: vec4<f32>, b: vec4<f32>) -> vec4<f32> {
+    if WT == 2u {
+        return vec4<f32>(a.y, a.w, 0.0, 0.0);
+    }
+    return vec4<f32>(a.y, a.w, b.y, b.w);
+}
+
+// A' applied to two values: (y0, y0 + y1, y0 − y1, y1).
+fn at2(y0: vec4<f32>, y1: vec4<f32>) -> Four {
+    return Four(y0, y0 + y1, y0 - y1, y1);
+}
+
+fn put_m(k: u32, b: u32, u: vec4<f32>, v: vec4<f32>) {
+    mt[16u * k + b] = u;
+    mt[16u * k + 4u + b] = u + v;
+    mt[16u * k + 8u + b] = u - v;
+    mt[16u * k + 12u + b] = v;
+}
+
+// A' dY A'ᵀ of output channel slot k (a literal) for the run's tiles.
+fn transform_dy(k: u32) {
+    let z = vec4<f32>(0.0);
+    let c = select(z, dyv[2u * k], below);
+    let d = select(z, dyv[2u * k + 1u], below);
+    let w0 = at2(evens(dy_top[2u * k], dy_top[2u * k + 1u]), odds(dy_top[2u * k], dy_top[2u * k + 1u]));
+    let w1 = at2(evens(c, d), odds(c, d));
+    put_m(k, 0u, w0.e0, w1.e0);
+    put_m(k, 1u, w0.e1, w1.e1);
+    put_m(k, 2u, w0.e2, w1.e2);
+    put_m(k, 3u, w0.e3, w1.e3);
+}
+
+// Σ over the tiles of m ⊙ v.
+fn over_tiles(m: vec4<f32>, v: vec4<f32>) -> f32 {
+    if WT == 2u {
+        return fma(m.y, v.y, m.x * v.x);
+    }
+    return fma(m.w, v.w, fma(m.z, v.z, fma(m.y, v.y, m.x * v.x)));
+}
+
+// Row a of pair (k, s) (literals).
+fn wmac(k: u32, s: u32, a: u32) {
+    let i = (k * CI + s) * 4u + a;
+    let m = 16u * k + 4u * a;
+    let v = 16u * s + 4u * a;
+    wacc[i] += vec4<f32>(over_tiles(mt[m], vt[v]), over_tiles(mt[m + 1u], vt[v + 1u]),
+                         over_tiles(mt[m + 2u], vt[v + 2u]), over_tiles(mt[m + 3u], vt[v + 3u]));
+}
+
+fn wmac_co(k: u32, a: u32) {
+    wmac(k, 0u, a);
+    if CI > 1u { wmac(k, 1u, a); }
+    if CI > 2u { wmac(k, 2u, a); }
+    if CI > 3u { wmac(k, 3u, a); }
+}
+
+fn wmac_row(a: u32) {
+    wmac_co(0u, a);
+    if CO > 1u { wmac_co(1u, a); }
+    if CO > 2u { wmac_co(2u, a); }
+    if CO > 3u { wmac_co(3u, a); }
+    if CO > 4u { wmac_co(4u, a); }
+    if CO > 5u { wmac_co(5u, a); }
+    if CO > 6u { wmac_co(6u, a); }
+    if CO > 7u { wmac_co(7u, a); }
+}
+
+// Rows oy − 1 and oy of slot s for output row oy of image n.
+fn wrefill(s: u32, n: u32, c: u32, oy: i32) {
+    wr[4u * s] = fetch_row(n, c, oy - 1);
+    wr[4u * s + 1u] = fetch_row(n, c, oy);
+}
+
+// Rows oy + 1 and oy + 2 of slot s.
+fn wnext(s: u32, n: u32, c: u32, oy: i32) {
+    wr[4u * s + 2u] = fetch_row(n, c, oy + 1);
+    wr[4u * s + 3u] = fetch_row(n, c, oy + 2);
+}
+
+fn wadvance(s: u32) {
+    wr[4u * s] = wr[4u * s + 2u];
+    wr[4u * s + 1u] = wr[4u * s + 3u];
+}
+
+// (S G)ᵀ applied to four sums (S flips the sign of the last, ½ of G included).
+fn gt2(q: vec4<f32>) -> vec3<f32> {
+    let h = 0.5 * (q.y + q.z);
+    return vec3<f32>(q.x + h, 0.5 * (q.y - q.z), h - q.w);
+}
+
+// The 9 taps of pair (k, s) (literals), (S G)ᵀ P (S G), into chunk g's partial sums.
+fn wstore(k: u32, s: u32, co0: u32, ci0: u32, g: u32) {
+    let co = co0 + k;
+    let c = ci0 + s;
+    if co < p.cout && c < p.cin {
+        let i = (k * CI + s) * 4u;
+        let q0 = gt2(wacc[i]);
+        let q1 = gt2(wacc[i + 1u]);
+        let q2 = gt2(wacc[i + 2u]);
+        let q3 = gt2(wacc[i + 3u]);
+        let h = 0.5 * (q1 + q2);
+        let r0 = q0 + h;
+        let r1 = 0.5 * (q1 - q2);
+        let r2 = h - q3;
+        let o = g * p.total + (co * p.cin + c) * 9u;
+        out[o] = r0.x;
+        out[o + 1u] = r0.y;
+        out[o + 2u] = r0.z;
+        out[o + 3u] = r1.x;
+        out[o + 4u] = r1.y;
+        out[o + 5u] = r1.z;
+        out[o + 6u] = r2.x;
+        out[o + 7u] = r2.y;
+        out[o + 8u] = r2.z;
+    }
+}
+
+fn wstore_co(k: u32, co0: u32, ci0: u32, g: u32) {
+    wstore(k, 0u, co0, ci0, g);
+    if CI > 1u { wstore(k, 1u, co0, ci0, g); }
+    if CI > 2u { wstore(k, 2u, co0, ci0, g); }
+    if CI > 3u { wstore(k, 3u, co0, ci0, g); }
+}
+
+// p.rows counts tile rows (N · ⌈OH / 2⌉) and p.rpc tile rows per chunk.
+fn dw3w_one(gid: vec3<u32>) {
+    let id = gid.x + gid.y * p.row;
+    if id >= p.invocations {
+        return;
+    }
+    let b = block(id);
+    let co0 = b.x;
+    let ci0 = b.y;
+    let g = b.z;
+    let tr = (p.oh + 1u) / 2u;
+    let r0 = g * p.rpc;
+    let r1 = min(r0 + p.rpc, p.rows);
+    for (var col = 0u; col < p.cols; col++) {
+        let ox0 = col * RUN;
+        at_col = i32(ox0 / 4u) - i32((PAD + PRE) / 4u);
+        for (var r = r0; r < r1; r++) {
+            let n = r / tr;
+            let oy = (r % tr) * 2u;
+            let y = i32(oy);
+            if r == r0 || oy == 0u {
+                wrefill(0u, n, ci0, y);
+                if CI > 1u { wrefill(1u, n, ci0 + 1u, y); }
+                if CI > 2u { wrefill(2u, n, ci0 + 2u, y); }
+                if CI > 3u { wrefill(3u, n, ci0 + 3u, y); }
+            }
+            wnext(0u, n, ci0, y);
+            if CI > 1u { wnext(1u, n, ci0 + 1u, y); }
+            if CI > 2u { wnext(2u, n, ci0 + 2u, y); }
+            if CI > 3u { wnext(3u, n, ci0 + 3u, y); }
+            transform_input(0u);
+            if CI > 1u { transform_input(1u); }
+            if CI > 2u { transform_input(2u); }
+            if CI > 3u { transform_input(3u); }
+            load_dys(co0, n, oy, ox0);
+            dy_top = dyv;
+            below = oy + 1u < p.oh;
+            load_dys(co0, n, min(oy + 1u, p.oh - 1u), ox0);
+            transform_dy(0u);
+            if CO > 1u { transform_dy(1u); }
+            if CO > 2u { transform_dy(2u); }
+            if CO > 3u { transform_dy(3u); }
+            if CO > 4u { transform_dy(4u); }
+            if CO > 5u { transform_dy(5u); }
+            if CO > 6u { transform_dy(6u); }
+            if CO > 7u { transform_dy(7u); }
+            wmac_row(0u);
+            wmac_row(1u);
+            wmac_row(2u);
+            wmac_row(3u);
+            wadvance(0u);
+            if CI > 1u { wadvance(1u); }
+            if CI > 2u { wadvance(2u); }
+            if CI > 3u { wadvance(3u); }
+        }
+    }
+    wstore_co(0u, co0, ci0, g);
+    if CO > 1u { wstore_co(1u, co0, ci0, g); }
+    if CO > 2u { wstore_co(2u, co0, ci0, g); }
+    if CO > 3u { wstore_co(3u, co0, ci0, g); }
+    if CO > 4u { wstore_co(4u, co0, ci0, g); }
+    if CO > 5u { wstore_co(5u, co0, ci0, g); }
+    if CO > 6u { wstore_co(6u, co0, ci0, g); }
+    if CO > 7u { wstore_co(7u, co0, ci0, g); }
+}
+
 // The entry points.
 // #if SHARE
 @compute @workgroup_size(WG)
@@ -581,6 +855,12 @@ fn dw3(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(subgroup_invocati
     lane = l;
     dw3_one(gid);
 }
+
+@compute @workgroup_size(WG)
+fn dw3w(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(subgroup_invocation_id) l: u32) {
+    lane = l;
+    dw3w_one(gid);
+}
 // #else
 @compute @workgroup_size(WG)
 fn dw(@builtin(global_invocation_id) gid: vec3<u32>) {
@@ -590,5 +870,10 @@ fn dw(@builtin(global_invocation_id) gid: vec3<u32>) {
 @compute @workgroup_size(WG)
 fn dw3(@builtin(global_invocation_id) gid: vec3<u32>) {
     dw3_one(gid);
+}
+
+@compute @workgroup_size(WG)
+fn dw3w(@builtin(global_invocation_id) gid: vec3<u32>) {
+    dw3w_one(gid);
 }
 // #endif

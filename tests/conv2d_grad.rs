@@ -251,6 +251,9 @@ fn weight_gradient_every_chunking() {
     let cases: &[Row] = &[
         ("k3 s1", desc(6, 10, 3, 1, 1), &[6], (12, 8)),
         ("k3 s1 concat", desc(11, 9, 3, 1, 1), &[5, 4, 2], (8, 16)),
+        // Odd rows (dw3w's last tile row half outside) and a half-empty last run of 8.
+        ("k3 s1 odd rows", desc(7, 11, 3, 1, 1), &[7], (7, 12)),
+        ("k3 s1 concat odd rows", desc(13, 6, 3, 1, 1), &[8, 5], (5, 4)),
         ("k3 s2", desc(6, 10, 3, 2, 1), &[6], (16, 8)),
         ("k1 s1", desc(6, 10, 1, 1, 0), &[6], (8, 8)),
         // Input-channel blocks that fill subgroups of 8 (the default shares dy loads on lavapipe).
@@ -280,13 +283,22 @@ fn weight_gradient_every_chunking() {
             .collect();
         let (_, want_dw, _) = conv2d_backward_ref(d, &refs, &w, &f64s(&g));
         let default = WeightTile::choose(ctx().profile, &d);
-        let tiles = [1, 7, 1 << 20]
-            .into_iter()
-            .flat_map(|target| [false, true].map(|share| (target, share)));
-        for (target, share) in tiles {
+        // dw3 and dw3w (the Winograd domain) for the 3×3 stride-1 layers, whatever the profile.
+        let winograd: &[bool] = if WeightTile::all_rows(&d) {
+            &[false, true]
+        } else {
+            &[false]
+        };
+        let tiles = [1, 7, 1 << 20].into_iter().flat_map(|target| {
+            [false, true].into_iter().flat_map(move |share| {
+                winograd.iter().map(move |&winograd| (target, share, winograd))
+            })
+        });
+        for (target, share, winograd) in tiles {
             let tile = WeightTile {
                 target,
                 share,
+                winograd,
                 ..default
             };
             let layer = TrainConv::new(ctx(), d, &c.w, None, Activation::None)
@@ -301,7 +313,9 @@ fn weight_gradient_every_chunking() {
                 .unwrap();
             rec.run().unwrap();
             check(
-                &format!("{what} d_weight, target {target}, shared dy loads {share}"),
+                &format!(
+                    "{what} d_weight, target {target}, shared dy loads {share}, winograd {winograd}"
+                ),
                 &dw.download(ctx()).unwrap(),
                 &want_dw,
             );
@@ -543,7 +557,7 @@ fn bench_conv2d_grad() {
             continue;
         }
         let mut c = case(d, split, 8, (hw, hw), false, Activation::None, &mut r);
-        // I2UV_DW_TILE=co,ci,wg,target[,share] overrides the weight-gradient block.
+        // I2UV_DW_TILE=co,ci,wg,target[,share[,winograd]] overrides the weight-gradient block.
         if let Ok(spec) = std::env::var("I2UV_DW_TILE") {
             let v: Vec<usize> = spec.split(',').map(|x| x.parse().unwrap()).collect();
             let tile = WeightTile {
@@ -552,6 +566,15 @@ fn bench_conv2d_grad() {
                 wg: v[2] as u32,
                 target: v[3],
                 share: v.get(4).is_some_and(|&x| x != 0),
+                winograd: v.get(5).is_some_and(|&x| x != 0),
+            };
+            c.layer = c.layer.with_weight_tile(tile).unwrap();
+        }
+        // I2UV_DW_WINOGRAD=0|1 overrides only the choice between dw3 and dw3w (A/B timing).
+        if let Ok(v) = std::env::var("I2UV_DW_WINOGRAD") {
+            let tile = WeightTile {
+                winograd: v != "0",
+                ..WeightTile::choose(ctx().profile, &d)
             };
             c.layer = c.layer.with_weight_tile(tile).unwrap();
         }

@@ -127,7 +127,9 @@ crate::uniform_struct! {
 /// The register block of the weight-gradient kernel: `co` output channels × `ci` input
 /// channels × one kernel row, and the invocations to aim for (chunks of rows are added until
 /// there are that many). `share`: the lanes of each subgroup share their dy loads (`SHARE` in
-/// conv2d_grad.wgsl), where the adapter has subgroups of 8.
+/// conv2d_grad.wgsl), where the adapter has subgroups of 8. `winograd`: 3×3 stride-1 layers
+/// ([`WeightTile::all_rows`]) take `dw3w`, the same block's gradient in the Winograd domain
+/// (F(2×2, 3×3)), instead of `dw3` (ignored for other layers).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct WeightTile {
     pub co: usize,
@@ -135,6 +137,7 @@ pub struct WeightTile {
     pub wg: u32,
     pub target: usize,
     pub share: bool,
+    pub winograd: bool,
 }
 
 impl WeightTile {
@@ -148,6 +151,8 @@ impl WeightTile {
         // Sharing pads the input-channel blocks to whole subgroups: worth it where few lanes
         // are padding (lavapipe, whose storage loads are loops over the lanes).
         tile.share = profile == KernelProfile::Cpu && fills_subgroups(desc.cin.div_ceil(tile.ci));
+        // dw3w measured faster than dw3 on lavapipe (docs/performance.md, "Training step").
+        tile.winograd = profile == KernelProfile::Cpu && Self::all_rows(desc);
         tile
     }
 
@@ -162,6 +167,7 @@ impl WeightTile {
                 wg: 32,
                 target: 512,
                 share: false,
+                winograd: false,
             },
             // lavapipe: 8 × 4 channels (8 × 3 from 7×7 on: the stem and SRNet's 9×9 read 3
             // channels), 96..216 vec4 accumulators, the best among 8×{1,2,3,4} and 4×4;
@@ -172,6 +178,7 @@ impl WeightTile {
                 wg: 32,
                 target: 512,
                 share: false,
+                winograd: false,
             },
             KernelProfile::Gpu => Self {
                 co: desc.cout.min(4),
@@ -179,6 +186,7 @@ impl WeightTile {
                 wg: 64,
                 target: 1 << 16,
                 share: false,
+                winograd: false,
             },
         }
     }
@@ -548,6 +556,9 @@ impl TrainConv {
                 .weight_tile
                 .unwrap_or_else(|| WeightTile::choose(ctx.profile, d));
             let all_rows = WeightTile::all_rows(d);
+            // dw3w: chunks of tile rows (pairs of output rows), so that no chunk splits a tile.
+            let wino = all_rows && t.winograd;
+            let rows = if wino { out.n * out.h.div_ceil(2) } else { rows };
             let share = t.share && ctx.subgroup_size() == Some(WINOGRAD_SUBGROUP);
             let cob_blocks = d.cout.div_ceil(t.co);
             let mut cib_blocks = d.cin.div_ceil(t.ci);
@@ -573,7 +584,7 @@ impl TrainConv {
                 c0: red.c0,
                 c1: red.c1,
                 c2: red.c2,
-                rows: red.rows,
+                rows: rows as u32,
                 rpc: rpc as u32,
                 chunks: chunks as u32,
                 cols: out.w.div_ceil(run) as u32,
@@ -586,7 +597,11 @@ impl TrainConv {
             };
             let spec = ShaderSpec::new(
                 SHADER,
-                if all_rows { "dw3" } else { "dw" },
+                match (all_rows, wino) {
+                    (true, true) => "dw3w",
+                    (true, false) => "dw3",
+                    _ => "dw",
+                },
                 &[
                     Access::Read,
                     Access::Read,
