@@ -593,8 +593,8 @@ var<private> mt: array<vec4<f32>, 128>;
 // The run's dy of row oy (dyv holds row oy + 1), and whether row oy + 1 exists.
 var<private> dy_top: array<vec4<f32>, 16>;
 var<private> below: bool;
-// Pair (k, s): row a of the 4×4 sums at [(k * CI + s) * 4 + a], over b.
-var<private> wacc: array<vec4<f32>, 128>;
+// Pair (k, s): position (a, b) of the 4×4 sums at [(k * CI + s) * 16 + 4a + b].
+var<private> wacc: array<f32, 512>;
 
 struct Four {
     e0: vec4<f32>,
@@ -692,31 +692,41 @@ fn over_tiles(m: vec4<f32>, v: vec4<f32>) -> f32 {
     return fma(m.w, v.w, fma(m.z, v.z, fma(m.y, v.y, m.x * v.x)));
 }
 
-// Row a of pair (k, s) (literals).
-fn wmac(k: u32, s: u32, a: u32) {
-    let i = (k * CI + s) * 4u + a;
-    let m = 16u * k + 4u * a;
-    let v = 16u * s + 4u * a;
-    wacc[i] += vec4<f32>(over_tiles(mt[m], vt[v]), over_tiles(mt[m + 1u], vt[v + 1u]),
-                         over_tiles(mt[m + 2u], vt[v + 2u]), over_tiles(mt[m + 3u], vt[v + 3u]));
+// Position j of pair (k, s) (literals).
+fn wmac(k: u32, s: u32, j: u32) {
+    let i = (k * CI + s) * 16u + j;
+    wacc[i] += over_tiles(mt[16u * k + j], vt[16u * s + j]);
 }
 
-fn wmac_co(k: u32, a: u32) {
-    wmac(k, 0u, a);
-    if CI > 1u { wmac(k, 1u, a); }
-    if CI > 2u { wmac(k, 2u, a); }
-    if CI > 3u { wmac(k, 3u, a); }
+fn wmac_co(k: u32, j: u32) {
+    wmac(k, 0u, j);
+    if CI > 1u { wmac(k, 1u, j); }
+    if CI > 2u { wmac(k, 2u, j); }
+    if CI > 3u { wmac(k, 3u, j); }
+}
+
+// Position j of every pair: position-major, so that the CI channels' vt[j] (CI × 4 floats) stay
+// in registers while the output channels go by.
+fn wmac_pos(j: u32) {
+    wmac_co(0u, j);
+    if CO > 1u { wmac_co(1u, j); }
+    if CO > 2u { wmac_co(2u, j); }
+    if CO > 3u { wmac_co(3u, j); }
+    if CO > 4u { wmac_co(4u, j); }
+    if CO > 5u { wmac_co(5u, j); }
+    if CO > 6u { wmac_co(6u, j); }
+    if CO > 7u { wmac_co(7u, j); }
 }
 
 fn wmac_row(a: u32) {
-    wmac_co(0u, a);
-    if CO > 1u { wmac_co(1u, a); }
-    if CO > 2u { wmac_co(2u, a); }
-    if CO > 3u { wmac_co(3u, a); }
-    if CO > 4u { wmac_co(4u, a); }
-    if CO > 5u { wmac_co(5u, a); }
-    if CO > 6u { wmac_co(6u, a); }
-    if CO > 7u { wmac_co(7u, a); }
+    wmac_pos(4u * a);
+    wmac_pos(4u * a + 1u);
+    wmac_pos(4u * a + 2u);
+    wmac_pos(4u * a + 3u);
+}
+
+fn wsums(i: u32) -> vec4<f32> {
+    return vec4<f32>(wacc[i], wacc[i + 1u], wacc[i + 2u], wacc[i + 3u]);
 }
 
 // Rows oy − 1 and oy of slot s for output row oy of image n.
@@ -747,11 +757,11 @@ fn wstore(k: u32, s: u32, co0: u32, ci0: u32, g: u32) {
     let co = co0 + k;
     let c = ci0 + s;
     if co < p.cout && c < p.cin {
-        let i = (k * CI + s) * 4u;
-        let q0 = gt2(wacc[i]);
-        let q1 = gt2(wacc[i + 1u]);
-        let q2 = gt2(wacc[i + 2u]);
-        let q3 = gt2(wacc[i + 3u]);
+        let i = (k * CI + s) * 16u;
+        let q0 = gt2(wsums(i));
+        let q1 = gt2(wsums(i + 4u));
+        let q2 = gt2(wsums(i + 8u));
+        let q3 = gt2(wsums(i + 12u));
         let h = 0.5 * (q1 + q2);
         let r0 = q0 + h;
         let r1 = 0.5 * (q1 - q2);

@@ -417,15 +417,27 @@ fn forward_activations_and_repack() {
     }
 }
 
+/// Two runs give the same bits: the profile's kernels, and the 3×3 weight gradient by dw3 and
+/// dw3w whatever the profile.
 #[test]
 fn backward_is_deterministic() {
     let mut r = rng(604);
-    for (d, hw) in [
-        (desc(16, 24, 3, 1, 1), (32, 32)),
-        (desc(16, 8, 3, 1, 1), (13, 13)),
-        (desc(3, 16, 7, 2, 3), (32, 32)),
+    for (d, hw, winograd) in [
+        (desc(16, 24, 3, 1, 1), (32, 32), None),
+        (desc(16, 24, 3, 1, 1), (32, 32), Some(false)),
+        (desc(16, 24, 3, 1, 1), (32, 32), Some(true)),
+        (desc(40, 12, 3, 1, 1), (9, 16), Some(true)),
+        (desc(16, 8, 3, 1, 1), (13, 13), None),
+        (desc(3, 16, 7, 2, 3), (32, 32), None),
     ] {
-        let c = case(d, &[d.cin], 2, hw, true, Activation::None, &mut r);
+        let mut c = case(d, &[d.cin], 2, hw, true, Activation::None, &mut r);
+        if let Some(winograd) = winograd {
+            let tile = WeightTile {
+                winograd,
+                ..WeightTile::choose(ctx().profile, &d)
+            };
+            c.layer = c.layer.with_weight_tile(tile).unwrap();
+        }
         let out_shape = c.layer.output_shape(&c.shapes).unwrap();
         let grad_out =
             Tensor::from_data(ctx(), out_shape, &values(out_shape.len(), &mut r), "g").unwrap();

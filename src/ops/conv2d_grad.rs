@@ -914,12 +914,15 @@ fn rounded(len: usize, rng: &mut Rng) -> (Vec<f32>, Vec<f64>) {
 }
 
 /// GPU forward and backward (both gradients) vs the f64 CPU references at batch `n`, `hw × hw`.
+/// `winograd`: forces the 3×3 weight-gradient kernel (dw3w or dw3), named in the rows.
+#[allow(clippy::too_many_arguments)]
 fn gpu_rows(
     ctx: &GpuContext,
     v: &Variant,
     desc: Conv2dDesc,
     n: usize,
     hw: usize,
+    winograd: Option<bool>,
     rows: &mut Vec<GradCheckRow>,
     rng: &mut Rng,
 ) -> Result<()> {
@@ -935,6 +938,13 @@ fn gpu_rows(
         v.bias.then_some(b32.as_slice()),
         Activation::None,
     )?;
+    let layer = match winograd {
+        Some(winograd) => layer.with_weight_tile(WeightTile {
+            winograd,
+            ..WeightTile::choose(ctx.profile, &desc)
+        })?,
+        None => layer,
+    };
     let inputs: Vec<Tensor> = xs
         .iter()
         .zip(&shapes)
@@ -965,7 +975,12 @@ fn gpu_rows(
     let want_y = conv2d_ref(desc, &refs, &w64, bias);
     let (want_dx, want_dw, want_db) = conv2d_backward_ref(desc, &refs, &w64, &g64);
     let shape = shapes_text(v.split, n, hw);
-    let name = |what: &str| format!("conv2d {} / {what}", v.name);
+    let kernel = match winograd {
+        Some(true) => " (dW dw3w)",
+        Some(false) => " (dW dw3)",
+        None => "",
+    };
+    let name = |what: &str| format!("conv2d {}{kernel} / {what}", v.name);
     rows.push(GradCheckRow::gpu(
         name("forward"),
         shape.clone(),
@@ -1047,14 +1062,24 @@ pub fn gradcheck(ctx: &GpuContext, rng: &mut Rng) -> Result<Vec<GradCheckRow>> {
     for v in VARIANTS {
         let desc = desc_of(v);
         cpu_rows(v, desc, &mut rows, rng);
-        gpu_rows(ctx, v, desc, 2, 13, &mut rows, rng)?;
+        gpu_rows(ctx, v, desc, 2, 13, None, &mut rows, rng)?;
         let even = if v.stride == 2 { 24 } else { 12 };
-        gpu_rows(ctx, v, desc, 2, even, &mut rows, rng)?;
+        gpu_rows(ctx, v, desc, 2, even, None, &mut rows, rng)?;
     }
     for v in WIDE_VARIANTS {
         let desc = desc_of(v);
-        gpu_rows(ctx, v, desc, 2, 12 * v.stride, &mut rows, rng)?;
-        gpu_rows(ctx, v, desc, 2, 4 * v.stride, &mut rows, rng)?;
+        gpu_rows(ctx, v, desc, 2, 12 * v.stride, None, &mut rows, rng)?;
+        gpu_rows(ctx, v, desc, 2, 4 * v.stride, None, &mut rows, rng)?;
+    }
+    // The 3×3 stride-1 weight gradient by the kernel the profile does not choose (dw3w is the
+    // Cpu profile's): both are checked on every adapter, on 12×12 and 4×4 maps.
+    for v in VARIANTS.iter().chain(WIDE_VARIANTS) {
+        let desc = desc_of(v);
+        if WeightTile::all_rows(&desc) {
+            let other = !WeightTile::choose(ctx.profile, &desc).winograd;
+            gpu_rows(ctx, v, desc, 2, 12, Some(other), &mut rows, rng)?;
+            gpu_rows(ctx, v, desc, 2, 4, Some(other), &mut rows, rng)?;
+        }
     }
     Ok(rows)
 }
