@@ -26,6 +26,9 @@
 // walks its output rows in order within each run of 8 columns: output row oy reads input rows
 // oy − 1, oy, oy + 1, of which the previous row already loaded two, so per run and input channel
 // it loads one new window instead of three and does 3× the FMAs per dy load.
+//
+// Entry point dw3w (same constants, ALL_ROWS = 1) computes dw3's gradient in the Winograd
+// domain, F(2×2, 3×3); the host takes it on lavapipe (see its section below).
 
 const KS: u32 = 3u;
 const STRIDE: u32 = 1u;

@@ -253,7 +253,12 @@ fn weight_gradient_every_chunking() {
         ("k3 s1 concat", desc(11, 9, 3, 1, 1), &[5, 4, 2], (8, 16)),
         // Odd rows (dw3w's last tile row half outside) and a half-empty last run of 8.
         ("k3 s1 odd rows", desc(7, 11, 3, 1, 1), &[7], (7, 12)),
-        ("k3 s1 concat odd rows", desc(13, 6, 3, 1, 1), &[8, 5], (5, 4)),
+        (
+            "k3 s1 concat odd rows",
+            desc(13, 6, 3, 1, 1),
+            &[8, 5],
+            (5, 4),
+        ),
         ("k3 s2", desc(6, 10, 3, 2, 1), &[6], (16, 8)),
         ("k1 s1", desc(6, 10, 1, 1, 0), &[6], (8, 8)),
         // Input-channel blocks that fill subgroups of 8 (the default shares dy loads on lavapipe).
@@ -291,7 +296,9 @@ fn weight_gradient_every_chunking() {
         };
         let tiles = [1, 7, 1 << 20].into_iter().flat_map(|target| {
             [false, true].into_iter().flat_map(move |share| {
-                winograd.iter().map(move |&winograd| (target, share, winograd))
+                winograd
+                    .iter()
+                    .map(move |&winograd| (target, share, winograd))
             })
         });
         for (target, share, winograd) in tiles {

@@ -14,7 +14,9 @@
 //!   element. One invocation keeps `CO` output channels × `CI` input channels × one kernel row of
 //!   taps in vec4 registers; the rows `N·OH` are split into chunks for parallelism and the chunks
 //!   summed in a fixed order afterwards, so results are bit-identical run to run (no atomics).
-//!   Widths that are not multiples of 4 take a simple scalar kernel.
+//!   Widths that are not multiples of 4 take a simple scalar kernel. On lavapipe, 3×3 stride-1
+//!   layers take `dw3w`, the same block in the Winograd domain (F(2×2, 3×3)): fewer updates of
+//!   the spilled accumulators.
 //!
 //! The backward passes take the gradient w.r.t. the **pre-activation** output; the activation's
 //! own backward is a separate op.
@@ -558,7 +560,11 @@ impl TrainConv {
             let all_rows = WeightTile::all_rows(d);
             // dw3w: chunks of tile rows (pairs of output rows), so that no chunk splits a tile.
             let wino = all_rows && t.winograd;
-            let rows = if wino { out.n * out.h.div_ceil(2) } else { rows };
+            let rows = if wino {
+                out.n * out.h.div_ceil(2)
+            } else {
+                rows
+            };
             let share = t.share && ctx.subgroup_size() == Some(WINOGRAD_SUBGROUP);
             let cob_blocks = d.cout.div_ceil(t.co);
             let mut cib_blocks = d.cin.div_ceil(t.ci);
