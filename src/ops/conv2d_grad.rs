@@ -14,7 +14,9 @@
 //!   element. One invocation keeps `CO` output channels × `CI` input channels × one kernel row of
 //!   taps in vec4 registers; the rows `N·OH` are split into chunks for parallelism and the chunks
 //!   summed in a fixed order afterwards, so results are bit-identical run to run (no atomics).
-//!   Widths that are not multiples of 4 take a simple scalar kernel.
+//!   Widths that are not multiples of 4 take a simple scalar kernel. On lavapipe, 3×3 stride-1
+//!   layers take `dw3w`, the same block in the Winograd domain (F(2×2, 3×3)): fewer updates of
+//!   the spilled accumulators.
 //!
 //! The backward passes take the gradient w.r.t. the **pre-activation** output; the activation's
 //! own backward is a separate op.
@@ -127,7 +129,9 @@ crate::uniform_struct! {
 /// The register block of the weight-gradient kernel: `co` output channels × `ci` input
 /// channels × one kernel row, and the invocations to aim for (chunks of rows are added until
 /// there are that many). `share`: the lanes of each subgroup share their dy loads (`SHARE` in
-/// conv2d_grad.wgsl), where the adapter has subgroups of 8.
+/// conv2d_grad.wgsl), where the adapter has subgroups of 8. `winograd`: 3×3 stride-1 layers
+/// ([`WeightTile::all_rows`]) take `dw3w`, the same block's gradient in the Winograd domain
+/// (F(2×2, 3×3)), instead of `dw3` (ignored for other layers).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct WeightTile {
     pub co: usize,
@@ -135,6 +139,7 @@ pub struct WeightTile {
     pub wg: u32,
     pub target: usize,
     pub share: bool,
+    pub winograd: bool,
 }
 
 impl WeightTile {
@@ -148,6 +153,8 @@ impl WeightTile {
         // Sharing pads the input-channel blocks to whole subgroups: worth it where few lanes
         // are padding (lavapipe, whose storage loads are loops over the lanes).
         tile.share = profile == KernelProfile::Cpu && fills_subgroups(desc.cin.div_ceil(tile.ci));
+        // dw3w measured faster than dw3 on lavapipe (docs/performance.md, "Training step").
+        tile.winograd = profile == KernelProfile::Cpu && Self::all_rows(desc);
         tile
     }
 
@@ -162,6 +169,7 @@ impl WeightTile {
                 wg: 32,
                 target: 512,
                 share: false,
+                winograd: false,
             },
             // lavapipe: 8 × 4 channels (8 × 3 from 7×7 on: the stem and SRNet's 9×9 read 3
             // channels), 96..216 vec4 accumulators, the best among 8×{1,2,3,4} and 4×4;
@@ -172,6 +180,7 @@ impl WeightTile {
                 wg: 32,
                 target: 512,
                 share: false,
+                winograd: false,
             },
             KernelProfile::Gpu => Self {
                 co: desc.cout.min(4),
@@ -179,6 +188,7 @@ impl WeightTile {
                 wg: 64,
                 target: 1 << 16,
                 share: false,
+                winograd: false,
             },
         }
     }
@@ -548,6 +558,13 @@ impl TrainConv {
                 .weight_tile
                 .unwrap_or_else(|| WeightTile::choose(ctx.profile, d));
             let all_rows = WeightTile::all_rows(d);
+            // dw3w: chunks of tile rows (pairs of output rows), so that no chunk splits a tile.
+            let wino = all_rows && t.winograd;
+            let rows = if wino {
+                out.n * out.h.div_ceil(2)
+            } else {
+                rows
+            };
             let share = t.share && ctx.subgroup_size() == Some(WINOGRAD_SUBGROUP);
             let cob_blocks = d.cout.div_ceil(t.co);
             let mut cib_blocks = d.cin.div_ceil(t.ci);
@@ -573,7 +590,7 @@ impl TrainConv {
                 c0: red.c0,
                 c1: red.c1,
                 c2: red.c2,
-                rows: red.rows,
+                rows: rows as u32,
                 rpc: rpc as u32,
                 chunks: chunks as u32,
                 cols: out.w.div_ceil(run) as u32,
@@ -586,7 +603,11 @@ impl TrainConv {
             };
             let spec = ShaderSpec::new(
                 SHADER,
-                if all_rows { "dw3" } else { "dw" },
+                match (all_rows, wino) {
+                    (true, true) => "dw3w",
+                    (true, false) => "dw3",
+                    _ => "dw",
+                },
                 &[
                     Access::Read,
                     Access::Read,
@@ -899,12 +920,15 @@ fn rounded(len: usize, rng: &mut Rng) -> (Vec<f32>, Vec<f64>) {
 }
 
 /// GPU forward and backward (both gradients) vs the f64 CPU references at batch `n`, `hw × hw`.
+/// `winograd`: forces the 3×3 weight-gradient kernel (dw3w or dw3), named in the rows.
+#[allow(clippy::too_many_arguments)]
 fn gpu_rows(
     ctx: &GpuContext,
     v: &Variant,
     desc: Conv2dDesc,
     n: usize,
     hw: usize,
+    winograd: Option<bool>,
     rows: &mut Vec<GradCheckRow>,
     rng: &mut Rng,
 ) -> Result<()> {
@@ -920,6 +944,13 @@ fn gpu_rows(
         v.bias.then_some(b32.as_slice()),
         Activation::None,
     )?;
+    let layer = match winograd {
+        Some(winograd) => layer.with_weight_tile(WeightTile {
+            winograd,
+            ..WeightTile::choose(ctx.profile, &desc)
+        })?,
+        None => layer,
+    };
     let inputs: Vec<Tensor> = xs
         .iter()
         .zip(&shapes)
@@ -950,7 +981,12 @@ fn gpu_rows(
     let want_y = conv2d_ref(desc, &refs, &w64, bias);
     let (want_dx, want_dw, want_db) = conv2d_backward_ref(desc, &refs, &w64, &g64);
     let shape = shapes_text(v.split, n, hw);
-    let name = |what: &str| format!("conv2d {} / {what}", v.name);
+    let kernel = match winograd {
+        Some(true) => " (dW dw3w)",
+        Some(false) => " (dW dw3)",
+        None => "",
+    };
+    let name = |what: &str| format!("conv2d {}{kernel} / {what}", v.name);
     rows.push(GradCheckRow::gpu(
         name("forward"),
         shape.clone(),
@@ -1032,14 +1068,24 @@ pub fn gradcheck(ctx: &GpuContext, rng: &mut Rng) -> Result<Vec<GradCheckRow>> {
     for v in VARIANTS {
         let desc = desc_of(v);
         cpu_rows(v, desc, &mut rows, rng);
-        gpu_rows(ctx, v, desc, 2, 13, &mut rows, rng)?;
+        gpu_rows(ctx, v, desc, 2, 13, None, &mut rows, rng)?;
         let even = if v.stride == 2 { 24 } else { 12 };
-        gpu_rows(ctx, v, desc, 2, even, &mut rows, rng)?;
+        gpu_rows(ctx, v, desc, 2, even, None, &mut rows, rng)?;
     }
     for v in WIDE_VARIANTS {
         let desc = desc_of(v);
-        gpu_rows(ctx, v, desc, 2, 12 * v.stride, &mut rows, rng)?;
-        gpu_rows(ctx, v, desc, 2, 4 * v.stride, &mut rows, rng)?;
+        gpu_rows(ctx, v, desc, 2, 12 * v.stride, None, &mut rows, rng)?;
+        gpu_rows(ctx, v, desc, 2, 4 * v.stride, None, &mut rows, rng)?;
+    }
+    // The 3×3 stride-1 weight gradient by the kernel the profile does not choose (dw3w is the
+    // Cpu profile's): both are checked on every adapter, on 12×12 and 4×4 maps.
+    for v in VARIANTS.iter().chain(WIDE_VARIANTS) {
+        let desc = desc_of(v);
+        if WeightTile::all_rows(&desc) {
+            let other = !WeightTile::choose(ctx.profile, &desc).winograd;
+            gpu_rows(ctx, v, desc, 2, 12, Some(other), &mut rows, rng)?;
+            gpu_rows(ctx, v, desc, 2, 4, Some(other), &mut rows, rng)?;
+        }
     }
     Ok(rows)
 }
