@@ -1,0 +1,45 @@
+//! Memory over repeated forwards: a real-time embedder runs the same recording for hours, so
+//! the process must not grow with every frame. Ignored because lavapipe (Mesa 22.3.6) fails it:
+//! its queue thread keeps allocations made while executing some dispatches until the device is
+//! destroyed (heaptrack: live heap, freed at exit), up to about 5 MB per `small` forward at
+//! S = 128; it depends on which buffers the dispatches bind, not on their shapes alone
+//! (docs/performance.md, "Memory over a long run"). Run it on another driver with
+//! `cargo test --release --test memory_growth -- --ignored --nocapture`.
+
+mod common;
+
+use i2uv::model::network::HandNet;
+use i2uv::model::{ModelConfig, Weights};
+
+fn resident_mib() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
+    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib / 1024.0)
+}
+
+#[test]
+#[ignore = "lavapipe (Mesa 22.3.6) grows by megabytes per forward; see the module comment"]
+fn repeated_forwards_keep_memory_flat() {
+    let ctx = common::ctx();
+    let weights = Weights::init(&ModelConfig::small(), 0).unwrap();
+    let net = HandNet::new(ctx, &weights).unwrap();
+    let forward = net.plan(ctx, 1, false).unwrap();
+    // Warm-up: first uses allocate for good (pipelines, the driver's caches).
+    for _ in 0..10 {
+        forward.submit_resident(ctx).unwrap();
+        ctx.wait().unwrap();
+    }
+    let Some(before) = resident_mib() else {
+        eprintln!("no /proc/self/status: nothing measured");
+        return;
+    };
+    let runs = 60;
+    for _ in 0..runs {
+        forward.submit_resident(ctx).unwrap();
+        ctx.wait().unwrap();
+    }
+    let grown = resident_mib().unwrap() - before;
+    eprintln!("{runs} forwards after warm-up: {grown:+.1} MiB resident");
+    assert!(grown < 32.0, "{grown:.1} MiB more after {runs} forwards");
+}
