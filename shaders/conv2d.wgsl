@@ -386,7 +386,7 @@ fn start(id: u32) -> u32 {
 }
 
 // One input tensor (x1 and x2 are not read).
-fn conv_one(gid: vec3<u32>) {
+fn conv_one(gid: vec3<u32>, zero: u32) {
     let id = gid.x + gid.y * p.row;
     if id >= p.invocations {
         return;
@@ -394,14 +394,14 @@ fn conv_one(gid: vec3<u32>) {
     let cb = start(id);
     let per_channel = KS * KS * CV;
     let wi = cb * p.cin * per_channel;
-    for (var ci = 0u; ci < p.c0; ci++) {
+    for (var ci = 0u; ci < p.c0 + zero; ci++) {
         channel(0u, p.c0, ci, wi + ci * per_channel);
     }
     finish(cb);
 }
 
 // Up to three input tensors read as one concatenation along C (c1 or c2 may be 0).
-fn conv_three(gid: vec3<u32>) {
+fn conv_three(gid: vec3<u32>, zero: u32) {
     let id = gid.x + gid.y * p.row;
     if id >= p.invocations {
         return;
@@ -409,42 +409,48 @@ fn conv_three(gid: vec3<u32>) {
     let cb = start(id);
     let per_channel = KS * KS * CV;
     let wi = cb * p.cin * per_channel;
-    for (var ci = 0u; ci < p.c0; ci++) {
+    for (var ci = 0u; ci < p.c0 + zero; ci++) {
         channel(0u, p.c0, ci, wi + ci * per_channel);
     }
     let w1 = wi + p.c0 * per_channel;
-    for (var ci = 0u; ci < p.c1; ci++) {
+    for (var ci = 0u; ci < p.c1 + zero; ci++) {
         channel(1u, p.c1, ci, w1 + ci * per_channel);
     }
     let w2 = w1 + p.c1 * per_channel;
-    for (var ci = 0u; ci < p.c2; ci++) {
+    for (var ci = 0u; ci < p.c2 + zero; ci++) {
         channel(2u, p.c2, ci, w2 + ci * per_channel);
     }
     finish(cb);
 }
 
+// `zero` is num_workgroups.z >> 16, always 0 (grids are [x, y, 1], at most 65535 per dimension)
+// but opaque to the driver. It keeps the channel-loop bounds from being computed from uniforms
+// alone: lavapipe (Mesa 22.3) "inlines" uniforms that bound loops, recompiling the pipeline with
+// their values at every bind and never freeing the variant, so a replayed recording grew by
+// megabytes per submission (tests/memory_growth.rs).
+
 // The entry points. With SHARE, p.invocations is a multiple of 8, so whole subgroups return at
 // the bounds check, or none of their lanes.
 // #if SHARE
 @compute @workgroup_size(WG)
-fn conv(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(subgroup_invocation_id) l: u32) {
+fn conv(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(subgroup_invocation_id) l: u32) {
     lane = l;
-    conv_one(gid);
+    conv_one(gid, nwg.z >> 16u);
 }
 
 @compute @workgroup_size(WG)
-fn conv_cat(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(subgroup_invocation_id) l: u32) {
+fn conv_cat(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(subgroup_invocation_id) l: u32) {
     lane = l;
-    conv_three(gid);
+    conv_three(gid, nwg.z >> 16u);
 }
 // #else
 @compute @workgroup_size(WG)
-fn conv(@builtin(global_invocation_id) gid: vec3<u32>) {
-    conv_one(gid);
+fn conv(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    conv_one(gid, nwg.z >> 16u);
 }
 
 @compute @workgroup_size(WG)
-fn conv_cat(@builtin(global_invocation_id) gid: vec3<u32>) {
-    conv_three(gid);
+fn conv_cat(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    conv_three(gid, nwg.z >> 16u);
 }
 // #endif
