@@ -1,10 +1,8 @@
 //! Memory over repeated forwards: a real-time embedder runs the same recording for hours, so
-//! the process must not grow with every frame. Ignored because lavapipe (Mesa 22.3.6) fails it:
-//! its queue thread keeps allocations made while executing some dispatches until the device is
-//! destroyed (heaptrack: live heap, freed at exit), up to about 5 MB per `small` forward at
-//! S = 128; it depends on which buffers the dispatches bind, not on their shapes alone
-//! (docs/performance.md, "Memory over a long run"). Run it on another driver with
-//! `cargo test --release --test memory_growth -- --ignored --nocapture`.
+//! the process must not grow with every frame. lavapipe (Mesa 22.3) recompiles a pipeline at
+//! every bind when a loop's bound comes from uniforms alone, and keeps every variant until the
+//! device is destroyed; the direct conv kernel hides its channel-loop bounds from that
+//! (shaders/conv2d.wgsl, `zero`). Without it this test grew by about 300 MiB.
 
 mod common;
 
@@ -19,7 +17,6 @@ fn resident_mib() -> Option<f64> {
 }
 
 #[test]
-#[ignore = "lavapipe (Mesa 22.3.6) grows by megabytes per forward; see the module comment"]
 fn repeated_forwards_keep_memory_flat() {
     let ctx = common::ctx();
     let weights = Weights::init(&ModelConfig::small(), 0).unwrap();
