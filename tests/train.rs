@@ -329,20 +329,22 @@ fn the_train_command_writes_a_run_and_resumes_it() {
         .sum();
     assert_eq!(counted, profile["dispatches"].as_u64().unwrap());
     assert!(counted > 100, "{counted} dispatches");
-    // The 3×3 weight gradient is dw3w on the Cpu profile, dw3 on the Gpu one.
-    for (stage, kernels) in [
-        ("forward", &["conv2d.wgsl::conv"][..]),
-        (
-            "backward",
-            &["conv2d_grad.wgsl::dw3", "conv2d_grad.wgsl::dw3w"][..],
-        ),
-        ("optimiser", &["optim.wgsl::adam_step_vec4"][..]),
+    // The 3×3 weight gradient is dw3w on the Cpu profile, dw3 on the Gpu one (the command
+    // picks its profile as this process does).
+    let dw = match ctx().profile {
+        i2uv::gpu::KernelProfile::Cpu => "conv2d_grad.wgsl::dw3w",
+        i2uv::gpu::KernelProfile::Gpu => "conv2d_grad.wgsl::dw3",
+    };
+    for (stage, kernel) in [
+        ("forward", "conv2d.wgsl::conv"),
+        ("backward", dw),
+        ("optimiser", "optim.wgsl::adam_step_vec4"),
     ] {
         assert!(
             parts
                 .iter()
-                .any(|p| p["stage"] == stage && kernels.iter().any(|k| p["kernel"] == *k)),
-            "no {stage} {kernels:?} in {parts:?}"
+                .any(|p| p["stage"] == stage && p["kernel"] == kernel),
+            "no {stage} {kernel} in {parts:?}"
         );
     }
     let bad = i2uv(&["bench", "train", "--data", "/nonexistent/dir"]);
