@@ -4,6 +4,8 @@
 //   m ← β1·m + (1 − β1)·g,  v ← β2·v + (1 − β2)·g²
 //   w ← w − (lr / bc1) · m / (√v / √bc2 + ε),  bc1 = 1 − β1^t, bc2 = 1 − β2^t
 //   ema ← d·ema + (1 − d)·w   (adam_step_ema only, after the update)
+// and the same average of a tensor the step changes without a gradient (ema_track*: batch norm's
+// running statistics, so that averaged weights are evaluated with averaged statistics).
 // The step is recorded once and replayed, so what changes per step (lr, bc1, bc2, d) is read from
 // the small `hyper` storage buffer the host rewrites before each submission; the uniform holds
 // what is fixed. One invocation per element (adam_step*) or per 4 elements with vec4 loads
@@ -107,4 +109,32 @@ fn adam_step_ema_vec4(@builtin(global_invocation_id) gid: vec3<u32>) {
     let w = update4(i);
     let d = hyper[3];
     ema4[i] = d * ema4[i] + (1.0 - d) * w;
+}
+
+// ---- The EMA of a tracked tensor (no gradient, no moments): ema ← d·ema + (1 − d)·value. The
+// bindings alias those above; the buffers bound are (hyper, value, ema).
+
+@group(0) @binding(2) var<storage, read> tracked: array<f32>;
+@group(0) @binding(3) var<storage, read_write> tracked_ema: array<f32>;
+@group(0) @binding(2) var<storage, read> tracked4: array<vec4<f32>>;
+@group(0) @binding(3) var<storage, read_write> tracked_ema4: array<vec4<f32>>;
+
+@compute @workgroup_size(256)
+fn ema_track(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = gid.x + gid.y * params.row;
+    if i >= params.len {
+        return;
+    }
+    let d = hyper[3];
+    tracked_ema[i] = d * tracked_ema[i] + (1.0 - d) * tracked[i];
+}
+
+@compute @workgroup_size(256)
+fn ema_track_vec4(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = gid.x + gid.y * params.row;
+    if i >= params.len {
+        return;
+    }
+    let d = hyper[3];
+    tracked_ema4[i] = d * tracked_ema4[i] + (1.0 - d) * tracked4[i];
 }

@@ -393,3 +393,91 @@ fn bad_arguments_are_errors() {
     assert!(adam.set_step(ctx(), 1, f32::INFINITY).is_err());
     assert_eq!(adam.names().collect::<Vec<_>>(), ["p"]);
 }
+
+/// Tracked tensors (batch norm's running statistics in training) follow the parameters' EMA
+/// decay: checked against the f64 average over replayed steps whose values change between
+/// steps, for a scalar and a vec4 length, and through the state and its restart.
+#[test]
+fn tracked_tensors_are_averaged_like_the_parameters() {
+    let d = 0.8f32;
+    let mut rng = Rng::new(31);
+    let s = setup(&mut rng);
+    let mut adam = Adam::new(ctx(), AdamConfig::default(), &triples(&s), Some(d)).unwrap();
+    let lens = [7usize, 36];
+    let names: Vec<String> = (0..lens.len())
+        .map(|i| format!("bn{i}.running_var"))
+        .collect();
+    let values: Vec<HostTensor> = lens
+        .iter()
+        .map(|&n| random(Shape::flat(n), &mut rng))
+        .collect();
+    let tensors: Vec<Tensor> = values.iter().map(upload).collect();
+    let named: Vec<(String, Tensor)> = names.iter().cloned().zip(tensors.clone()).collect();
+    adam.track(ctx(), &named).unwrap();
+    assert_eq!(adam.tracked_names().collect::<Vec<_>>(), names);
+    let mut want: Vec<Vec<f64>> = values.iter().map(|v| f64s(&v.data)).collect();
+    let mut rec = Recorder::new(ctx());
+    adam.record_step(&mut rec).unwrap();
+    let recording = rec.finish().unwrap();
+    assert_eq!(recording.dispatch_count(), SIZES.len() + lens.len());
+    for t in 1..=4u64 {
+        adam.set_step(ctx(), t, 1e-3).unwrap();
+        for g in &s.grads {
+            g.upload(ctx(), &vec![0.5; g.shape().len()]).unwrap();
+        }
+        for (i, tensor) in tensors.iter().enumerate() {
+            let x = random(Shape::flat(lens[i]), &mut rng);
+            tensor.upload(ctx(), &x.data).unwrap();
+            for (e, &v) in want[i].iter_mut().zip(&x.data) {
+                *e = d as f64 * *e + (1.0 - d as f64) * v as f64;
+            }
+        }
+        recording.run(ctx()).unwrap();
+        for (i, name) in names.iter().enumerate() {
+            let got = adam.ema(name).unwrap().download(ctx()).unwrap();
+            assert_close(&format!("{name} step {t}"), &got, &f32s(&want[i]), 1e-6);
+            // The tracked tensor itself is only read.
+            assert_ne!(got, tensors[i].download(ctx()).unwrap());
+        }
+    }
+    let state = adam.state(ctx()).unwrap();
+    assert_eq!(state.len(), 3 * SIZES.len() + lens.len());
+    let ema_of = |adam: &Adam, i: usize| adam.ema(&names[i]).unwrap().download(ctx()).unwrap();
+
+    // Restored exactly from a state that has them; restarted from the tensor's value from one
+    // written before they were tracked.
+    let mut b = Adam::new(ctx(), AdamConfig::default(), &triples(&s), Some(d)).unwrap();
+    b.track(ctx(), &named).unwrap();
+    b.load_state(ctx(), &state).unwrap();
+    for i in 0..lens.len() {
+        assert_eq!(ema_of(&b, i), ema_of(&adam, i));
+    }
+    let untracked: Vec<(String, HostTensor)> = state
+        .iter()
+        .filter(|(n, _)| !n.contains("running_var"))
+        .cloned()
+        .collect();
+    b.load_state(ctx(), &untracked).unwrap();
+    for (i, tensor) in tensors.iter().enumerate() {
+        assert_eq!(ema_of(&b, i), tensor.download(ctx()).unwrap());
+    }
+    // Only a tracked average may be missing.
+    let mut no_moment = state.clone();
+    no_moment.retain(|(n, _)| n != "layer0.weight.adam_v");
+    assert!(b.load_state(ctx(), &no_moment).is_err());
+
+    // Errors: no EMA, a name or buffer already registered or tracked.
+    let mut plain = Adam::new(ctx(), AdamConfig::default(), &triples(&s), None).unwrap();
+    assert!(plain.track(ctx(), &named).is_err());
+    assert!(b.track(ctx(), &named[..1]).is_err(), "tracked twice");
+    let other = upload(&random(Shape::flat(3), &mut rng));
+    let param_name = vec![(s.names[0].clone(), other.clone())];
+    assert!(b.track(ctx(), &param_name).is_err(), "a parameter's name");
+    let param_buffer = vec![("x".to_string(), s.params[0].clone())];
+    assert!(
+        b.track(ctx(), &param_buffer).is_err(),
+        "a parameter's buffer"
+    );
+    let fine = vec![("fresh".to_string(), other)];
+    b.track(ctx(), &fine).unwrap();
+}

@@ -10,7 +10,7 @@ use common::ctx;
 use i2uv::hand::HandModel;
 use i2uv::model::weights::read_tensor_file;
 use i2uv::train::augment::AugmentConfig;
-use i2uv::train::checkpoint::{CHECKPOINT_FILE, WEIGHTS_FILE};
+use i2uv::train::checkpoint::{CHECKPOINT_FILE, EMA_WEIGHTS_FILE, WEIGHTS_FILE};
 use i2uv::train::log::{read_log, LogLine, LOG_FILE, PLOT_FILE};
 use i2uv::train::loss::LossWeights;
 use i2uv::train::net::Stage;
@@ -162,7 +162,7 @@ fn an_interrupted_and_resumed_run_equals_an_uninterrupted_one() {
     assert!(timed.join(CHECKPOINT_FILE).exists());
     assert_eq!(run(timed.clone(), None, true), 6);
 
-    for (file, other) in [CHECKPOINT_FILE, WEIGHTS_FILE]
+    for (file, other) in [CHECKPOINT_FILE, WEIGHTS_FILE, EMA_WEIGHTS_FILE]
         .into_iter()
         .flat_map(|f| [(f, &split), (f, &timed)])
     {
@@ -188,6 +188,47 @@ fn an_interrupted_and_resumed_run_equals_an_uninterrupted_one() {
     assert_eq!(losses(&whole), losses(&timed));
     assert_eq!(losses(&whole).len(), 6);
     assert!(whole.join(PLOT_FILE).exists());
+}
+
+/// With an EMA, the averaged weights carry the same average of batch norm's running statistics
+/// (not the raw weights' statistics, which belong to other weights): followed step by step
+/// against an f64 average of the raw statistics.
+#[test]
+fn the_ema_weights_carry_averaged_running_statistics() {
+    let config = tiny_config(64);
+    let weights = tiny_weights(&config, 8).unwrap();
+    let d = 0.7;
+    let mut opts = options(temp_dir("ema-stats"), 4, 1);
+    opts.ema = Some(d as f32);
+    let mut t = Trainer::new(ctx(), &weights, HandModel::generic().unwrap(), opts).unwrap();
+    let stats = |w: &i2uv::Weights| -> Vec<(String, Vec<f32>)> {
+        w.params
+            .iter()
+            .filter(|(n, _)| n.ends_with(".running_mean") || n.ends_with(".running_var"))
+            .map(|(n, p)| (n.clone(), p.data.clone()))
+            .collect()
+    };
+    let start = stats(&t.weights(false).unwrap());
+    assert!(start.len() >= 8, "only {} running statistics", start.len());
+    let mut want: Vec<Vec<f64>> = start
+        .iter()
+        .map(|(_, v)| v.iter().map(|&x| x as f64).collect())
+        .collect();
+    for _ in 0..3 {
+        t.train_step().unwrap();
+        for ((_, raw), w) in stats(&t.weights(false).unwrap()).iter().zip(&mut want) {
+            for (e, &x) in w.iter_mut().zip(raw) {
+                *e = d * *e + (1.0 - d) * x as f64;
+            }
+        }
+    }
+    let raw = stats(&t.weights(false).unwrap());
+    let averaged = stats(&t.weights(true).unwrap());
+    for (((name, got), w), (_, r)) in averaged.iter().zip(&want).zip(&raw) {
+        let want: Vec<f32> = w.iter().map(|&x| x as f32).collect();
+        common::assert_close(name, got, &want, 1e-5);
+        assert_ne!(got, r, "{name}: the average equals the raw statistics");
+    }
 }
 
 #[test]

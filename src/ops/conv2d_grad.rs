@@ -1018,9 +1018,6 @@ fn gpu_rows(
     Ok(())
 }
 
-/// Every conv variant of the network: CPU backward vs finite differences on small shapes, and
-/// the GPU forward and backward vs the CPU references at an odd size (13×13, batch 2: the scalar
-/// kernels) and an even one (the vectorised kernels).
 /// GPU-only rows for the weight-gradient kernel's other paths on lavapipe: input-channel blocks
 /// that fill subgroups of 8 (shared dy loads), on maps of 12 and of 4 output columns (runs of 4).
 const WIDE_VARIANTS: &[Variant] = &[
@@ -1063,6 +1060,9 @@ fn desc_of(v: &Variant) -> Conv2dDesc {
     }
 }
 
+/// Every conv variant of the network: CPU backward vs finite differences on small shapes, and
+/// the GPU forward and backward vs the CPU references at an odd size (13×13, batch 2: the scalar
+/// kernels) and an even one (the vectorised kernels).
 pub fn gradcheck(ctx: &GpuContext, rng: &mut Rng) -> Result<Vec<GradCheckRow>> {
     let mut rows = Vec::new();
     for v in VARIANTS {

@@ -309,6 +309,21 @@ impl TrainNet {
         out
     }
 
+    /// The batch-norm running statistics that training `stage` updates (`<layer>.running_mean`,
+    /// `<layer>.running_var`): the layers of the stage.
+    pub fn running_statistics(&self, stage: Stage) -> Vec<(String, Tensor)> {
+        let in_stage = |name: &str| (stage == Stage::Sr) == name.starts_with("srnet.");
+        let mut out = Vec::new();
+        for b in self.bns.iter().filter(|b| in_stage(&b.name)) {
+            out.push((
+                format!("{}.running_mean", b.name),
+                b.bn.running_mean.clone(),
+            ));
+            out.push((format!("{}.running_var", b.name), b.bn.running_var.clone()));
+        }
+        out
+    }
+
     /// Every tensor of the weights file (parameters and running statistics), by name.
     pub fn named_tensors(&self) -> Vec<(String, Tensor)> {
         let mut out = Vec::new();

@@ -9,7 +9,10 @@
 //! w ← w − (lr / (1 − β1^t)) · m / (√v / √(1 − β2^t) + ε)
 //! ema ← d·ema + (1 − d)·w                              (when an EMA decay d is given)
 //! ```
-//! m and v start at 0, the EMA at the parameter's value when [`Adam::new`] runs. Weight decay
+//! m and v start at 0, the EMA at the parameter's value when [`Adam::new`] runs. Tensors that
+//! the step changes without a gradient (batch norm's running statistics) can be tracked by the
+//! same average ([`Adam::track`]): averaged weights evaluated with the raw weights' statistics
+//! would normalise with statistics of other weights. Weight decay
 //! applies to every registered tensor (register the tensors to decay in their own `Adam` if some
 //! should not be).
 //!
@@ -99,12 +102,20 @@ struct Slot {
     ema: Option<Tensor>,
 }
 
+/// A tensor averaged with the parameters but not optimised.
+struct Tracked {
+    name: String,
+    value: Tensor,
+    ema: Tensor,
+}
+
 /// Adam over a set of named parameter tensors: owns m and v for each, the hyper buffer and the
 /// optional EMA copies.
 pub struct Adam {
     pub config: AdamConfig,
     pub ema_decay: Option<f32>,
     slots: Vec<Slot>,
+    tracked: Vec<Tracked>,
     /// (lr, 1 − β1^t, 1 − β2^t, EMA decay).
     hyper: Tensor,
 }
@@ -190,6 +201,7 @@ impl Adam {
             config,
             ema_decay,
             slots,
+            tracked: Vec::new(),
             hyper: Tensor::filled(ctx, Shape::flat(4), 0.0, "adam hyper")?,
         };
         adam.set_step(ctx, 1, config.lr)?;
@@ -199,6 +211,44 @@ impl Adam {
     /// The registered names, in order.
     pub fn names(&self) -> impl Iterator<Item = &str> {
         self.slots.iter().map(|s| s.name.as_str())
+    }
+
+    /// Keeps an EMA, with the parameters' decay, of each `(name, tensor)`: tensors the step
+    /// changes without a gradient, such as batch norm's running statistics. Each average starts
+    /// at the tensor's current value and is updated after the parameters in [`Self::record_step`];
+    /// [`Self::ema`] and the state hold it as for a parameter. Needs an EMA decay.
+    pub fn track(&mut self, ctx: &GpuContext, tensors: &[(String, Tensor)]) -> Result<()> {
+        if self.ema_decay.is_none() {
+            return Err(Error::InvalidArgument(
+                "adam: tracking a tensor needs an EMA decay".into(),
+            ));
+        }
+        for (name, value) in tensors {
+            let taken = self
+                .slots
+                .iter()
+                .any(|s| &s.name == name || s.param.same_buffer(value))
+                || self
+                    .tracked
+                    .iter()
+                    .any(|t| &t.name == name || t.value.same_buffer(value));
+            if taken {
+                return Err(Error::InvalidArgument(format!(
+                    "adam: {name} is already registered or tracked"
+                )));
+            }
+            self.tracked.push(Tracked {
+                name: name.clone(),
+                value: value.clone(),
+                ema: duplicate(ctx, value, &format!("{name} ema"))?,
+            });
+        }
+        Ok(())
+    }
+
+    /// The tracked names, in order.
+    pub fn tracked_names(&self) -> impl Iterator<Item = &str> {
+        self.tracked.iter().map(|t| t.name.as_str())
     }
 
     /// Records one update of every parameter from its gradient (and the EMA), one dispatch each.
@@ -242,6 +292,25 @@ impl Adam {
             let spec = ShaderSpec::new(SHADER, entry, &access);
             rec.dispatch(&spec, &params, &buffers, groups)?;
         }
+        for t in &self.tracked {
+            let elements = t.value.shape().len();
+            let vec4 = elements % 4 == 0;
+            let len = if vec4 { elements / 4 } else { elements };
+            let groups = grid_1d(len, WORKGROUP);
+            let params = Params {
+                len: len as u32,
+                row: groups[0] * WORKGROUP,
+                beta1: c.beta1,
+                beta2: c.beta2,
+                eps: c.eps,
+                weight_decay: c.weight_decay,
+                _pad: [0; 2],
+            };
+            let entry = if vec4 { "ema_track_vec4" } else { "ema_track" };
+            let access = [Access::Read, Access::Read, Access::ReadWrite];
+            let spec = ShaderSpec::new(SHADER, entry, &access);
+            rec.dispatch(&spec, &params, &[&self.hyper, &t.value, &t.ema], groups)?;
+        }
         Ok(())
     }
 
@@ -267,12 +336,13 @@ impl Adam {
         self.hyper.upload(ctx, &self.hyper_values(step, lr))
     }
 
-    /// The EMA copy of parameter `name`, when an EMA decay was given.
+    /// The EMA copy of parameter or tracked tensor `name`, when an EMA decay was given.
     pub fn ema(&self, name: &str) -> Option<&Tensor> {
         self.slots
             .iter()
             .find(|s| s.name == name)
             .and_then(|s| s.ema.as_ref())
+            .or_else(|| self.tracked.iter().find(|t| t.name == name).map(|t| &t.ema))
     }
 
     fn state_tensors(&self) -> Vec<(String, &Tensor)> {
@@ -283,6 +353,9 @@ impl Adam {
             if let Some(e) = &s.ema {
                 out.push((format!("{}{EMA_SUFFIX}", s.name), e));
             }
+        }
+        for t in &self.tracked {
+            out.push((format!("{}{EMA_SUFFIX}", t.name), &t.ema));
         }
         out
     }
@@ -300,9 +373,11 @@ impl Adam {
             .collect())
     }
 
-    /// Restores [`Adam::state`]. Every entry this optimiser owns must be there with its shape;
-    /// entries with the `.adam_m` / `.adam_v` / `.ema` suffix that name no registered parameter
-    /// are an error, other entries are ignored (a checkpoint may hold more).
+    /// Restores [`Adam::state`]. Every entry this optimiser owns must be there with its shape,
+    /// except the average of a tracked tensor, which restarts from the tensor's value when
+    /// absent (a state from before it was tracked; restore the tensor first); entries with the
+    /// `.adam_m` / `.adam_v` / `.ema` suffix that name no registered parameter or tracked
+    /// tensor are an error, other entries are ignored (a checkpoint may hold more).
     pub fn load_state(&self, ctx: &GpuContext, state: &[(String, HostTensor)]) -> Result<()> {
         let named = self.state_tensors();
         for (name, _) in state {
@@ -322,12 +397,27 @@ impl Adam {
         }
         // Check everything before writing anything.
         let mut writes = Vec::with_capacity(named.len());
+        let mut restarts = Vec::new();
         for (name, t) in &named {
-            let host = state
-                .iter()
-                .find(|(n, _)| n == name)
-                .map(|(_, h)| h)
-                .ok_or_else(|| Error::InvalidArgument(format!("adam state: {name} is missing")))?;
+            let Some(host) = state.iter().find(|(n, _)| n == name).map(|(_, h)| h) else {
+                // A state written before this tensor was tracked: its average starts again
+                // from the tensor's (already restored) value.
+                match self
+                    .tracked
+                    .iter()
+                    .find(|k| format!("{}{EMA_SUFFIX}", k.name) == *name)
+                {
+                    Some(k) => {
+                        restarts.push(k);
+                        continue;
+                    }
+                    None => {
+                        return Err(Error::InvalidArgument(format!(
+                            "adam state: {name} is missing"
+                        )))
+                    }
+                }
+            };
             if host.shape.len() != t.shape().len() || host.data.len() != t.shape().len() {
                 return Err(Error::shape(
                     "adam state",
@@ -338,6 +428,21 @@ impl Adam {
         }
         for (t, host) in writes {
             t.upload(ctx, &host.data)?;
+        }
+        if !restarts.is_empty() {
+            ctx.scoped("restarting tracked averages", || {
+                let mut encoder =
+                    ctx.device
+                        .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                            label: Some("restart tracked averages"),
+                        });
+                for k in &restarts {
+                    let bytes = k.value.shape().bytes();
+                    encoder.copy_buffer_to_buffer(k.value.buffer(), 0, k.ema.buffer(), 0, bytes);
+                }
+                ctx.queue.submit([encoder.finish()]);
+                Ok(())
+            })?;
         }
         Ok(())
     }

@@ -467,7 +467,7 @@ impl<'a> Trainer<'a> {
         let steps_per_epoch = loader.batches_per_epoch() as u64;
         let net = TrainNet::new(ctx, weights)?;
         let params = net.parameters(opts.stage);
-        let adam = Adam::new(
+        let mut adam = Adam::new(
             ctx,
             AdamConfig {
                 lr: opts.lr,
@@ -479,6 +479,10 @@ impl<'a> Trainer<'a> {
             &params,
             opts.ema,
         )?;
+        if opts.ema.is_some() {
+            // The averaged weights are saved and validated with averaged running statistics.
+            adam.track(ctx, &net.running_statistics(opts.stage))?;
+        }
         let augmenter = Augmenter::new(
             ctx,
             b,
