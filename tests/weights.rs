@@ -137,3 +137,48 @@ fn bad_files_give_clear_errors() {
         .to_string();
     assert!(e.contains("/nonexistent/w.safetensors"), "{e}");
 }
+
+#[test]
+fn srnet_tensors_join_weights_trained_apart() {
+    let affine = Weights::init(&ModelConfig::small(), 5).unwrap();
+    let mut sr = Weights::init(&ModelConfig::small(), 6).unwrap();
+    sr.config.template = "0123456789abcdef".into();
+    let mut trained = affine.clone();
+    trained.config.template = sr.config.template.clone();
+    let joined = trained.with_srnet_from(&sr).unwrap();
+    assert_eq!(joined.config, trained.config);
+    let mut srnet = 0;
+    for (key, p) in &joined.params {
+        let from = if key.starts_with("srnet.") {
+            srnet += 1;
+            &sr.params[key]
+        } else {
+            &affine.params[key]
+        };
+        assert_eq!(p, from, "{key}");
+    }
+    assert_eq!(srnet, 6, "3 convs, weight and bias each");
+    // Seeds 5 and 6 differ, so the SRNet tensors really came from the other file.
+    assert_ne!(
+        joined.params["srnet.conv1.weight"],
+        affine.params["srnet.conv1.weight"]
+    );
+
+    // SRNet from random weights (template none) joins too; other templates, widths or S do not.
+    assert!(trained.with_srnet_from(&affine).is_ok());
+    let mut other_template = sr.clone();
+    other_template.config.template = "fedcba9876543210".into();
+    assert!(trained.with_srnet_from(&other_template).is_err());
+    let mut wider = ModelConfig::small();
+    wider.sr_widths = [16, 8];
+    let narrow = Weights::init(&wider, 7).unwrap();
+    let err = affine.with_srnet_from(&narrow).unwrap_err().to_string();
+    assert!(err.contains("SRNet widths"), "{err}");
+    let mut bigger = ModelConfig::small();
+    bigger.input_size = 256;
+    let err = affine
+        .with_srnet_from(&Weights::init(&bigger, 8).unwrap())
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("input sizes"), "{err}");
+}

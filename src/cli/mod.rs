@@ -86,6 +86,10 @@ struct ConvertArgs {
     /// Store the tensors as f16 (else f32).
     #[arg(long)]
     f16: bool,
+    /// Take the SRNet tensors (`srnet.*`) from this weights file: an SR run (`train --stage
+    /// sr`) joined with affine weights trained apart.
+    #[arg(long, value_name = "W")]
+    srnet_from: Option<PathBuf>,
 }
 
 #[derive(Args, Debug)]
@@ -158,7 +162,12 @@ fn info() -> anyhow::Result<()> {
 }
 
 fn convert(args: &ConvertArgs) -> anyhow::Result<()> {
-    let weights = Weights::load(&args.weights)?;
+    let mut weights = Weights::load(&args.weights)?;
+    if let Some(sr) = &args.srnet_from {
+        weights = weights
+            .with_srnet_from(&Weights::load(sr)?)
+            .with_context(|| format!("taking SRNet from {}", sr.display()))?;
+    }
     weights.save(&args.out, args.f16)?;
     println!(
         "wrote {} ({} tensors as {}, template {})",

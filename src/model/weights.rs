@@ -223,6 +223,37 @@ impl Weights {
         Self::new(config.clone(), params, "initialised weights")
     }
 
+    /// These weights with the SRNet tensors (`srnet.*`) of `other`: the two stages trained apart
+    /// (`train --stage sr` only trains SRNet, on ground-truth maps) joined into one model. Both
+    /// must agree on SRNet's configuration and S, and be trained for the same template (or
+    /// `other` for none).
+    pub fn with_srnet_from(&self, other: &Weights) -> Result<Self> {
+        let (a, b) = (&self.config, &other.config);
+        if a.sr_widths != b.sr_widths || a.sr_residual != b.sr_residual {
+            return Err(Error::InvalidArgument(format!(
+                "SRNet widths {:?} (residual {}) and {:?} (residual {}) differ",
+                a.sr_widths, a.sr_residual, b.sr_widths, b.sr_residual
+            )));
+        }
+        if a.input_size != b.input_size {
+            return Err(Error::InvalidArgument(format!(
+                "input sizes {} and {} differ",
+                a.input_size, b.input_size
+            )));
+        }
+        if b.template != a.template && b.template != "none" {
+            return Err(Error::InvalidArgument(format!(
+                "trained for templates '{}' and '{}'",
+                a.template, b.template
+            )));
+        }
+        let mut params = self.params.clone();
+        for (key, p) in other.params.iter().filter(|(k, _)| k.starts_with("srnet.")) {
+            params.insert(key.clone(), p.clone());
+        }
+        Self::new(self.config.clone(), params, "joined weights")
+    }
+
     pub fn get(&self, key: &str) -> Result<&Param> {
         self.params
             .get(key)
