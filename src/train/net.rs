@@ -33,6 +33,11 @@ pub enum Stage {
 }
 
 impl Stage {
+    /// Whether this stage trains the layer `name` (SRNet's layers are `srnet.*`).
+    pub fn trains(self, name: &str) -> bool {
+        (self == Stage::Sr) == name.starts_with("srnet.")
+    }
+
     pub fn parse(s: &str) -> Result<Self> {
         match s {
             "affine" => Ok(Stage::Affine),
@@ -282,9 +287,8 @@ impl TrainNet {
 
     /// The trainable tensors of `stage` with their gradients, named as in the weights file.
     pub fn parameters(&self, stage: Stage) -> Vec<(String, Tensor, Tensor)> {
-        let in_stage = |name: &str| (stage == Stage::Sr) == name.starts_with("srnet.");
         let mut out = Vec::new();
-        for c in self.convs.iter().filter(|c| in_stage(&c.name)) {
+        for c in self.convs.iter().filter(|c| stage.trains(&c.name)) {
             out.push((
                 format!("{}.weight", c.name),
                 c.conv.weight.clone(),
@@ -294,7 +298,7 @@ impl TrainNet {
                 out.push((format!("{}.bias", c.name), b.clone(), g.clone()));
             }
         }
-        for b in self.bns.iter().filter(|b| in_stage(&b.name)) {
+        for b in self.bns.iter().filter(|b| stage.trains(&b.name)) {
             out.push((
                 format!("{}.weight", b.name),
                 b.bn.gamma.clone(),
@@ -312,9 +316,8 @@ impl TrainNet {
     /// The batch-norm running statistics that training `stage` updates (`<layer>.running_mean`,
     /// `<layer>.running_var`): the layers of the stage.
     pub fn running_statistics(&self, stage: Stage) -> Vec<(String, Tensor)> {
-        let in_stage = |name: &str| (stage == Stage::Sr) == name.starts_with("srnet.");
         let mut out = Vec::new();
-        for b in self.bns.iter().filter(|b| in_stage(&b.name)) {
+        for b in self.bns.iter().filter(|b| stage.trains(&b.name)) {
             out.push((
                 format!("{}.running_mean", b.name),
                 b.bn.running_mean.clone(),

@@ -251,23 +251,29 @@ impl Adam {
         self.tracked.iter().map(|t| t.name.as_str())
     }
 
+    /// The uniform and grid of a dispatch over a tensor of `elements` values, and whether it
+    /// takes the vec4 entry (lengths that are a multiple of 4).
+    fn launch(&self, elements: usize) -> (Params, [u32; 3], bool) {
+        let c = self.config;
+        let vec4 = elements % 4 == 0;
+        let len = if vec4 { elements / 4 } else { elements };
+        let groups = grid_1d(len, WORKGROUP);
+        let params = Params {
+            len: len as u32,
+            row: groups[0] * WORKGROUP,
+            beta1: c.beta1,
+            beta2: c.beta2,
+            eps: c.eps,
+            weight_decay: c.weight_decay,
+            _pad: [0; 2],
+        };
+        (params, groups, vec4)
+    }
+
     /// Records one update of every parameter from its gradient (and the EMA), one dispatch each.
     pub fn record_step(&self, rec: &mut Recorder) -> Result<()> {
-        let c = self.config;
         for s in &self.slots {
-            let elements = s.param.shape().len();
-            let vec4 = elements % 4 == 0;
-            let len = if vec4 { elements / 4 } else { elements };
-            let groups = grid_1d(len, WORKGROUP);
-            let params = Params {
-                len: len as u32,
-                row: groups[0] * WORKGROUP,
-                beta1: c.beta1,
-                beta2: c.beta2,
-                eps: c.eps,
-                weight_decay: c.weight_decay,
-                _pad: [0; 2],
-            };
+            let (params, groups, vec4) = self.launch(s.param.shape().len());
             let mut access = vec![
                 Access::Read,
                 Access::Read,
@@ -293,19 +299,7 @@ impl Adam {
             rec.dispatch(&spec, &params, &buffers, groups)?;
         }
         for t in &self.tracked {
-            let elements = t.value.shape().len();
-            let vec4 = elements % 4 == 0;
-            let len = if vec4 { elements / 4 } else { elements };
-            let groups = grid_1d(len, WORKGROUP);
-            let params = Params {
-                len: len as u32,
-                row: groups[0] * WORKGROUP,
-                beta1: c.beta1,
-                beta2: c.beta2,
-                eps: c.eps,
-                weight_decay: c.weight_decay,
-                _pad: [0; 2],
-            };
+            let (params, groups, vec4) = self.launch(t.value.shape().len());
             let entry = if vec4 { "ema_track_vec4" } else { "ema_track" };
             let access = [Access::Read, Access::Read, Access::ReadWrite];
             let spec = ShaderSpec::new(SHADER, entry, &access);
