@@ -61,6 +61,10 @@ pub struct TrainBenchArgs {
     /// its step).
     #[arg(long, default_value_t = DEFAULT_PREFETCH)]
     pub prefetch: usize,
+    /// Time the step with an EMA of this decay (as `train --ema`: the weights' and batch norm's
+    /// running statistics' averages).
+    #[arg(long)]
+    pub ema: Option<f32>,
     #[arg(long)]
     pub json: bool,
 }
@@ -88,7 +92,7 @@ pub fn run(args: &TrainBenchArgs) -> anyhow::Result<()> {
         min_lr_ratio: 0.05,
         warmup: 0,
         weight_decay: 0.0,
-        ema: None,
+        ema: args.ema,
         loss: LossWeights {
             uv: 1.0,
             grad: 1.0,
