@@ -338,7 +338,7 @@ fn the_train_command_writes_a_run_and_resumes_it() {
     assert_eq!(steps, 3);
 
     // `bench train` on the run's weights: a timed step and a profile that accounts for every
-    // dispatch, by stage and kernel.
+    // dispatch, by stage and kernel (with the EMA `train --ema` keeps).
     let weights = out.join(WEIGHTS_FILE);
     let bench = i2uv(&[
         "bench",
@@ -353,6 +353,8 @@ fn the_train_command_writes_a_run_and_resumes_it() {
         "0",
         "--iters",
         "1",
+        "--ema",
+        "0.9",
         "--json",
     ]);
     assert!(
@@ -379,7 +381,8 @@ fn the_train_command_writes_a_run_and_resumes_it() {
     for (stage, kernel) in [
         ("forward", "conv2d.wgsl::conv"),
         ("backward", dw),
-        ("optimiser", "optim.wgsl::adam_step_vec4"),
+        ("optimiser", "optim.wgsl::adam_step_ema_vec4"),
+        ("optimiser", "optim.wgsl::ema_track_vec4"),
     ] {
         assert!(
             parts
