@@ -478,6 +478,17 @@ fn tracked_tensors_are_averaged_like_the_parameters() {
         b.track(ctx(), &param_buffer).is_err(),
         "a parameter's buffer"
     );
+    // A list that names one tensor twice is refused whole: nothing of it is tracked.
+    let twice = vec![
+        ("fresh".to_string(), other.clone()),
+        ("again".to_string(), other.clone()),
+    ];
+    assert!(
+        b.track(ctx(), &twice).is_err(),
+        "one buffer twice in a list"
+    );
+    assert_eq!(b.tracked_names().count(), names.len());
     let fine = vec![("fresh".to_string(), other)];
     b.track(ctx(), &fine).unwrap();
+    assert_eq!(b.tracked_names().count(), names.len() + 1);
 }

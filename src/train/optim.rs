@@ -223,7 +223,8 @@ impl Adam {
                 "adam: tracking a tensor needs an EMA decay".into(),
             ));
         }
-        for (name, value) in tensors {
+        // Check every tensor before tracking any.
+        for (i, (name, value)) in tensors.iter().enumerate() {
             let taken = self
                 .slots
                 .iter()
@@ -231,12 +232,17 @@ impl Adam {
                 || self
                     .tracked
                     .iter()
-                    .any(|t| &t.name == name || t.value.same_buffer(value));
+                    .any(|t| &t.name == name || t.value.same_buffer(value))
+                || tensors[..i]
+                    .iter()
+                    .any(|(n, v)| n == name || v.same_buffer(value));
             if taken {
                 return Err(Error::InvalidArgument(format!(
                     "adam: {name} is already registered or tracked"
                 )));
             }
+        }
+        for (name, value) in tensors {
             self.tracked.push(Tracked {
                 name: name.clone(),
                 value: value.clone(),
