@@ -1,7 +1,7 @@
 //! The training loader's prefetch and its on-the-fly synthetic source: prefetching changes no
 //! batch, the worker's errors and panics come back as errors and dropping never hangs,
-//! `synth:SEED` serves exactly what `i2uv synth --seed SEED` writes, and a run on it resumes
-//! exactly.
+//! `synth:SEED` serves exactly what `i2uv synth --seed SEED` writes (with photographic
+//! backgrounds too), and a run on it resumes exactly.
 
 mod common;
 
@@ -16,7 +16,10 @@ use i2uv::data::{
 use i2uv::hand::HandModel;
 use i2uv::model::weights::read_tensor_file;
 use i2uv::synth::live::LiveSource;
-use i2uv::synth::{Assets, SynthConfig};
+use i2uv::synth::{
+    write_dataset, Assets, DatasetFormat, Generator, PhotoLibrary, SynthConfig, WriteOptions,
+    DEFAULT_PHOTO_RATE,
+};
 use i2uv::train::augment::AugmentConfig;
 use i2uv::train::checkpoint::CHECKPOINT_FILE;
 use i2uv::train::log::{read_log, LogLine, LOG_FILE};
@@ -52,9 +55,14 @@ fn model() -> &'static HandModel {
 /// A renderer on a device of its own, as the trainer makes it (the loader's worker renders
 /// while this thread submits).
 fn live(count: usize) -> LiveSource {
+    live_on(SynthConfig::new(SEED, SIZE), None, count)
+}
+
+fn live_on(config: SynthConfig, photos: Option<&Path>, count: usize) -> LiveSource {
     let device = GpuContext::new().unwrap();
     let assets = Assets::new(model().clone()).unwrap();
-    LiveSource::new(&device, SynthConfig::new(SEED, SIZE), assets, count).unwrap()
+    let photos = photos.map(|p| PhotoLibrary::open(p).unwrap());
+    LiveSource::new(&device, config, assets, photos, count).unwrap()
 }
 
 fn loader(source: Box<dyn SampleSource>, opts: LoaderOptions) -> Loader {
@@ -277,6 +285,127 @@ fn synth_seed_serves_exactly_what_i2uv_synth_writes() {
     assert!(take(&mut resumed, 1)[0] == stream[7]);
 }
 
+/// Two photographs of different structure (gradients, a checkerboard), one in a subfolder.
+fn write_photos(dir: &Path) {
+    std::fs::create_dir_all(dir.join("sub")).unwrap();
+    image::RgbImage::from_fn(90, 70, |x, y| {
+        image::Rgb([(x * 2) as u8, (y * 3) as u8, (x + y) as u8])
+    })
+    .save(dir.join("a.png"))
+    .unwrap();
+    image::RgbImage::from_fn(64, 100, |x, y| {
+        let v = if (x / 8 + y / 8) % 2 == 0 { 220 } else { 30 };
+        image::Rgb([v, 255 - v, 90])
+    })
+    .save(dir.join("sub/b.png"))
+    .unwrap();
+}
+
+#[test]
+fn synth_with_backgrounds_serves_what_i2uv_synth_backgrounds_writes() {
+    let photos = temp_dir("photos");
+    write_photos(&photos);
+    let mut config = SynthConfig::new(SEED, SIZE);
+    config.photo_rate = 1.0;
+    let dir = temp_dir("photo-data");
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut g = Generator::new(
+        ctx(),
+        config.clone(),
+        Assets::new(model().clone()).unwrap(),
+        Some(PhotoLibrary::open(&photos).unwrap()),
+        i2uv::synth::sample::DEFAULT_BATCH,
+    )
+    .unwrap();
+    let opts = WriteOptions {
+        out: dir.clone(),
+        count: 6,
+        format: DatasetFormat::I2uv,
+        overwrite: false,
+        shard_size: 4,
+    };
+    write_dataset(ctx(), &mut g, &opts, &mut |_, _| {}).unwrap();
+    let stored = Dataset::open(&dir).unwrap();
+
+    let mut source = live_on(config, Some(&photos), 6);
+    assert!(source.name().contains("2 photos"), "{}", source.name());
+    let plain = live(6).samples(&[0, 1, 2, 3, 4, 5]).unwrap();
+    for (r, p) in source
+        .samples(&[0, 1, 2, 3, 4, 5])
+        .unwrap()
+        .iter()
+        .zip(&plain)
+    {
+        same_sample(r, &stored.sample(r.index).unwrap());
+        // Same scene, other background: the labels agree and the picture does not.
+        assert_eq!(r.joints3d, p.joints3d);
+        assert_ne!(
+            r.image.as_raw(),
+            p.image.as_raw(),
+            "{}: no photograph",
+            r.index
+        );
+    }
+
+    // The trainer's options: a run renders its synth: samples on them, and a dataset on disk
+    // (whose backgrounds are rendered in) refuses them.
+    let config = tiny_config(SIZE);
+    let weights = tiny_weights(&config, 4).unwrap();
+    let opts = |data: &str, backgrounds: &Path| TrainOptions {
+        stage: Stage::Affine,
+        data: DataSpec::parse(data).unwrap(),
+        backgrounds: Some(backgrounds.to_path_buf()),
+        photo_rate: 0.25,
+        val: None,
+        val_limit: 0,
+        epochs: 1,
+        batch: 2,
+        lr: 1e-3,
+        min_lr_ratio: 0.1,
+        warmup: 1,
+        weight_decay: 0.0,
+        ema: None,
+        loss: LossWeights::default(),
+        augment: None,
+        seed: 1,
+        out: temp_dir("photo-run"),
+        checkpoint_every: 1000,
+        max_steps: Some(1),
+        val_every: None,
+        time_limit: None,
+        prefetch: 0,
+    };
+    let t = Trainer::new(ctx(), &weights, model().clone(), opts("synth:3:4", &photos)).unwrap();
+    assert!(
+        t.data_name().contains("2 photos, rate 0.25"),
+        "{}",
+        t.data_name()
+    );
+    let dir_arg = dir.display().to_string();
+    let err = Trainer::new(ctx(), &weights, model().clone(), opts(&dir_arg, &photos))
+        .map(|_| ())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("--backgrounds") && err.contains("synth:"),
+        "{err}"
+    );
+    let missing = photos.join("missing");
+    let err = Trainer::new(
+        ctx(),
+        &weights,
+        model().clone(),
+        opts("synth:3:4", &missing),
+    )
+    .map(|_| ())
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("missing"), "{err}");
+    for d in [photos, dir] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
+
 #[test]
 fn data_arguments_parse_or_say_what_is_wrong() {
     assert_eq!(
@@ -337,6 +466,8 @@ fn a_run_on_synth_data_resumes_exactly() {
         let opts = TrainOptions {
             stage: Stage::Affine,
             data: DataSpec::parse("synth:11:4").unwrap(),
+            backgrounds: None,
+            photo_rate: DEFAULT_PHOTO_RATE,
             val: None,
             val_limit: 0,
             epochs: 2,

@@ -9,6 +9,7 @@ use std::sync::OnceLock;
 use common::ctx;
 use i2uv::hand::HandModel;
 use i2uv::model::weights::read_tensor_file;
+use i2uv::synth::DEFAULT_PHOTO_RATE;
 use i2uv::train::augment::AugmentConfig;
 use i2uv::train::checkpoint::{CHECKPOINT_FILE, EMA_WEIGHTS_FILE, WEIGHTS_FILE};
 use i2uv::train::log::{read_log, LogLine, LOG_FILE, PLOT_FILE};
@@ -35,6 +36,8 @@ fn options(out: PathBuf, batch: usize, epochs: u64) -> TrainOptions {
     TrainOptions {
         stage: Stage::Affine,
         data: dataset().to_path_buf().into(),
+        backgrounds: None,
+        photo_rate: DEFAULT_PHOTO_RATE,
         val: None,
         val_limit: 8,
         epochs,

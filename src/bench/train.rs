@@ -24,6 +24,7 @@ use crate::data::{DataSpec, DEFAULT_PREFETCH};
 use crate::gpu::GpuContext;
 use crate::hand::HandModel;
 use crate::model::{ModelConfig, Weights};
+use crate::synth::DEFAULT_PHOTO_RATE;
 use crate::train::augment::AugmentConfig;
 use crate::train::loss::LossWeights;
 use crate::train::net::Stage;
@@ -84,6 +85,8 @@ pub fn run(args: &TrainBenchArgs) -> anyhow::Result<()> {
     let opts = TrainOptions {
         stage,
         data: args.data.clone(),
+        backgrounds: None,
+        photo_rate: DEFAULT_PHOTO_RATE,
         val: None,
         val_limit: 0,
         epochs: 1,

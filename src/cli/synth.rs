@@ -17,7 +17,7 @@ use crate::synth::sample::DEFAULT_BATCH;
 use crate::synth::writer::DEFAULT_SHARD;
 use crate::synth::{
     write_dataset, Assets, DatasetFormat, Generator, PhotoLibrary, SideChoice, SynthConfig,
-    WriteOptions,
+    WriteOptions, DEFAULT_PHOTO_RATE,
 };
 
 #[derive(Args, Debug)]
@@ -68,7 +68,7 @@ pub struct GenerateArgs {
     #[arg(long, default_value_t = 0.5)]
     pub occluders: f64,
     /// Probability of a photographic background when --backgrounds is given.
-    #[arg(long, default_value_t = 0.6)]
+    #[arg(long, default_value_t = DEFAULT_PHOTO_RATE)]
     pub photo_rate: f64,
     /// Samples per label shard (i2uv format).
     #[arg(long, default_value_t = DEFAULT_SHARD)]

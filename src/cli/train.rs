@@ -11,6 +11,7 @@ use crate::gpu::GpuContext;
 use crate::gradcheck::{format_table, GradCheckRow};
 use crate::hand::HandModel;
 use crate::model::{ModelConfig, Weights};
+use crate::synth::DEFAULT_PHOTO_RATE;
 use crate::train::augment::AugmentConfig;
 use crate::train::checkpoint::CHECKPOINT_FILE;
 use crate::train::loss::LossWeights;
@@ -35,6 +36,13 @@ pub struct TrainArgs {
     /// samples in this process as they are needed, COUNT per epoch (default 10000).
     #[arg(long)]
     pub data: DataSpec,
+    /// Photographs (every JPEG or PNG below DIR) for the backgrounds of `synth:` data, as
+    /// `i2uv synth --backgrounds` uses them; `python/fetch_backgrounds.py` fills such a folder.
+    #[arg(long, value_name = "DIR")]
+    pub backgrounds: Option<PathBuf>,
+    /// Share of `synth:` samples on a photograph when --backgrounds is given.
+    #[arg(long, default_value_t = DEFAULT_PHOTO_RATE)]
+    pub photo_rate: f64,
     /// Held-out dataset, validated (PA-MPJPE / PA-MPVPE) at each epoch's end.
     #[arg(long)]
     pub val: Option<PathBuf>,
@@ -142,6 +150,8 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<()> {
     let opts = TrainOptions {
         stage,
         data: args.data.clone(),
+        backgrounds: args.backgrounds.clone(),
+        photo_rate: args.photo_rate,
         val: args.val.clone(),
         val_limit: args.val_limit,
         val_every: args.val_every,
@@ -174,7 +184,7 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<()> {
         "{}: {} stage, data {}, {} steps per epoch, {} steps in all (from step {}); {:.2} GFLOP per sample, {:.0} MiB of activations and gradients",
         ctx.describe().lines().next().unwrap_or(""),
         stage.name(),
-        args.data,
+        trainer.data_name(),
         trainer.steps_per_epoch,
         total,
         trainer.step,

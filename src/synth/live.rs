@@ -13,7 +13,7 @@ use crate::gpu::GpuContext;
 use crate::hand::Intrinsics;
 use crate::synth::sample::DEFAULT_BATCH;
 use crate::synth::writer::depth_image;
-use crate::synth::{Assets, Generator, Sample, SynthConfig, DEPTH_UNIT};
+use crate::synth::{Assets, Generator, PhotoLibrary, Sample, SynthConfig, DEPTH_UNIT};
 
 /// The generator as a loader's source: epoch e renders indices e·count … (e + 1)·count − 1.
 pub struct LiveSource {
@@ -25,16 +25,18 @@ pub struct LiveSource {
 impl LiveSource {
     /// `config` (its size is the loader's S), `count` samples per epoch, rendered on `ctx`'s
     /// device with `i2uv synth`'s default render batch, each sample on the tile that command
-    /// gives it, so that the samples equal its files bit for bit. Give it a device of its own
+    /// gives it, so that the samples equal its files bit for bit (with `photos`, those of
+    /// `i2uv synth --backgrounds` on the same folder and photo rate). Give it a device of its own
     /// when another thread submits work to `ctx`'s: on lavapipe a submission waits for the one
     /// running, and two threads' submissions and waits on one device can stall each other.
     pub fn new(
         ctx: &GpuContext,
         config: SynthConfig,
         assets: Assets,
+        photos: Option<PhotoLibrary>,
         count: usize,
     ) -> Result<Self> {
-        let generator = Generator::new(ctx, config, assets, None, DEFAULT_BATCH)?;
+        let generator = Generator::new(ctx, config, assets, photos, DEFAULT_BATCH)?;
         Ok(Self {
             ctx: ctx.clone(),
             generator,
@@ -78,7 +80,17 @@ pub fn sample_data(s: Sample) -> SampleData {
 
 impl SampleSource for LiveSource {
     fn name(&self) -> String {
-        format!("synth:{}:{}", self.generator.config.seed, self.count)
+        let g = &self.generator;
+        let data = format!("synth:{}:{}", g.config.seed, self.count);
+        match &g.photos {
+            Some(p) => format!(
+                "{data} (backgrounds {}, {} photos, rate {})",
+                p.root.display(),
+                p.len(),
+                g.config.photo_rate
+            ),
+            None => data,
+        }
     }
 
     fn len(&self) -> usize {

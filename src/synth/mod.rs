@@ -58,6 +58,9 @@ pub use writer::{write_dataset, DatasetFormat, WriteOptions, WriteReport};
 /// Bumped whenever the same (seed, index) would give a different sample.
 pub const GENERATOR_VERSION: u32 = 1;
 
+/// Share of samples on a photograph when photographs are given (`--photo-rate`).
+pub const DEFAULT_PHOTO_RATE: f64 = 0.6;
+
 /// What a generator makes; everything else about a sample is drawn from (seed, index).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SynthConfig {
@@ -78,7 +81,7 @@ impl SynthConfig {
             size,
             side: SideChoice::Both,
             occluder_rate: 0.5,
-            photo_rate: 0.6,
+            photo_rate: DEFAULT_PHOTO_RATE,
         }
     }
 

@@ -32,7 +32,7 @@ use crate::ops::activation_grad::copy;
 use crate::ops::batch_norm_train::BnMode;
 use crate::ops::conv2d::{Activation, Conv2d, Conv2dDesc, Conv2dParams};
 use crate::synth::live::LiveSource;
-use crate::synth::{Assets, SynthConfig};
+use crate::synth::{Assets, PhotoLibrary, SynthConfig};
 use crate::train::augment::{AugmentConfig, Augmenter};
 use crate::train::checkpoint::{
     read_checkpoint, write_checkpoint, ResumePoint, RunIdentity, CHECKPOINT_FILE, EMA_WEIGHTS_FILE,
@@ -52,6 +52,11 @@ pub struct TrainOptions {
     pub stage: Stage,
     /// A dataset directory, or `synth:SEED:COUNT` (rendered in the process).
     pub data: DataSpec,
+    /// Photographs for the backgrounds of `synth:` data (`i2uv synth --backgrounds`); a dataset
+    /// directory has its backgrounds rendered in already.
+    pub backgrounds: Option<PathBuf>,
+    /// Share of `synth:` samples on a photograph when `backgrounds` is given.
+    pub photo_rate: f64,
     pub val: Option<PathBuf>,
     /// Validation samples used each epoch (the first ones of `val`).
     pub val_limit: usize,
@@ -442,15 +447,33 @@ impl<'a> Trainer<'a> {
         let s = config.input_size;
         let b = opts.batch;
         let source: Box<dyn SampleSource> = match &opts.data {
-            DataSpec::Dir(dir) => Box::new(Arc::new(Dataset::open(dir)?)),
+            DataSpec::Dir(dir) => {
+                if let Some(photos) = &opts.backgrounds {
+                    return Err(Error::InvalidArgument(format!(
+                        "--backgrounds {}: only synth: data is rendered during training; the dataset {} has its backgrounds already (give them to `i2uv synth` instead)",
+                        photos.display(),
+                        dir.display()
+                    )));
+                }
+                Box::new(Arc::new(Dataset::open(dir)?))
+            }
             // The network's S, the renderer's defaults, the run's hand. The renderer gets a
             // device of its own: on one device its submissions would queue behind the step's.
-            &DataSpec::Synth { seed, count } => Box::new(LiveSource::new(
-                &GpuContext::new()?,
-                SynthConfig::new(seed, s),
-                Assets::new(model.clone())?,
-                count as usize,
-            )?),
+            &DataSpec::Synth { seed, count } => {
+                let mut config = SynthConfig::new(seed, s);
+                config.photo_rate = opts.photo_rate;
+                let photos = match &opts.backgrounds {
+                    Some(dir) => Some(PhotoLibrary::open(dir)?),
+                    None => None,
+                };
+                Box::new(LiveSource::new(
+                    &GpuContext::new()?,
+                    config,
+                    Assets::new(model.clone())?,
+                    photos,
+                    count as usize,
+                )?)
+            }
         };
         let fine = FineHand::new(&model)?;
         let mut lo = LoaderOptions::new(b, s);
@@ -583,6 +606,12 @@ impl<'a> Trainer<'a> {
             _losses: graph.losses,
             _blur: plan.blur,
         })
+    }
+
+    /// Where the samples come from, as the loader names them (with the backgrounds of
+    /// `synth:` data).
+    pub fn data_name(&self) -> &str {
+        self.loader.source_name()
     }
 
     pub fn total_steps(&self) -> u64 {
