@@ -18,13 +18,9 @@ use i2uv::model::weights::read_tensor_file;
 use i2uv::synth::live::LiveSource;
 use i2uv::synth::{
     write_dataset, Assets, DatasetFormat, Generator, PhotoLibrary, SynthConfig, WriteOptions,
-    DEFAULT_PHOTO_RATE,
 };
-use i2uv::train::augment::AugmentConfig;
 use i2uv::train::checkpoint::CHECKPOINT_FILE;
 use i2uv::train::log::{read_log, LogLine, LOG_FILE};
-use i2uv::train::loss::LossWeights;
-use i2uv::train::net::Stage;
 use i2uv::train::netcheck::{tiny_config, tiny_weights};
 use i2uv::train::trainer::{TrainOptions, Trainer};
 use i2uv::GpuContext;
@@ -352,28 +348,13 @@ fn synth_with_backgrounds_serves_what_i2uv_synth_backgrounds_writes() {
     let config = tiny_config(SIZE);
     let weights = tiny_weights(&config, 4).unwrap();
     let opts = |data: &str, backgrounds: &Path| TrainOptions {
-        stage: Stage::Affine,
-        data: DataSpec::parse(data).unwrap(),
         backgrounds: Some(backgrounds.to_path_buf()),
         photo_rate: 0.25,
-        val: None,
-        val_limit: 0,
         epochs: 1,
-        batch: 2,
-        lr: 1e-3,
-        min_lr_ratio: 0.1,
-        warmup: 1,
-        weight_decay: 0.0,
-        ema: None,
-        loss: LossWeights::default(),
         augment: None,
-        seed: 1,
-        out: temp_dir("photo-run"),
-        checkpoint_every: 1000,
         max_steps: Some(1),
-        val_every: None,
-        time_limit: None,
         prefetch: 0,
+        ..common::train_options(DataSpec::parse(data).unwrap(), temp_dir("photo-run"))
     };
     let t = Trainer::new(ctx(), &weights, model().clone(), opts("synth:3:4", &photos)).unwrap();
     assert!(
@@ -464,28 +445,9 @@ fn a_run_on_synth_data_resumes_exactly() {
     let weights = tiny_weights(&config, 4).unwrap();
     let run = |out: PathBuf, max_steps: Option<u64>, resume: bool| {
         let opts = TrainOptions {
-            stage: Stage::Affine,
-            data: DataSpec::parse("synth:11:4").unwrap(),
-            backgrounds: None,
-            photo_rate: DEFAULT_PHOTO_RATE,
-            val: None,
-            val_limit: 0,
-            epochs: 2,
-            batch: 2,
-            lr: 1e-3,
-            min_lr_ratio: 0.1,
-            warmup: 1,
-            weight_decay: 0.0,
-            ema: None,
-            loss: LossWeights::default(),
-            augment: Some(AugmentConfig::default()),
-            seed: 1,
-            out: out.clone(),
-            checkpoint_every: 1000,
             max_steps,
-            val_every: None,
-            time_limit: None,
             prefetch: 2,
+            ..common::train_options(DataSpec::parse("synth:11:4").unwrap(), out.clone())
         };
         let mut t = Trainer::new(ctx(), &weights, model().clone(), opts).unwrap();
         assert_eq!(t.steps_per_epoch, 2);

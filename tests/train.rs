@@ -9,7 +9,6 @@ use std::sync::OnceLock;
 use common::ctx;
 use i2uv::hand::HandModel;
 use i2uv::model::weights::read_tensor_file;
-use i2uv::synth::DEFAULT_PHOTO_RATE;
 use i2uv::train::augment::AugmentConfig;
 use i2uv::train::checkpoint::{CHECKPOINT_FILE, EMA_WEIGHTS_FILE, WEIGHTS_FILE};
 use i2uv::train::log::{read_log, LogLine, LOG_FILE, PLOT_FILE};
@@ -34,32 +33,12 @@ fn dataset() -> &'static Path {
 
 fn options(out: PathBuf, batch: usize, epochs: u64) -> TrainOptions {
     TrainOptions {
-        stage: Stage::Affine,
-        data: dataset().to_path_buf().into(),
-        backgrounds: None,
-        photo_rate: DEFAULT_PHOTO_RATE,
-        val: None,
         val_limit: 8,
         epochs,
         batch,
-        lr: 1e-3,
-        min_lr_ratio: 0.1,
         warmup: 5,
-        weight_decay: 0.0,
-        ema: None,
-        loss: LossWeights {
-            uv: 1.0,
-            grad: 1.0,
-            verts: 1.0,
-        },
         augment: None,
-        seed: 1,
-        out,
-        checkpoint_every: 1000,
-        max_steps: None,
-        val_every: None,
-        time_limit: None,
-        prefetch: i2uv::data::DEFAULT_PREFETCH,
+        ..common::train_options(dataset().to_path_buf().into(), out)
     }
 }
 

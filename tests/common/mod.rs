@@ -110,3 +110,35 @@ pub fn write_synth(dir: &std::path::Path, seed: u64, size: usize, count: u64) {
     };
     write_dataset(ctx(), &mut g, &opts, &mut |_, _| {}).expect("dataset");
 }
+
+/// A short training run of batch 2 on `data`, its options spelt out once for every test: two
+/// epochs, lr 1e-3 after one warm-up step, augmentation on, no EMA, no validation.
+pub fn train_options(
+    data: i2uv::data::DataSpec,
+    out: PathBuf,
+) -> i2uv::train::trainer::TrainOptions {
+    i2uv::train::trainer::TrainOptions {
+        stage: i2uv::train::net::Stage::Affine,
+        data,
+        backgrounds: None,
+        photo_rate: i2uv::synth::DEFAULT_PHOTO_RATE,
+        val: None,
+        val_limit: 0,
+        epochs: 2,
+        batch: 2,
+        lr: 1e-3,
+        min_lr_ratio: 0.1,
+        warmup: 1,
+        weight_decay: 0.0,
+        ema: None,
+        loss: i2uv::train::loss::LossWeights::default(),
+        augment: Some(i2uv::train::augment::AugmentConfig::default()),
+        seed: 1,
+        out,
+        checkpoint_every: 1000,
+        max_steps: None,
+        val_every: None,
+        time_limit: None,
+        prefetch: i2uv::data::DEFAULT_PREFETCH,
+    }
+}
