@@ -73,10 +73,11 @@ fn network_gradients_match_the_f64_cpu_backward() {
 
 #[test]
 fn overfitting_eight_samples_drops_the_loss_tenfold() {
-    let config = tiny_config(64);
+    // S = 32 (the 64-pixel samples resized on load) memorises as 64 does in half the steps' time.
+    let config = tiny_config(32);
     let weights = tiny_weights(&config, 3).unwrap();
     let mut opts = options(temp_dir("overfit"), 8, 800);
-    // E_UV alone: E_verts and E_grad have floors at the coarse levels (an 8×8 map cannot hold
+    // E_UV alone: E_verts and E_grad have floors at the coarse levels (a 4×4 map cannot hold
     // the mesh exactly), so their sum cannot fall tenfold even when the maps are memorised.
     opts.loss = LossWeights {
         uv: 1.0,
