@@ -73,7 +73,7 @@ fn network_gradients_match_the_f64_cpu_backward() {
 
 #[test]
 fn overfitting_eight_samples_drops_the_loss_tenfold() {
-    // S = 32 (the 64-pixel samples resized on load) memorises as 64 does in half the steps' time.
+    // S = 32 (the 64-pixel samples resized on load): the same test on a quarter of the pixels.
     let config = tiny_config(32);
     let weights = tiny_weights(&config, 3).unwrap();
     let mut opts = options(temp_dir("overfit"), 8, 800);
