@@ -11,7 +11,10 @@ Procrustes-aligned mean per-joint and per-vertex errors in mm, as `i2uv train` v
 Also reports the wrist-relative MPJPE without rotation alignment (RR-MPJPE): the PA metrics
 forgive a wrong global rotation, this one does not. With --pred (the `--dump-pred` file of
 `i2uv eval` on the same --val and --val-limit: FreiHAND's [xyz, verts] in metres) it scores
-those predictions the same ways, beside the mean pose.
+those predictions the same ways, beside the mean pose. With --pred and --by KEY (a field of
+the held-out set's scenes.jsonl: pose, background, side, sleeve, ...) it also breaks both
+predictors' PA-MPJPE and RR-MPJPE down by that field's value, to show where the network is no
+better than the mean hand.
 
 Reads i2uv synth datasets (labels/*.safetensors); needs only numpy.
 """
@@ -82,6 +85,7 @@ def main():
     ap.add_argument("--val", required=True)
     ap.add_argument("--val-limit", type=int, default=200)
     ap.add_argument("--pred", help="`i2uv eval --dump-pred` output for the same samples")
+    ap.add_argument("--by", help="with --pred: break the joint errors down by this scenes.jsonl field")
     args = ap.parse_args()
     for key, name in [("joints3d", "PA-MPJPE"), ("vertices", "PA-MPVPE")]:
         mean = points(args.train, key).mean(0)
@@ -107,6 +111,45 @@ def main():
         g = labels(args.val, ["joints3d"], args.val_limit)["joints3d"]
         rr = np.linalg.norm((p - p[:, :1]) - (g - g[:, :1]), axis=2).mean()
         print(f"predictions RR-MPJPE: {1000 * rr:.2f} mm")
+        if args.by:
+            breakdown(args, mean, p, g)
+
+
+def scene_field(data, key, n):
+    """Field `key` of the first n lines of the dataset's scenes.jsonl, as strings."""
+    path = os.path.join(data, "scenes.jsonl")
+    if not os.path.exists(path):
+        raise SystemExit(f"{path}: missing (--by needs an i2uv synth dataset)")
+    with open(path) as f:
+        scenes = [json.loads(line) for line in f][:n]
+    if len(scenes) < n:
+        raise SystemExit(f"{path}: {len(scenes)} lines for {n} samples")
+    if any(key not in s for s in scenes):
+        raise SystemExit(f"{path}: not every line has the field {key!r} (has {sorted(scenes[0])})")
+    return [str(s[key]) for s in scenes]
+
+
+def breakdown(args, mean, pred, gt):
+    """PA-MPJPE and RR-MPJPE of the predictions and of the mean pose, per value of --by, worst
+    first. gt and pred are camera-frame joints; the mean pose is right-handed and wrist-relative."""
+    side = labels(args.val, ["side"], args.val_limit)["side"]
+    rel_p, rel_g = pred - pred[:, :1], gt - gt[:, :1]
+    mirrored = rel_g.copy()
+    mirrored[side == 1, :, 0] *= -1.0
+    pa = np.array([np.linalg.norm(procrustes(p, g) - g, axis=1).mean() for p, g in zip(pred, gt)])
+    pa_mean = np.array([np.linalg.norm(procrustes(mean, g) - g, axis=1).mean() for g in mirrored])
+    rr = np.linalg.norm(rel_p - rel_g, axis=2).mean(1)
+    rr_mean = np.linalg.norm(mean[None] - mirrored, axis=2).mean(1)
+    values = scene_field(args.val, args.by, len(gt))
+    rows = []
+    for v in sorted(set(values)):
+        m = np.array([x == v for x in values])
+        rows.append((pa[m].mean() / pa_mean[m].mean(), v, m.sum(), pa[m].mean(), pa_mean[m].mean(),
+                     rr[m].mean(), rr_mean[m].mean()))
+    print(f"\nby {args.by} (mm; ratio = predictions' PA-MPJPE over the mean pose's, worst first)")
+    print(f"{'value':>14} {'n':>4} {'PA pred':>8} {'PA mean':>8} {'ratio':>6} {'RR pred':>8} {'RR mean':>8}")
+    for ratio, v, n, a, b, c, d in sorted(rows, reverse=True):
+        print(f"{v:>14} {n:>4} {1000 * a:8.2f} {1000 * b:8.2f} {ratio:6.2f} {1000 * c:8.2f} {1000 * d:8.2f}")
 
 
 if __name__ == "__main__":

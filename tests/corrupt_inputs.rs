@@ -595,6 +595,7 @@ fn write_dataset_dir(dir: &Path) {
         side: SideChoice::Both,
         occluder_rate: 0.0,
         photo_rate: 0.0,
+        synergy_rate: 0.45,
         backgrounds: None,
         template: TemplateMeta {
             name: "test".into(),

@@ -556,15 +556,15 @@ fn pearson(a: &[f64], b: &[f64]) -> f64 {
 fn natural_poses_mix_gestures_and_synergies_deterministically_within_the_limits() {
     let m = model();
     let dofs = &m.rig.dofs;
-    let draw = |seed: u64| {
+    let draw = |seed: u64, synergy: f64| {
         let mut rng = Rng::new(seed);
         (0..2000)
-            .map(|_| HandPose::natural(&mut rng, dofs).unwrap())
+            .map(|_| HandPose::natural(&mut rng, dofs, synergy).unwrap())
             .collect::<Vec<_>>()
     };
-    let a = draw(5);
-    assert_eq!(a, draw(5));
-    assert_ne!(a, draw(6));
+    let a = draw(5, SYNERGY_SHARE);
+    assert_eq!(a, draw(5, SYNERGY_SHARE));
+    assert_ne!(a, draw(6, SYNERGY_SHARE));
     let mut names: Vec<&str> = GESTURE_WEIGHTS.iter().map(|g| g.0).collect();
     names.sort();
     let mut all = NAMED_POSES.to_vec();
@@ -575,20 +575,28 @@ fn natural_poses_mix_gestures_and_synergies_deterministically_within_the_limits(
             .unwrap_or_else(|e| panic!("{name}: {e}"));
         assert_eq!(p.global, [0.0; 3]);
     }
-    let share = |n: &str| a.iter().filter(|x| x.1 == n).count() as f64 / a.len() as f64;
-    assert!(
-        (share("synergy") - SYNERGY_SHARE).abs() < 0.04,
-        "{}",
-        share("synergy")
-    );
-    let total: f32 = GESTURE_WEIGHTS.iter().map(|g| g.1).sum();
-    for (g, w) in GESTURE_WEIGHTS {
-        let want = (1.0 - SYNERGY_SHARE) * (w / total) as f64;
+    // The gestures keep their relative weights at any synergy share.
+    for synergy in [SYNERGY_SHARE, 0.15] {
+        let a = if synergy == SYNERGY_SHARE {
+            a.clone()
+        } else {
+            draw(8, synergy)
+        };
+        let share = |n: &str| a.iter().filter(|x| x.1 == n).count() as f64 / a.len() as f64;
         assert!(
-            (share(g) - want).abs() < 0.02,
-            "{g}: {} vs {want}",
-            share(g)
+            (share("synergy") - synergy).abs() < 0.04,
+            "{synergy}: {}",
+            share("synergy")
         );
+        let total: f32 = GESTURE_WEIGHTS.iter().map(|g| g.1).sum();
+        for (g, w) in GESTURE_WEIGHTS {
+            let want = (1.0 - synergy) * (w / total) as f64;
+            assert!(
+                (share(g) - want).abs() < 0.02,
+                "{synergy}, {g}: {} vs {want}",
+                share(g)
+            );
+        }
     }
     // The synergy sampler: fingers curl together (ring and little most tightly with their
     // neighbours), and the thumb opposes as the fingers close.

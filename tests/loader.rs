@@ -388,6 +388,84 @@ fn synth_with_backgrounds_serves_what_i2uv_synth_backgrounds_writes() {
 }
 
 #[test]
+fn a_synergy_rate_gives_synth_and_train_the_same_poses() {
+    // All named gestures: `i2uv synth --synergy-rate 0` and `train --synergy-rate 0` render
+    // the same samples, and they are other poses than the default mix's.
+    let mut config = SynthConfig::new(SEED, SIZE);
+    config.synergy_rate = 0.0;
+    let dir = temp_dir("gesture-data");
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut g = Generator::new(
+        ctx(),
+        config.clone(),
+        Assets::new(model().clone()).unwrap(),
+        None,
+        i2uv::synth::sample::DEFAULT_BATCH,
+    )
+    .unwrap();
+    let opts = WriteOptions {
+        out: dir.clone(),
+        count: 6,
+        format: DatasetFormat::I2uv,
+        overwrite: false,
+        shard_size: 4,
+    };
+    write_dataset(ctx(), &mut g, &opts, &mut |_, _| {}).unwrap();
+    let stored = Dataset::open(&dir).unwrap();
+    let meta = std::fs::read_to_string(dir.join("meta.json")).unwrap();
+    assert!(meta.contains("\"synergy_rate\": 0.0"), "{meta}");
+    let scenes = std::fs::read_to_string(dir.join("scenes.jsonl")).unwrap();
+    assert_eq!(scenes.lines().count(), 6);
+    assert!(!scenes.contains("\"pose\":\"synergy\""), "{scenes}");
+
+    let mut source = live_on(config, None, 6);
+    assert!(
+        source.name().contains("synergy rate 0"),
+        "{}",
+        source.name()
+    );
+    let indices = [0, 1, 2, 3, 4, 5];
+    let default = live(6).samples(&indices).unwrap();
+    let rendered = source.samples(&indices).unwrap();
+    for r in &rendered {
+        same_sample(r, &stored.sample(r.index).unwrap());
+    }
+    assert!(
+        rendered
+            .iter()
+            .zip(&default)
+            .any(|(a, b)| a.joints3d != b.joints3d),
+        "the synergy rate changed no pose"
+    );
+
+    let config = tiny_config(SIZE);
+    let weights = tiny_weights(&config, 4).unwrap();
+    let opts = |rate: f64| TrainOptions {
+        synergy_rate: rate,
+        epochs: 1,
+        augment: None,
+        max_steps: Some(1),
+        prefetch: 0,
+        ..common::train_options(
+            DataSpec::parse("synth:3:4").unwrap(),
+            temp_dir("gesture-run"),
+        )
+    };
+    let t = Trainer::new(ctx(), &weights, model().clone(), opts(0.0)).unwrap();
+    assert!(
+        t.data_name().contains("synergy rate 0"),
+        "{}",
+        t.data_name()
+    );
+    let err = Trainer::new(ctx(), &weights, model().clone(), opts(1.5))
+        .map(|_| ())
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("synergy rate 1.5"), "{err}");
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
 fn data_arguments_parse_or_say_what_is_wrong() {
     assert_eq!(
         DataSpec::parse("synth:5").unwrap(),

@@ -11,6 +11,7 @@ use clap::{Args, Subcommand};
 use crate::eval::driver::FreihandPred;
 use crate::gpu::GpuContext;
 use crate::hand::render::write_png;
+use crate::hand::SYNERGY_SHARE;
 use crate::hand::{HandModel, TemplateMesh};
 use crate::synth::preview::{annotate, contact_sheet, edges, Overlay};
 use crate::synth::sample::DEFAULT_BATCH;
@@ -70,6 +71,10 @@ pub struct GenerateArgs {
     /// Probability of a photographic background when --backgrounds is given.
     #[arg(long, default_value_t = DEFAULT_PHOTO_RATE)]
     pub photo_rate: f64,
+    /// Share of poses from the synergy sampler; the rest are named gestures (pointing,
+    /// victory, grasps, ...).
+    #[arg(long, default_value_t = SYNERGY_SHARE)]
+    pub synergy_rate: f64,
     /// Samples per label shard (i2uv format).
     #[arg(long, default_value_t = DEFAULT_SHARD)]
     pub shard_size: usize,
@@ -184,6 +189,7 @@ fn generate(a: &GenerateArgs) -> anyhow::Result<()> {
     config.side = a.side.parse::<SideChoice>()?;
     config.occluder_rate = a.occluders;
     config.photo_rate = a.photo_rate;
+    config.synergy_rate = a.synergy_rate;
     let photos = match &a.backgrounds {
         Some(dir) => Some(PhotoLibrary::open(dir)?),
         None => None,

@@ -10,6 +10,7 @@ use crate::data::{DataSpec, DEFAULT_PREFETCH};
 use crate::gpu::GpuContext;
 use crate::gradcheck::{format_table, GradCheckRow};
 use crate::hand::HandModel;
+use crate::hand::SYNERGY_SHARE;
 use crate::model::{ModelConfig, Weights};
 use crate::synth::DEFAULT_PHOTO_RATE;
 use crate::train::augment::AugmentConfig;
@@ -43,6 +44,9 @@ pub struct TrainArgs {
     /// Share of `synth:` samples on a photograph when --backgrounds is given.
     #[arg(long, default_value_t = DEFAULT_PHOTO_RATE)]
     pub photo_rate: f64,
+    /// Share of `synth:` poses from the synergy sampler; the rest are named gestures.
+    #[arg(long, default_value_t = SYNERGY_SHARE)]
+    pub synergy_rate: f64,
     /// Held-out dataset, validated (PA-MPJPE / PA-MPVPE) at each epoch's end.
     #[arg(long)]
     pub val: Option<PathBuf>,
@@ -152,6 +156,7 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<()> {
         data: args.data.clone(),
         backgrounds: args.backgrounds.clone(),
         photo_rate: args.photo_rate,
+        synergy_rate: args.synergy_rate,
         val: args.val.clone(),
         val_limit: args.val_limit,
         val_every: args.val_every,

@@ -138,6 +138,9 @@ pub struct Meta {
     pub side: SideChoice,
     pub occluder_rate: f64,
     pub photo_rate: f64,
+    /// Share of synergy poses (older datasets: the default).
+    #[serde(default = "default_synergy_rate")]
+    pub synergy_rate: f64,
     pub backgrounds: Option<BackgroundsMeta>,
     pub template: TemplateMeta,
     pub render_batch: usize,
@@ -150,6 +153,10 @@ pub struct Meta {
     pub files: BTreeMap<String, String>,
     #[serde(default)]
     pub tensors: BTreeMap<String, String>,
+}
+
+fn default_synergy_rate() -> f64 {
+    crate::hand::SYNERGY_SHARE
 }
 
 /// A JSON file, parsed; errors name the file.

@@ -103,8 +103,8 @@ pub const GESTURE_WEIGHTS: [(&str, f32); 19] = [
     ("hook", 0.5),
 ];
 
-/// Share of [`HandPose::natural`]'s poses drawn by the synergy sampler ([`HandPose::random`])
-/// instead of from the gesture library.
+/// Default share of [`HandPose::natural`]'s poses drawn by the synergy sampler
+/// ([`HandPose::random`]) instead of from the gesture library.
 pub const SYNERGY_SHARE: f64 = 0.45;
 
 fn thumb(cmc_flex: f32, cmc_abduct: f32, cmc_roll: f32, mcp_flex: f32, ip_flex: f32) -> ThumbPose {
@@ -482,12 +482,16 @@ impl HandPose {
         Self::from_dofs(global, &d)
     }
 
-    /// A pose as people make them: with probability [`SYNERGY_SHARE`] one of
-    /// [`HandPose::random`], else a named gesture drawn by [`GESTURE_WEIGHTS`] with every joint
-    /// jittered (σ = 0.08 rad) and clamped into the limits. Returns the gesture's name, or
-    /// `"synergy"`. The global rotation is zero.
-    pub fn natural(rng: &mut Rng, dofs: &[Dof]) -> Result<(Self, &'static str)> {
-        if rng.next_f64() < SYNERGY_SHARE {
+    /// A pose as people make them: with probability `synergy_share` (by default
+    /// [`SYNERGY_SHARE`]) one of [`HandPose::random`], else a named gesture drawn by
+    /// [`GESTURE_WEIGHTS`] with every joint jittered (σ = 0.08 rad) and clamped into the limits.
+    /// Returns the gesture's name, or `"synergy"`. The global rotation is zero.
+    pub fn natural(
+        rng: &mut Rng,
+        dofs: &[Dof],
+        synergy_share: f64,
+    ) -> Result<(Self, &'static str)> {
+        if rng.next_f64() < synergy_share {
             return Ok((Self::random(rng, dofs, false), "synergy"));
         }
         let total: f32 = GESTURE_WEIGHTS.iter().map(|w| w.1).sum();

@@ -10,7 +10,7 @@
 use crate::data::{SampleData, SampleSource};
 use crate::error::Result;
 use crate::gpu::GpuContext;
-use crate::hand::Intrinsics;
+use crate::hand::{Intrinsics, SYNERGY_SHARE};
 use crate::synth::sample::DEFAULT_BATCH;
 use crate::synth::writer::depth_image;
 use crate::synth::{Assets, Generator, PhotoLibrary, Sample, SynthConfig, DEPTH_UNIT};
@@ -81,15 +81,23 @@ pub fn sample_data(s: Sample) -> SampleData {
 impl SampleSource for LiveSource {
     fn name(&self) -> String {
         let g = &self.generator;
-        let data = format!("synth:{}:{}", g.config.seed, self.count);
-        match &g.photos {
-            Some(p) => format!(
-                "{data} (backgrounds {}, {} photos, rate {})",
+        let mut notes = Vec::new();
+        if g.config.synergy_rate != SYNERGY_SHARE {
+            notes.push(format!("synergy rate {}", g.config.synergy_rate));
+        }
+        if let Some(p) = &g.photos {
+            notes.push(format!(
+                "backgrounds {}, {} photos, rate {}",
                 p.root.display(),
                 p.len(),
                 g.config.photo_rate
-            ),
-            None => data,
+            ));
+        }
+        let data = format!("synth:{}:{}", g.config.seed, self.count);
+        if notes.is_empty() {
+            data
+        } else {
+            format!("{data} ({})", notes.join("; "))
         }
     }
 

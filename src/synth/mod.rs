@@ -43,7 +43,7 @@ pub mod writer;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
-use crate::hand::{HandModel, HandShape};
+use crate::hand::{HandModel, HandShape, SYNERGY_SHARE};
 
 pub use crate::data::format::{
     side_code, side_from_code, SideChoice, DEPTH_UNIT, MASK_HIDDEN, MASK_VISIBLE,
@@ -72,6 +72,9 @@ pub struct SynthConfig {
     pub occluder_rate: f64,
     /// Probability of a photographic background when photographs are given.
     pub photo_rate: f64,
+    /// Share of poses from the synergy sampler; the rest are named gestures
+    /// ([`HandPose::natural`](crate::hand::HandPose::natural)).
+    pub synergy_rate: f64,
 }
 
 impl SynthConfig {
@@ -82,6 +85,7 @@ impl SynthConfig {
             side: SideChoice::Both,
             occluder_rate: 0.5,
             photo_rate: DEFAULT_PHOTO_RATE,
+            synergy_rate: SYNERGY_SHARE,
         }
     }
 
@@ -95,6 +99,7 @@ impl SynthConfig {
         for (name, p) in [
             ("occluder rate", self.occluder_rate),
             ("photo rate", self.photo_rate),
+            ("synergy rate", self.synergy_rate),
         ] {
             if !(0.0..=1.0).contains(&p) {
                 return Err(Error::InvalidArgument(format!(

@@ -636,7 +636,8 @@ impl Scene {
         };
 
         let mut rng = stream(seed, index, 2);
-        let (mut pose, gesture) = HandPose::natural(&mut rng, &model.rig.dofs)?;
+        let (mut pose, gesture) =
+            HandPose::natural(&mut rng, &model.rig.dofs, config.synergy_rate)?;
 
         let mut rng = stream(seed, index, 3);
         let shape = HandShape::random(&mut rng);

@@ -480,6 +480,7 @@ pub fn meta_for(
         } else {
             0.0
         },
+        synergy_rate: c.synergy_rate,
         backgrounds: generator.photos.as_ref().map(|p| BackgroundsMeta {
             files: p.len(),
             fingerprint: p.fingerprint(),

@@ -57,6 +57,8 @@ pub struct TrainOptions {
     pub backgrounds: Option<PathBuf>,
     /// Share of `synth:` samples on a photograph when `backgrounds` is given.
     pub photo_rate: f64,
+    /// Share of `synth:` poses from the synergy sampler; the rest are named gestures.
+    pub synergy_rate: f64,
     pub val: Option<PathBuf>,
     /// Validation samples used each epoch (the first ones of `val`).
     pub val_limit: usize,
@@ -462,6 +464,7 @@ impl<'a> Trainer<'a> {
             &DataSpec::Synth { seed, count } => {
                 let mut config = SynthConfig::new(seed, s);
                 config.photo_rate = opts.photo_rate;
+                config.synergy_rate = opts.synergy_rate;
                 let photos = match &opts.backgrounds {
                     Some(dir) => Some(PhotoLibrary::open(dir)?),
                     None => None,

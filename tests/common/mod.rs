@@ -122,6 +122,7 @@ pub fn train_options(
         data,
         backgrounds: None,
         photo_rate: i2uv::synth::DEFAULT_PHOTO_RATE,
+        synergy_rate: i2uv::hand::SYNERGY_SHARE,
         val: None,
         val_limit: 0,
         epochs: 2,
