@@ -297,6 +297,28 @@ fn write_photos(dir: &Path) {
     .unwrap();
 }
 
+/// Six samples of `config` written to `dir` by `i2uv synth`'s writer (two label shards).
+fn write_six(config: &SynthConfig, photos: Option<&Path>, dir: &Path) -> Dataset {
+    let _ = std::fs::remove_dir_all(dir);
+    let mut g = Generator::new(
+        ctx(),
+        config.clone(),
+        Assets::new(model().clone()).unwrap(),
+        photos.map(|p| PhotoLibrary::open(p).unwrap()),
+        i2uv::synth::sample::DEFAULT_BATCH,
+    )
+    .unwrap();
+    let opts = WriteOptions {
+        out: dir.to_path_buf(),
+        count: 6,
+        format: DatasetFormat::I2uv,
+        overwrite: false,
+        shard_size: 4,
+    };
+    write_dataset(ctx(), &mut g, &opts, &mut |_, _| {}).unwrap();
+    Dataset::open(dir).unwrap()
+}
+
 #[test]
 fn synth_with_backgrounds_serves_what_i2uv_synth_backgrounds_writes() {
     let photos = temp_dir("photos");
@@ -304,24 +326,7 @@ fn synth_with_backgrounds_serves_what_i2uv_synth_backgrounds_writes() {
     let mut config = SynthConfig::new(SEED, SIZE);
     config.photo_rate = 1.0;
     let dir = temp_dir("photo-data");
-    let _ = std::fs::remove_dir_all(&dir);
-    let mut g = Generator::new(
-        ctx(),
-        config.clone(),
-        Assets::new(model().clone()).unwrap(),
-        Some(PhotoLibrary::open(&photos).unwrap()),
-        i2uv::synth::sample::DEFAULT_BATCH,
-    )
-    .unwrap();
-    let opts = WriteOptions {
-        out: dir.clone(),
-        count: 6,
-        format: DatasetFormat::I2uv,
-        overwrite: false,
-        shard_size: 4,
-    };
-    write_dataset(ctx(), &mut g, &opts, &mut |_, _| {}).unwrap();
-    let stored = Dataset::open(&dir).unwrap();
+    let stored = write_six(&config, Some(&photos), &dir);
 
     let mut source = live_on(config, Some(&photos), 6);
     assert!(source.name().contains("2 photos"), "{}", source.name());
@@ -394,24 +399,7 @@ fn a_synergy_rate_gives_synth_and_train_the_same_poses() {
     let mut config = SynthConfig::new(SEED, SIZE);
     config.synergy_rate = 0.0;
     let dir = temp_dir("gesture-data");
-    let _ = std::fs::remove_dir_all(&dir);
-    let mut g = Generator::new(
-        ctx(),
-        config.clone(),
-        Assets::new(model().clone()).unwrap(),
-        None,
-        i2uv::synth::sample::DEFAULT_BATCH,
-    )
-    .unwrap();
-    let opts = WriteOptions {
-        out: dir.clone(),
-        count: 6,
-        format: DatasetFormat::I2uv,
-        overwrite: false,
-        shard_size: 4,
-    };
-    write_dataset(ctx(), &mut g, &opts, &mut |_, _| {}).unwrap();
-    let stored = Dataset::open(&dir).unwrap();
+    let stored = write_six(&config, None, &dir);
     let meta = std::fs::read_to_string(dir.join("meta.json")).unwrap();
     assert!(meta.contains("\"synergy_rate\": 0.0"), "{meta}");
     let scenes = std::fs::read_to_string(dir.join("scenes.jsonl")).unwrap();
