@@ -428,28 +428,35 @@ fn a_synergy_rate_gives_synth_and_train_the_same_poses() {
 
     let config = tiny_config(SIZE);
     let weights = tiny_weights(&config, 4).unwrap();
-    let opts = |rate: f64| TrainOptions {
-        synergy_rate: rate,
+    let opts = |data: &str, rate: f64| TrainOptions {
+        synergy_rate: Some(rate),
         epochs: 1,
         augment: None,
         max_steps: Some(1),
         prefetch: 0,
-        ..common::train_options(
-            DataSpec::parse("synth:3:4").unwrap(),
-            temp_dir("gesture-run"),
-        )
+        ..common::train_options(DataSpec::parse(data).unwrap(), temp_dir("gesture-run"))
     };
-    let t = Trainer::new(ctx(), &weights, model().clone(), opts(0.0)).unwrap();
+    let t = Trainer::new(ctx(), &weights, model().clone(), opts("synth:3:4", 0.0)).unwrap();
     assert!(
         t.data_name().contains("synergy rate 0"),
         "{}",
         t.data_name()
     );
-    let err = Trainer::new(ctx(), &weights, model().clone(), opts(1.5))
+    let err = Trainer::new(ctx(), &weights, model().clone(), opts("synth:3:4", 1.5))
         .map(|_| ())
         .unwrap_err()
         .to_string();
     assert!(err.contains("synergy rate 1.5"), "{err}");
+    // A dataset on disk has its poses: a rate for it is refused, not ignored.
+    let dir_arg = dir.display().to_string();
+    let err = Trainer::new(ctx(), &weights, model().clone(), opts(&dir_arg, 0.0))
+        .map(|_| ())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("--synergy-rate") && err.contains("synth:"),
+        "{err}"
+    );
     let _ = std::fs::remove_dir_all(dir);
 }
 

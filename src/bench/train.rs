@@ -23,7 +23,6 @@ use crate::bench::model::median;
 use crate::data::{DataSpec, DEFAULT_PREFETCH};
 use crate::gpu::GpuContext;
 use crate::hand::HandModel;
-use crate::hand::SYNERGY_SHARE;
 use crate::model::{ModelConfig, Weights};
 use crate::synth::DEFAULT_PHOTO_RATE;
 use crate::train::augment::AugmentConfig;
@@ -88,7 +87,7 @@ pub fn run(args: &TrainBenchArgs) -> anyhow::Result<()> {
         data: args.data.clone(),
         backgrounds: None,
         photo_rate: DEFAULT_PHOTO_RATE,
-        synergy_rate: SYNERGY_SHARE,
+        synergy_rate: None,
         val: None,
         val_limit: 0,
         epochs: 1,

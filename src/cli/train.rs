@@ -10,7 +10,6 @@ use crate::data::{DataSpec, DEFAULT_PREFETCH};
 use crate::gpu::GpuContext;
 use crate::gradcheck::{format_table, GradCheckRow};
 use crate::hand::HandModel;
-use crate::hand::SYNERGY_SHARE;
 use crate::model::{ModelConfig, Weights};
 use crate::synth::DEFAULT_PHOTO_RATE;
 use crate::train::augment::AugmentConfig;
@@ -44,9 +43,10 @@ pub struct TrainArgs {
     /// Share of `synth:` samples on a photograph when --backgrounds is given.
     #[arg(long, default_value_t = DEFAULT_PHOTO_RATE)]
     pub photo_rate: f64,
-    /// Share of `synth:` poses from the synergy sampler; the rest are named gestures.
-    #[arg(long, default_value_t = SYNERGY_SHARE)]
-    pub synergy_rate: f64,
+    /// Share of `synth:` poses from the synergy sampler; the rest are named gestures
+    /// [default: 0.45, as `i2uv synth`].
+    #[arg(long)]
+    pub synergy_rate: Option<f64>,
     /// Held-out dataset, validated (PA-MPJPE / PA-MPVPE) at each epoch's end.
     #[arg(long)]
     pub val: Option<PathBuf>,

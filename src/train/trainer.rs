@@ -57,8 +57,9 @@ pub struct TrainOptions {
     pub backgrounds: Option<PathBuf>,
     /// Share of `synth:` samples on a photograph when `backgrounds` is given.
     pub photo_rate: f64,
-    /// Share of `synth:` poses from the synergy sampler; the rest are named gestures.
-    pub synergy_rate: f64,
+    /// Share of `synth:` poses from the synergy sampler, the rest named gestures; `None`: the
+    /// renderer's default ([`crate::hand::SYNERGY_SHARE`]).
+    pub synergy_rate: Option<f64>,
     pub val: Option<PathBuf>,
     /// Validation samples used each epoch (the first ones of `val`).
     pub val_limit: usize,
@@ -457,6 +458,12 @@ impl<'a> Trainer<'a> {
                         dir.display()
                     )));
                 }
+                if let Some(rate) = opts.synergy_rate {
+                    return Err(Error::InvalidArgument(format!(
+                        "--synergy-rate {rate}: only synth: data is rendered during training; the dataset {} has its poses already (give the rate to `i2uv synth` instead)",
+                        dir.display()
+                    )));
+                }
                 Box::new(Arc::new(Dataset::open(dir)?))
             }
             // The network's S, the renderer's defaults, the run's hand. The renderer gets a
@@ -464,7 +471,9 @@ impl<'a> Trainer<'a> {
             &DataSpec::Synth { seed, count } => {
                 let mut config = SynthConfig::new(seed, s);
                 config.photo_rate = opts.photo_rate;
-                config.synergy_rate = opts.synergy_rate;
+                if let Some(rate) = opts.synergy_rate {
+                    config.synergy_rate = rate;
+                }
                 let photos = match &opts.backgrounds {
                     Some(dir) => Some(PhotoLibrary::open(dir)?),
                     None => None,

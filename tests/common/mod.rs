@@ -122,7 +122,7 @@ pub fn train_options(
         data,
         backgrounds: None,
         photo_rate: i2uv::synth::DEFAULT_PHOTO_RATE,
-        synergy_rate: i2uv::hand::SYNERGY_SHARE,
+        synergy_rate: None,
         val: None,
         val_limit: 0,
         epochs: 2,
