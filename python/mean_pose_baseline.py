@@ -79,6 +79,11 @@ def procrustes(pred, gt):
     return scale * p @ r + mg
 
 
+def pa_errors(preds, gts):
+    """Per sample: the mean distance of the Procrustes-aligned points to the ground truth."""
+    return np.array([np.linalg.norm(procrustes(p, g) - g, axis=1).mean() for p, g in zip(preds, gts)])
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--train", required=True)
@@ -87,32 +92,39 @@ def main():
     ap.add_argument("--pred", help="`i2uv eval --dump-pred` output for the same samples")
     ap.add_argument("--by", help="with --pred: break the joint errors down by this scenes.jsonl field")
     args = ap.parse_args()
+    if args.by and not args.pred:
+        raise SystemExit("--by needs --pred")
+    # Per sample, for --by: the mean pose's PA and RR joint errors.
+    mean_errors = {}
     for key, name in [("joints3d", "PA-MPJPE"), ("vertices", "PA-MPVPE")]:
         mean = points(args.train, key).mean(0)
         val = points(args.val, key, args.val_limit)
-        err = [np.linalg.norm(procrustes(mean, g) - g, axis=1).mean() for g in val]
-        print(f"mean-pose {name} over {len(val)} samples: {1000 * np.mean(err):.2f} mm")
-    mean = points(args.train, "joints3d").mean(0)
-    val = points(args.val, "joints3d", args.val_limit)
-    rr = np.linalg.norm(val - mean, axis=2).mean()
-    print(f"mean-pose RR-MPJPE over {len(val)} samples: {1000 * rr:.2f} mm")
-    if args.pred:
-        with open(args.pred) as f:
-            xyz, verts = json.load(f)
-        for key, name, pred in [("joints3d", "joints", xyz), ("vertices", "vertices", verts)]:
-            pred = np.asarray(pred, dtype=np.float64)
-            gt = labels(args.val, [key], args.val_limit)[key]
-            if pred.shape != gt.shape:
-                raise SystemExit(f"{args.pred}: {name} are {pred.shape}, the labels {gt.shape}")
-            err = [np.linalg.norm(procrustes(p, g) - g, axis=1).mean() for p, g in zip(pred, gt)]
-            label = "PA-MPJPE" if key == "joints3d" else "PA-MPVPE"
-            print(f"predictions {label}: {1000 * np.mean(err):.2f} mm")
-        p = np.asarray(xyz, dtype=np.float64)
-        g = labels(args.val, ["joints3d"], args.val_limit)["joints3d"]
-        rr = np.linalg.norm((p - p[:, :1]) - (g - g[:, :1]), axis=2).mean()
-        print(f"predictions RR-MPJPE: {1000 * rr:.2f} mm")
-        if args.by:
-            breakdown(args, mean, p, g)
+        err = pa_errors([mean] * len(val), val)
+        print(f"mean-pose {name} over {len(val)} samples: {1000 * err.mean():.2f} mm")
+        if key == "joints3d":
+            mean_errors["PA"] = err
+            mean_errors["RR"] = np.linalg.norm(val - mean, axis=2).mean(1)
+    print(f"mean-pose RR-MPJPE over {len(val)} samples: {1000 * mean_errors['RR'].mean():.2f} mm")
+    if not args.pred:
+        return
+    with open(args.pred) as f:
+        xyz, verts = json.load(f)
+    pred_errors = {}
+    for key, name, pred in [("joints3d", "joints", xyz), ("vertices", "vertices", verts)]:
+        pred = np.asarray(pred, dtype=np.float64)
+        gt = labels(args.val, [key], args.val_limit)[key]
+        if pred.shape != gt.shape:
+            raise SystemExit(f"{args.pred}: {name} are {pred.shape}, the labels {gt.shape}")
+        err = pa_errors(pred, gt)
+        label = "PA-MPJPE" if key == "joints3d" else "PA-MPVPE"
+        print(f"predictions {label}: {1000 * err.mean():.2f} mm")
+        if key == "joints3d":
+            pred_errors["PA"] = err
+            rel = (pred - pred[:, :1]) - (gt - gt[:, :1])
+            pred_errors["RR"] = np.linalg.norm(rel, axis=2).mean(1)
+    print(f"predictions RR-MPJPE: {1000 * pred_errors['RR'].mean():.2f} mm")
+    if args.by:
+        breakdown(args, pred_errors, mean_errors)
 
 
 def scene_field(data, key, n):
@@ -126,26 +138,18 @@ def scene_field(data, key, n):
         raise SystemExit(f"{path}: {len(scenes)} lines for {n} samples")
     if any(key not in s for s in scenes):
         raise SystemExit(f"{path}: not every line has the field {key!r} (has {sorted(scenes[0])})")
-    return [str(s[key]) for s in scenes]
+    return np.array([str(s[key]) for s in scenes])
 
 
-def breakdown(args, mean, pred, gt):
-    """PA-MPJPE and RR-MPJPE of the predictions and of the mean pose, per value of --by, worst
-    first. gt and pred are camera-frame joints; the mean pose is right-handed and wrist-relative."""
-    side = labels(args.val, ["side"], args.val_limit)["side"]
-    rel_p, rel_g = pred - pred[:, :1], gt - gt[:, :1]
-    mirrored = rel_g.copy()
-    mirrored[side == 1, :, 0] *= -1.0
-    pa = np.array([np.linalg.norm(procrustes(p, g) - g, axis=1).mean() for p, g in zip(pred, gt)])
-    pa_mean = np.array([np.linalg.norm(procrustes(mean, g) - g, axis=1).mean() for g in mirrored])
-    rr = np.linalg.norm(rel_p - rel_g, axis=2).mean(1)
-    rr_mean = np.linalg.norm(mean[None] - mirrored, axis=2).mean(1)
-    values = scene_field(args.val, args.by, len(gt))
+def breakdown(args, pred, mean):
+    """The per-sample PA and RR joint errors of the predictions and of the mean pose, averaged
+    per value of --by, worst ratio first."""
+    values = scene_field(args.val, args.by, len(pred["PA"]))
     rows = []
     for v in sorted(set(values)):
-        m = np.array([x == v for x in values])
-        rows.append((pa[m].mean() / pa_mean[m].mean(), v, m.sum(), pa[m].mean(), pa_mean[m].mean(),
-                     rr[m].mean(), rr_mean[m].mean()))
+        m = values == v
+        pa, pa_mean = pred["PA"][m].mean(), mean["PA"][m].mean()
+        rows.append((pa / pa_mean, v, m.sum(), pa, pa_mean, pred["RR"][m].mean(), mean["RR"][m].mean()))
     print(f"\nby {args.by} (mm; ratio = predictions' PA-MPJPE over the mean pose's, worst first)")
     print(f"{'value':>14} {'n':>4} {'PA pred':>8} {'PA mean':>8} {'ratio':>6} {'RR pred':>8} {'RR mean':>8}")
     for ratio, v, n, a, b, c, d in sorted(rows, reverse=True):

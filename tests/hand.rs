@@ -6,8 +6,8 @@ use i2uv::cpu::Rng;
 use i2uv::hand::fine::FineHand;
 use i2uv::hand::skinning::{TEMPLATE_OBJ, TEMPLATE_RIG};
 use i2uv::hand::{
-    HandModel, HandPose, HandShape, Rig, Side, TemplateMesh, GESTURE_WEIGHTS, NAMED_POSES,
-    SYNERGY_SHARE,
+    HandModel, HandPose, HandShape, Rig, Side, TemplateMesh, DEFAULT_SYNERGY_RATE, GESTURE_WEIGHTS,
+    NAMED_POSES,
 };
 
 fn model() -> HandModel {
@@ -562,9 +562,9 @@ fn natural_poses_mix_gestures_and_synergies_deterministically_within_the_limits(
             .map(|_| HandPose::natural(&mut rng, dofs, synergy).unwrap())
             .collect::<Vec<_>>()
     };
-    let a = draw(5, SYNERGY_SHARE);
-    assert_eq!(a, draw(5, SYNERGY_SHARE));
-    assert_ne!(a, draw(6, SYNERGY_SHARE));
+    let a = draw(5, DEFAULT_SYNERGY_RATE);
+    assert_eq!(a, draw(5, DEFAULT_SYNERGY_RATE));
+    assert_ne!(a, draw(6, DEFAULT_SYNERGY_RATE));
     let mut names: Vec<&str> = GESTURE_WEIGHTS.iter().map(|g| g.0).collect();
     names.sort();
     let mut all = NAMED_POSES.to_vec();
@@ -576,12 +576,8 @@ fn natural_poses_mix_gestures_and_synergies_deterministically_within_the_limits(
         assert_eq!(p.global, [0.0; 3]);
     }
     // The gestures keep their relative weights at any synergy share.
-    for synergy in [SYNERGY_SHARE, 0.15] {
-        let a = if synergy == SYNERGY_SHARE {
-            a.clone()
-        } else {
-            draw(8, synergy)
-        };
+    for (seed, synergy) in [(5, DEFAULT_SYNERGY_RATE), (8, 0.15)] {
+        let a = draw(seed, synergy);
         let share = |n: &str| a.iter().filter(|x| x.1 == n).count() as f64 / a.len() as f64;
         assert!(
             (share("synergy") - synergy).abs() < 0.04,

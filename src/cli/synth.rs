@@ -11,7 +11,7 @@ use clap::{Args, Subcommand};
 use crate::eval::driver::FreihandPred;
 use crate::gpu::GpuContext;
 use crate::hand::render::write_png;
-use crate::hand::SYNERGY_SHARE;
+use crate::hand::DEFAULT_SYNERGY_RATE;
 use crate::hand::{HandModel, TemplateMesh};
 use crate::synth::preview::{annotate, contact_sheet, edges, Overlay};
 use crate::synth::sample::DEFAULT_BATCH;
@@ -73,7 +73,7 @@ pub struct GenerateArgs {
     pub photo_rate: f64,
     /// Share of poses from the synergy sampler; the rest are named gestures (pointing,
     /// victory, grasps, ...).
-    #[arg(long, default_value_t = SYNERGY_SHARE)]
+    #[arg(long, default_value_t = DEFAULT_SYNERGY_RATE)]
     pub synergy_rate: f64,
     /// Samples per label shard (i2uv format).
     #[arg(long, default_value_t = DEFAULT_SHARD)]

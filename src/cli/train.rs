@@ -44,7 +44,7 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = DEFAULT_PHOTO_RATE)]
     pub photo_rate: f64,
     /// Share of `synth:` poses from the synergy sampler; the rest are named gestures
-    /// [default: 0.45, as `i2uv synth`].
+    /// [default: `i2uv synth`'s, 0.45]; refused with a dataset directory.
     #[arg(long)]
     pub synergy_rate: Option<f64>,
     /// Held-out dataset, validated (PA-MPJPE / PA-MPVPE) at each epoch's end.

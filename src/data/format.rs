@@ -156,7 +156,7 @@ pub struct Meta {
 }
 
 fn default_synergy_rate() -> f64 {
-    crate::hand::SYNERGY_SHARE
+    crate::hand::DEFAULT_SYNERGY_RATE
 }
 
 /// A JSON file, parsed; errors name the file.

@@ -30,7 +30,7 @@ pub use camera::{CropBox, Intrinsics, Placement, UvFrame};
 pub use fine::FineHand;
 pub use obj::TemplateMesh;
 pub use pose::{
-    FingerPose, HandPose, HandShape, ThumbPose, GESTURE_WEIGHTS, NAMED_POSES, SYNERGY_SHARE,
+    FingerPose, HandPose, HandShape, ThumbPose, DEFAULT_SYNERGY_RATE, GESTURE_WEIGHTS, NAMED_POSES,
 };
 pub use rig::{Rig, DOF_NAMES, KEYPOINT_NAMES};
 pub use skinning::{HandModel, PosedHand, Side, Skeleton};

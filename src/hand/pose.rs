@@ -79,7 +79,7 @@ pub const NAMED_POSES: [&str; 19] = [
     "hook",
 ];
 
-/// How often [`HandPose::natural`] draws each named pose (the rest of the mass, [`SYNERGY_SHARE`],
+/// How often [`HandPose::natural`] draws each named pose (the rest of the mass, [`DEFAULT_SYNERGY_RATE`],
 /// goes to the synergy sampler). Relaxed and grasping hands are what photos show most.
 pub const GESTURE_WEIGHTS: [(&str, f32); 19] = [
     ("open", 1.0),
@@ -105,7 +105,7 @@ pub const GESTURE_WEIGHTS: [(&str, f32); 19] = [
 
 /// Default share of [`HandPose::natural`]'s poses drawn by the synergy sampler
 /// ([`HandPose::random`]) instead of from the gesture library.
-pub const SYNERGY_SHARE: f64 = 0.45;
+pub const DEFAULT_SYNERGY_RATE: f64 = 0.45;
 
 fn thumb(cmc_flex: f32, cmc_abduct: f32, cmc_roll: f32, mcp_flex: f32, ip_flex: f32) -> ThumbPose {
     ThumbPose {
@@ -482,16 +482,12 @@ impl HandPose {
         Self::from_dofs(global, &d)
     }
 
-    /// A pose as people make them: with probability `synergy_share` (by default
-    /// [`SYNERGY_SHARE`]) one of [`HandPose::random`], else a named gesture drawn by
+    /// A pose as people make them: with probability `synergy_rate` (by default
+    /// [`DEFAULT_SYNERGY_RATE`]) one of [`HandPose::random`], else a named gesture drawn by
     /// [`GESTURE_WEIGHTS`] with every joint jittered (σ = 0.08 rad) and clamped into the limits.
     /// Returns the gesture's name, or `"synergy"`. The global rotation is zero.
-    pub fn natural(
-        rng: &mut Rng,
-        dofs: &[Dof],
-        synergy_share: f64,
-    ) -> Result<(Self, &'static str)> {
-        if rng.next_f64() < synergy_share {
+    pub fn natural(rng: &mut Rng, dofs: &[Dof], synergy_rate: f64) -> Result<(Self, &'static str)> {
+        if rng.next_f64() < synergy_rate {
             return Ok((Self::random(rng, dofs, false), "synergy"));
         }
         let total: f32 = GESTURE_WEIGHTS.iter().map(|w| w.1).sum();

@@ -10,7 +10,7 @@
 use crate::data::{SampleData, SampleSource};
 use crate::error::Result;
 use crate::gpu::GpuContext;
-use crate::hand::{Intrinsics, SYNERGY_SHARE};
+use crate::hand::{Intrinsics, DEFAULT_SYNERGY_RATE};
 use crate::synth::sample::DEFAULT_BATCH;
 use crate::synth::writer::depth_image;
 use crate::synth::{Assets, Generator, PhotoLibrary, Sample, SynthConfig, DEPTH_UNIT};
@@ -82,7 +82,7 @@ impl SampleSource for LiveSource {
     fn name(&self) -> String {
         let g = &self.generator;
         let mut notes = Vec::new();
-        if g.config.synergy_rate != SYNERGY_SHARE {
+        if g.config.synergy_rate != DEFAULT_SYNERGY_RATE {
             notes.push(format!("synergy rate {}", g.config.synergy_rate));
         }
         if let Some(p) = &g.photos {

@@ -43,7 +43,7 @@ pub mod writer;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
-use crate::hand::{HandModel, HandShape, SYNERGY_SHARE};
+use crate::hand::{HandModel, HandShape, DEFAULT_SYNERGY_RATE};
 
 pub use crate::data::format::{
     side_code, side_from_code, SideChoice, DEPTH_UNIT, MASK_HIDDEN, MASK_VISIBLE,
@@ -85,7 +85,7 @@ impl SynthConfig {
             side: SideChoice::Both,
             occluder_rate: 0.5,
             photo_rate: DEFAULT_PHOTO_RATE,
-            synergy_rate: SYNERGY_SHARE,
+            synergy_rate: DEFAULT_SYNERGY_RATE,
         }
     }
 

@@ -58,7 +58,7 @@ pub struct TrainOptions {
     /// Share of `synth:` samples on a photograph when `backgrounds` is given.
     pub photo_rate: f64,
     /// Share of `synth:` poses from the synergy sampler, the rest named gestures; `None`: the
-    /// renderer's default ([`crate::hand::SYNERGY_SHARE`]).
+    /// renderer's default ([`crate::hand::DEFAULT_SYNERGY_RATE`]).
     pub synergy_rate: Option<f64>,
     pub val: Option<PathBuf>,
     /// Validation samples used each epoch (the first ones of `val`).
