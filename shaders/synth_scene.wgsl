@@ -6,7 +6,8 @@
 // NDC y = 1 − 2(v + 0.5)/S, depth (Z − near)·far / ((far − near)·Z).
 //
 // Two targets: the linear colour (rgba8unorm-srgb) and the labels (rg32float). The hand
-// (fs_hand) writes (Z, 1); the forearm (fs_arm) and sleeves and occluders (fs_object) are drawn
+// (fs_hand) writes (Z, 1); the forearm (fs_arm), sleeves and occluders (fs_object) and the skin
+// behind the hand (fs_skin_object) are drawn
 // after it with a label write mask of green only, so where they are in front of the hand they
 // mark it hidden and leave its depth: the first channel is the hand's amodal depth, the second
 // its visibility. Skin: albedo blended toward the palm colour on the volar side, toward the
@@ -144,6 +145,16 @@ fn fs_hand(in: VertexOut) -> Out {
 @fragment
 fn fs_arm(in: VertexOut) -> Out {
     return Out(skin(in), vec4<f32>(0.0));
+}
+
+// Skin on an occluder mesh (a face, an arm behind the hand): only marks the hand hidden.
+@fragment
+fn fs_skin_object(in: VertexOut, @builtin(front_facing) front: bool) -> Out {
+    var v = in;
+    if (!front) {
+        v.normal = -v.normal;
+    }
+    return Out(skin(v), vec4<f32>(0.0));
 }
 
 @fragment

@@ -596,6 +596,7 @@ fn write_dataset_dir(dir: &Path) {
         occluder_rate: 0.0,
         photo_rate: 0.0,
         synergy_rate: 0.45,
+        distractor_rate: 0.0,
         backgrounds: None,
         template: TemplateMeta {
             name: "test".into(),

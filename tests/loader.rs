@@ -402,6 +402,11 @@ fn a_synergy_rate_gives_synth_and_train_the_same_poses() {
     let stored = write_six(&config, None, &dir);
     let meta = std::fs::read_to_string(dir.join("meta.json")).unwrap();
     assert!(meta.contains("\"synergy_rate\": 0.0"), "{meta}");
+    let rate = format!(
+        "\"distractor_rate\": {}",
+        i2uv::synth::DEFAULT_DISTRACTOR_RATE
+    );
+    assert!(meta.contains(&rate), "{meta}");
     let scenes = std::fs::read_to_string(dir.join("scenes.jsonl")).unwrap();
     assert_eq!(scenes.lines().count(), 6);
     assert!(!scenes.contains("\"pose\":\"synergy\""), "{scenes}");
@@ -455,6 +460,19 @@ fn a_synergy_rate_gives_synth_and_train_the_same_poses() {
         .to_string();
     assert!(
         err.contains("--synergy-rate") && err.contains("synth:"),
+        "{err}"
+    );
+    let skin_behind = TrainOptions {
+        synergy_rate: None,
+        distractor_rate: Some(0.5),
+        ..opts(&dir_arg, 0.0)
+    };
+    let err = Trainer::new(ctx(), &weights, model().clone(), skin_behind)
+        .map(|_| ())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("--distractor-rate 0.5") && err.contains("synth:"),
         "{err}"
     );
     let _ = std::fs::remove_dir_all(dir);

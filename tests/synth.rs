@@ -781,3 +781,60 @@ fn camera_effects_and_gestures_are_drawn_from_seed_and_index() {
         "{gestures:?}"
     );
 }
+
+#[test]
+fn skin_behind_the_hand_changes_the_picture_and_no_label() {
+    // The same samples without and with distractors (a face, hair, an arm): everything drawn
+    // from other streams is the same, the distractors lie behind the hand, and so the labels are
+    // bit for bit those without them while the pictures are not.
+    let samples = |rate: f64| {
+        let mut config = SynthConfig::new(23, 64);
+        config.distractor_rate = rate;
+        let mut g = Generator::generic(ctx(), config).expect("generator");
+        g.generate(ctx(), 0..8).expect("samples")
+    };
+    let (plain, busy) = (samples(0.0), samples(1.0));
+    let mut parts = std::collections::BTreeSet::new();
+    for (a, b) in plain.iter().zip(&busy) {
+        let i = a.scene.index;
+        assert!(a.scene.look.distractors.is_empty());
+        let d = &b.scene.look.distractors;
+        assert!(!d.is_empty(), "sample {i}: rate 1 drew no distractor");
+        let far = b
+            .scene
+            .vertices_fine
+            .iter()
+            .map(|p| p[2])
+            .fold(0.0, f32::max);
+        for x in d {
+            assert!(
+                x.near_z > far,
+                "sample {i}: a {:?} reaches {} m, the hand {far} m",
+                x.part,
+                x.near_z
+            );
+            parts.insert(x.part.name());
+        }
+        assert_eq!(a.scene.joints, b.scene.joints, "sample {i}");
+        assert_eq!(a.scene.look.occluders, b.scene.look.occluders, "sample {i}");
+        assert_eq!(a.mask, b.mask, "sample {i}: the mask changed");
+        assert_eq!(a.depth, b.depth, "sample {i}: the depth changed");
+        assert_eq!(a.joints_visible, b.joints_visible, "sample {i}");
+        // Off the hand (and a pixel of blur from it) the picture changed where skin was drawn.
+        let changed = a
+            .image
+            .enumerate_pixels()
+            .filter(|&(x, y, p)| {
+                let off_hand = (x.saturating_sub(1)..(x + 2).min(64)).all(|u| {
+                    (y.saturating_sub(1)..(y + 2).min(64)).all(|v| a.mask.get_pixel(u, v)[0] == 0)
+                });
+                off_hand && p != b.image.get_pixel(x, y)
+            })
+            .count();
+        assert!(
+            changed > 20,
+            "sample {i}: {changed} pixels changed off the hand"
+        );
+    }
+    assert_eq!(parts.len(), 3, "{parts:?}");
+}

@@ -88,6 +88,7 @@ pub fn run(args: &TrainBenchArgs) -> anyhow::Result<()> {
         backgrounds: None,
         photo_rate: DEFAULT_PHOTO_RATE,
         synergy_rate: None,
+        distractor_rate: None,
         val: None,
         val_limit: 0,
         epochs: 1,

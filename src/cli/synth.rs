@@ -18,7 +18,7 @@ use crate::synth::sample::DEFAULT_BATCH;
 use crate::synth::writer::DEFAULT_SHARD;
 use crate::synth::{
     write_dataset, Assets, DatasetFormat, Generator, PhotoLibrary, SideChoice, SynthConfig,
-    WriteOptions, DEFAULT_PHOTO_RATE,
+    WriteOptions, DEFAULT_DISTRACTOR_RATE, DEFAULT_PHOTO_RATE,
 };
 
 #[derive(Args, Debug)]
@@ -75,6 +75,9 @@ pub struct GenerateArgs {
     /// victory, grasps, ...).
     #[arg(long, default_value_t = DEFAULT_SYNERGY_RATE)]
     pub synergy_rate: f64,
+    /// Probability of skin behind the hand: a face (with hair), an arm or both.
+    #[arg(long, default_value_t = DEFAULT_DISTRACTOR_RATE)]
+    pub distractor_rate: f64,
     /// Samples per label shard (i2uv format).
     #[arg(long, default_value_t = DEFAULT_SHARD)]
     pub shard_size: usize,
@@ -190,6 +193,7 @@ fn generate(a: &GenerateArgs) -> anyhow::Result<()> {
     config.occluder_rate = a.occluders;
     config.photo_rate = a.photo_rate;
     config.synergy_rate = a.synergy_rate;
+    config.distractor_rate = a.distractor_rate;
     let photos = match &a.backgrounds {
         Some(dir) => Some(PhotoLibrary::open(dir)?),
         None => None,

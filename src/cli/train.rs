@@ -47,6 +47,10 @@ pub struct TrainArgs {
     /// [default: `i2uv synth`'s, 0.45]; refused with a dataset directory.
     #[arg(long)]
     pub synergy_rate: Option<f64>,
+    /// Share of `synth:` samples with skin behind the hand [default: `i2uv synth`'s, 0.35];
+    /// refused with a dataset directory.
+    #[arg(long)]
+    pub distractor_rate: Option<f64>,
     /// Held-out dataset, validated (PA-MPJPE / PA-MPVPE) at each epoch's end.
     #[arg(long)]
     pub val: Option<PathBuf>,
@@ -157,6 +161,7 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<()> {
         backgrounds: args.backgrounds.clone(),
         photo_rate: args.photo_rate,
         synergy_rate: args.synergy_rate,
+        distractor_rate: args.distractor_rate,
         val: args.val.clone(),
         val_limit: args.val_limit,
         val_every: args.val_every,

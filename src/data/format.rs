@@ -141,6 +141,9 @@ pub struct Meta {
     /// Share of synergy poses (older datasets: the default).
     #[serde(default = "default_synergy_rate")]
     pub synergy_rate: f64,
+    /// Share of samples with skin behind the hand (older datasets had none).
+    #[serde(default)]
+    pub distractor_rate: f64,
     pub backgrounds: Option<BackgroundsMeta>,
     pub template: TemplateMeta,
     pub render_batch: usize,

@@ -13,7 +13,9 @@ use crate::gpu::GpuContext;
 use crate::hand::{Intrinsics, DEFAULT_SYNERGY_RATE};
 use crate::synth::sample::DEFAULT_BATCH;
 use crate::synth::writer::depth_image;
-use crate::synth::{Assets, Generator, PhotoLibrary, Sample, SynthConfig, DEPTH_UNIT};
+use crate::synth::{
+    Assets, Generator, PhotoLibrary, Sample, SynthConfig, DEFAULT_DISTRACTOR_RATE, DEPTH_UNIT,
+};
 
 /// The generator as a loader's source: epoch e renders indices e·count … (e + 1)·count − 1.
 pub struct LiveSource {
@@ -84,6 +86,9 @@ impl SampleSource for LiveSource {
         let mut notes = Vec::new();
         if g.config.synergy_rate != DEFAULT_SYNERGY_RATE {
             notes.push(format!("synergy rate {}", g.config.synergy_rate));
+        }
+        if g.config.distractor_rate != DEFAULT_DISTRACTOR_RATE {
+            notes.push(format!("distractor rate {}", g.config.distractor_rate));
         }
         if let Some(p) = &g.photos {
             notes.push(format!(

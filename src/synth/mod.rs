@@ -5,7 +5,8 @@
 //! shape of the hand; a perspective camera looking at it; a square crop around the projected hand
 //! (its larger side about 3/4 of the crop, jittered in size and position); skin tone, one to three
 //! coloured lights plus hemispherical ambient; a procedural or photographic background; a forearm
-//! (sometimes in a sleeve) and random occluders in front of the hand; colour jitter; motion blur
+//! (sometimes in a sleeve), random occluders in front of the hand and skin behind it (a face or
+//! an arm: [`distractors`]); colour jitter; motion blur
 //! and JPEG compression ([`camera_fx`], on the CPU after the readback). The
 //! [`render::Renderer`] draws many samples per submission into an atlas of tiles (a scene pass
 //! writing the picture and the hand's depth and visibility, and a composite pass that blurs,
@@ -32,6 +33,7 @@
 
 pub mod assets;
 pub mod camera_fx;
+pub mod distractors;
 pub mod live;
 pub mod photos;
 pub mod preview;
@@ -56,10 +58,13 @@ pub use scene::Scene;
 pub use writer::{write_dataset, DatasetFormat, WriteOptions, WriteReport};
 
 /// Bumped whenever the same (seed, index) would give a different sample.
-pub const GENERATOR_VERSION: u32 = 1;
+pub const GENERATOR_VERSION: u32 = 2;
 
 /// Share of samples on a photograph when photographs are given (`--photo-rate`).
 pub const DEFAULT_PHOTO_RATE: f64 = 0.6;
+
+/// Share of samples with skin behind the hand (`--distractor-rate`).
+pub const DEFAULT_DISTRACTOR_RATE: f64 = 0.35;
 
 /// What a generator makes; everything else about a sample is drawn from (seed, index).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -75,6 +80,9 @@ pub struct SynthConfig {
     /// Share of poses from the synergy sampler; the rest are named gestures
     /// ([`HandPose::natural`](crate::hand::HandPose::natural)).
     pub synergy_rate: f64,
+    /// Probability of skin behind the hand: a face, an arm or both
+    /// ([`distractors`](crate::synth::distractors)).
+    pub distractor_rate: f64,
 }
 
 impl SynthConfig {
@@ -86,6 +94,7 @@ impl SynthConfig {
             occluder_rate: 0.5,
             photo_rate: DEFAULT_PHOTO_RATE,
             synergy_rate: DEFAULT_SYNERGY_RATE,
+            distractor_rate: DEFAULT_DISTRACTOR_RATE,
         }
     }
 
@@ -100,6 +109,7 @@ impl SynthConfig {
             ("occluder rate", self.occluder_rate),
             ("photo rate", self.photo_rate),
             ("synergy rate", self.synergy_rate),
+            ("distractor rate", self.distractor_rate),
         ] {
             if !(0.0..=1.0).contains(&p) {
                 return Err(Error::InvalidArgument(format!(

@@ -4,7 +4,8 @@
 //! buffer with two render passes and two copies:
 //! 1. scene (two targets: linear colour `rgba8unorm-srgb` and labels `rg32float`, plus depth):
 //!    per tile the background (a full-tile fill, then shapes or blobs as instanced quads), the
-//!    hand, the forearm, a sleeve, the occluders (`shaders/synth_background.wgsl`,
+//!    hand, the forearm, a sleeve, the occluders, the skin behind the hand
+//!    (`shaders/synth_background.wgsl`,
 //!    `shaders/synth_scene.wgsl`). The label target ends up holding the hand's amodal depth Z and
 //!    whether it is seen;
 //! 2. composite (`rgba8unorm`): blur, grade, vignette, noise (`shaders/synth_composite.wgsl`);
@@ -24,14 +25,17 @@ use crate::gpu::shaders;
 use crate::gpu::GpuContext;
 use crate::hand::Side;
 use crate::synth::assets::{Assets, Vertex, TUBE_VERTICES};
+use crate::synth::distractors::{Surface, MAX_DISTRACTORS};
 use crate::synth::scene::{BackgroundKind, Scene, FAR, MAX_ITEMS, NEAR};
 use crate::synth::{MASK_HIDDEN, MASK_VISIBLE};
 
 const SCENE_SHADER: &str = "synth_scene.wgsl";
 const BACKGROUND_SHADER: &str = "synth_background.wgsl";
 const COMPOSITE_SHADER: &str = "synth_composite.wgsl";
-/// Object slots per sample: hand, forearm, sleeve and up to three occluders.
-const OBJECTS: usize = 6;
+/// Object slots per sample: hand, forearm, sleeve, up to three occluders, then the distractors.
+const OCCLUDER_SLOT: usize = 3;
+const DISTRACTOR_SLOT: usize = OCCLUDER_SLOT + 3;
+const OBJECTS: usize = DISTRACTOR_SLOT + MAX_DISTRACTORS;
 /// Background pipelines: one per [`BackgroundKind`].
 const FILLS: usize = 6;
 const SCENE_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8UnormSrgb;
@@ -122,6 +126,8 @@ pub struct Renderer {
     hand: wgpu::RenderPipeline,
     arm: wgpu::RenderPipeline,
     object: wgpu::RenderPipeline,
+    /// Skin on an occluder mesh: the distractors.
+    skin_object: wgpu::RenderPipeline,
     fills: Vec<wgpu::RenderPipeline>,
     /// Item pipelines for shapes and clutter.
     items: [wgpu::RenderPipeline; 2],
@@ -407,6 +413,7 @@ impl Renderer {
             let hand = mesh("fs_hand", true, wgpu::ColorWrites::ALL);
             let arm = mesh("fs_arm", true, wgpu::ColorWrites::GREEN);
             let object = mesh("fs_object", false, wgpu::ColorWrites::GREEN);
+            let skin_object = mesh("fs_skin_object", false, wgpu::ColorWrites::GREEN);
             let background = |vertex, fragment, kind: usize, blend| {
                 scene_pipeline(
                     ctx,
@@ -591,6 +598,7 @@ impl Renderer {
                 hand,
                 arm,
                 object,
+                skin_object,
                 fills,
                 items,
                 composite,
@@ -673,15 +681,15 @@ impl Renderer {
 
     fn object_uniforms(&self, scene: &Scene) -> [ObjectUniform; OBJECTS] {
         let l = &scene.look;
-        let skin = &l.skin;
-        let hand = ObjectUniform {
-            model: IDENTITY,
-            normal_matrix: IDENTITY,
-            albedo: v4(skin.albedo, 0.0),
-            albedo2: v4(skin.palm, 0.0),
-            extra: v4(skin.nail, 0.0),
-            material: [skin.specular, skin.shininess, skin.wrap, 0.0],
+        let skin = |s: &crate::synth::scene::Skin, model, normal| ObjectUniform {
+            model,
+            normal_matrix: normal,
+            albedo: v4(s.albedo, 0.0),
+            albedo2: v4(s.palm, 0.0),
+            extra: v4(s.nail, 0.0),
+            material: [s.specular, s.shininess, s.wrap, 0.0],
         };
+        let hand = skin(&l.skin, IDENTITY, IDENTITY);
         let material = |m: &crate::synth::scene::Material, model, normal| ObjectUniform {
             model,
             normal_matrix: normal,
@@ -696,8 +704,19 @@ impl Renderer {
         if let Some(m) = &l.sleeve {
             out[2] = material(m, IDENTITY, IDENTITY);
         }
-        for (j, o) in l.occluders.iter().take(OBJECTS - 3).enumerate() {
-            out[3 + j] = material(&o.material, o.model, o.normal);
+        for (j, o) in l
+            .occluders
+            .iter()
+            .take(DISTRACTOR_SLOT - OCCLUDER_SLOT)
+            .enumerate()
+        {
+            out[OCCLUDER_SLOT + j] = material(&o.material, o.model, o.normal);
+        }
+        for (j, d) in l.distractors.iter().take(MAX_DISTRACTORS).enumerate() {
+            out[DISTRACTOR_SLOT + j] = match &d.surface {
+                Surface::Skin(s) => skin(s, d.model, d.normal),
+                Surface::Material(m) => material(m, d.model, d.normal),
+            };
         }
         out
     }
@@ -933,13 +952,25 @@ impl Renderer {
                 pass.set_bind_group(1, &self.object_group, &[object(2)]);
                 pass.draw_indexed(tube, base + vf + TUBE_VERTICES as i32, 0..1);
             }
-            if !s.look.occluders.is_empty() {
-                pass.set_vertex_buffer(0, self.occluder_vertices.slice(..));
-                for (j, o) in s.look.occluders.iter().take(OBJECTS - 3).enumerate() {
-                    let (range, base) = self.occluder_ranges[o.kind].clone();
-                    pass.set_bind_group(1, &self.object_group, &[object(3 + j)]);
-                    pass.draw_indexed(range, base, 0..1);
-                }
+            pass.set_vertex_buffer(0, self.occluder_vertices.slice(..));
+            let occluders = s
+                .look
+                .occluders
+                .iter()
+                .take(DISTRACTOR_SLOT - OCCLUDER_SLOT);
+            for (j, o) in occluders.enumerate() {
+                let (range, base) = self.occluder_ranges[o.kind].clone();
+                pass.set_bind_group(1, &self.object_group, &[object(OCCLUDER_SLOT + j)]);
+                pass.draw_indexed(range, base, 0..1);
+            }
+            for (j, d) in s.look.distractors.iter().take(MAX_DISTRACTORS).enumerate() {
+                let (range, base) = self.occluder_ranges[d.part.mesh()].clone();
+                pass.set_pipeline(match d.surface {
+                    Surface::Skin(_) => &self.skin_object,
+                    Surface::Material(_) => &self.object,
+                });
+                pass.set_bind_group(1, &self.object_group, &[object(DISTRACTOR_SLOT + j)]);
+                pass.draw_indexed(range, base, 0..1);
             }
         }
     }

@@ -22,6 +22,7 @@ use crate::synth::assets::{
     f3, mottle, normals_of, tube_triangles, Assets, Vertex, TUBE_SEGMENTS, TUBE_VERTICES,
 };
 use crate::synth::camera_fx::CameraFx;
+use crate::synth::distractors::{sample_distractors, Distractor};
 use crate::synth::photos::{mean_linear, PhotoCrop, PhotoLibrary};
 use crate::synth::{stream, SideChoice, SynthConfig};
 
@@ -173,6 +174,8 @@ pub struct Look {
     pub ambient: [[f32; 3]; 2],
     pub background: Background,
     pub occluders: Vec<Occluder>,
+    /// Skin behind the hand (a face, hair, an arm).
+    pub distractors: Vec<Distractor>,
     /// The forearm's bend at the wrist (flexion, deviation; radians).
     pub arm_bend: [f32; 2],
     pub sleeve: Option<Material>,
@@ -216,7 +219,7 @@ fn smoothstep(e0: f64, e1: f64, x: f64) -> f64 {
     t * t * (3.0 - 2.0 * t)
 }
 
-fn srgb(c: [f64; 3]) -> [f64; 3] {
+pub(super) fn srgb(c: [f64; 3]) -> [f64; 3] {
     c.map(|x| {
         let x = x / 255.0;
         if x <= 0.04045 {
@@ -231,12 +234,12 @@ fn lerp3(a: [f64; 3], b: [f64; 3], t: f64) -> [f64; 3] {
     [0, 1, 2].map(|k| a[k] + (b[k] - a[k]) * t)
 }
 
-fn to_f32(c: [f64; 3]) -> [f32; 3] {
+pub(super) fn to_f32(c: [f64; 3]) -> [f32; 3] {
     c.map(|x| x as f32)
 }
 
 /// HSV (h in turns) → linear RGB.
-fn hsv(h: f64, s: f64, v: f64) -> [f64; 3] {
+pub(super) fn hsv(h: f64, s: f64, v: f64) -> [f64; 3] {
     let h = h.rem_euclid(1.0) * 6.0;
     let c = v * s;
     let x = c * (1.0 - ((h % 2.0) - 1.0).abs());
@@ -252,19 +255,19 @@ fn hsv(h: f64, s: f64, v: f64) -> [f64; 3] {
     srgb([(r + m) * 255.0, (g + m) * 255.0, (b + m) * 255.0])
 }
 
-fn u(rng: &mut Rng, lo: f64, hi: f64) -> f64 {
+pub(super) fn u(rng: &mut Rng, lo: f64, hi: f64) -> f64 {
     lo + (hi - lo) * rng.next_f64()
 }
 
-fn n(rng: &mut Rng) -> f64 {
+pub(super) fn n(rng: &mut Rng) -> f64 {
     rng.normal() as f64
 }
 
-fn chance(rng: &mut Rng, p: f64) -> bool {
+pub(super) fn chance(rng: &mut Rng, p: f64) -> bool {
     rng.next_f64() < p
 }
 
-fn pick<const N: usize>(rng: &mut Rng, weights: [f64; N]) -> usize {
+pub(super) fn pick<const N: usize>(rng: &mut Rng, weights: [f64; N]) -> usize {
     let total: f64 = weights.iter().sum();
     let mut x = rng.next_f64() * total;
     for (i, w) in weights.iter().enumerate() {
@@ -291,7 +294,7 @@ const SKIN_TONES: [[f64; 3]; 11] = [
     [64.0, 43.0, 32.0],
 ];
 
-fn sample_skin(rng: &mut Rng) -> Skin {
+pub(super) fn sample_skin(rng: &mut Rng) -> Skin {
     let tone = rng.next_f64();
     let x = tone * (SKIN_TONES.len() - 1) as f64;
     let i = (x.floor() as usize).min(SKIN_TONES.len() - 2);
@@ -587,11 +590,11 @@ fn sample_grade(rng: &mut Rng) -> Grade {
 }
 
 /// Rotation about `axis` by `angle`.
-fn rot(axis: DVec3, angle: f64) -> DMat3 {
+pub(super) fn rot(axis: DVec3, angle: f64) -> DMat3 {
     DMat3::from_axis_angle(axis, angle)
 }
 
-fn mat4(m: DAffine3) -> [[f32; 4]; 4] {
+pub(super) fn mat4(m: DAffine3) -> [[f32; 4]; 4] {
     let a = m.matrix3;
     let t = m.translation;
     [
@@ -765,6 +768,13 @@ impl Scene {
             &vertices,
             &camera_project(&k),
         );
+        let distractors = sample_distractors(
+            &mut stream(seed, index, 13),
+            config.distractor_rate,
+            &skin,
+            &vertices_fine,
+            &k,
+        );
         let mut rng = stream(seed, index, 10);
         let arm_bend = [
             (0.25 * n(&mut rng)).clamp(-0.5, 0.5) as f32,
@@ -794,6 +804,7 @@ impl Scene {
             ambient,
             background,
             occluders,
+            distractors,
             arm_bend,
             sleeve,
             grade,
@@ -862,6 +873,7 @@ impl Scene {
             "background": l.background.kind,
             "photo": photo,
             "occluders": l.occluders.iter().map(|o| crate::synth::assets::OCCLUDER_KINDS[o.kind]).collect::<Vec<_>>(),
+            "distractors": l.distractors.iter().map(|d| d.part.name()).collect::<Vec<_>>(),
             "sleeve": l.sleeve.is_some(),
             "blur": round3(l.grade.blur),
             "motion": round3(l.camera_fx.motion_px),
@@ -875,11 +887,11 @@ fn round3(x: f32) -> f64 {
     (x as f64 * 1000.0).round() / 1000.0
 }
 
-fn d3(p: [f32; 3]) -> DVec3 {
+pub(super) fn d3(p: [f32; 3]) -> DVec3 {
     DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64)
 }
 
-fn camera_project(k: &Intrinsics) -> impl Fn([f32; 3]) -> [f64; 2] + '_ {
+pub(super) fn camera_project(k: &Intrinsics) -> impl Fn([f32; 3]) -> [f64; 2] + '_ {
     move |p| {
         let z = p[2] as f64;
         [k.fx * p[0] as f64 / z + k.cx, k.fy * p[1] as f64 / z + k.cy]

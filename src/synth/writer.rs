@@ -481,6 +481,7 @@ pub fn meta_for(
             0.0
         },
         synergy_rate: c.synergy_rate,
+        distractor_rate: c.distractor_rate,
         backgrounds: generator.photos.as_ref().map(|p| BackgroundsMeta {
             files: p.len(),
             fingerprint: p.fingerprint(),

@@ -60,6 +60,9 @@ pub struct TrainOptions {
     /// Share of `synth:` poses from the synergy sampler, the rest named gestures; `None`: the
     /// renderer's default ([`crate::hand::DEFAULT_SYNERGY_RATE`]).
     pub synergy_rate: Option<f64>,
+    /// `synth:` data only: the share with skin behind the hand; `None` keeps the renderer's
+    /// default ([`crate::synth::DEFAULT_DISTRACTOR_RATE`]).
+    pub distractor_rate: Option<f64>,
     pub val: Option<PathBuf>,
     /// Validation samples used each epoch (the first ones of `val`).
     pub val_limit: usize,
@@ -458,11 +461,17 @@ impl<'a> Trainer<'a> {
                         dir.display()
                     )));
                 }
-                if let Some(rate) = opts.synergy_rate {
-                    return Err(Error::InvalidArgument(format!(
-                        "--synergy-rate {rate}: only synth: data is rendered during training; the dataset {} has its poses already (give the rate to `i2uv synth` instead)",
-                        dir.display()
-                    )));
+                let rendered = [
+                    ("--synergy-rate", opts.synergy_rate, "poses"),
+                    ("--distractor-rate", opts.distractor_rate, "pictures"),
+                ];
+                for (flag, rate, what) in rendered {
+                    if let Some(rate) = rate {
+                        return Err(Error::InvalidArgument(format!(
+                            "{flag} {rate}: only synth: data is rendered during training; the dataset {} has its {what} already (give the rate to `i2uv synth` instead)",
+                            dir.display()
+                        )));
+                    }
                 }
                 Box::new(Arc::new(Dataset::open(dir)?))
             }
@@ -473,6 +482,9 @@ impl<'a> Trainer<'a> {
                 config.photo_rate = opts.photo_rate;
                 if let Some(rate) = opts.synergy_rate {
                     config.synergy_rate = rate;
+                }
+                if let Some(rate) = opts.distractor_rate {
+                    config.distractor_rate = rate;
                 }
                 let photos = match &opts.backgrounds {
                     Some(dir) => Some(PhotoLibrary::open(dir)?),

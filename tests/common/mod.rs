@@ -123,6 +123,7 @@ pub fn train_options(
         backgrounds: None,
         photo_rate: i2uv::synth::DEFAULT_PHOTO_RATE,
         synergy_rate: None,
+        distractor_rate: None,
         val: None,
         val_limit: 0,
         epochs: 2,
