@@ -1,16 +1,16 @@
 // Training augmentation (train/augment.rs): a per-sample similarity about the crop centre and a
-// permutation of the RGB channels.
+// colour change (a permutation of the RGB channels, saturation, brightness).
 //
 // Per-sample coefficients live in a storage buffer `sample` of SAMPLE_STRIDE floats per sample
 // (written each step by the host, so one recording replays with new draws):
 //   [0..4)  A, row-major 2×2, and [4..6) b: the inverse map in pixels, src = A·dst + b
 //   [6..10) M, row-major 2×2, and [10..12) t: the forward map in position units, x' = M·x + t
 //   [12] zs, [13] zt: z' = zs·z + zt
-//   [14..17) source channel of each output channel (exact small integers as f32)
-//   [17..20) gain, [20..23) bias: out_c = gain_c · in_{src_c} + bias_c (ImageNet re-normalisation)
+//   [14..23) G, row-major 3×3, and [23..26) bias: out_c = Σ_k G[c][k] · in_k + bias_c (the colour
+//            change in normalised units, ImageNet re-normalisation included)
 //
 // Bilinear taps sit at integer pixel coordinates (pixel centres, docs/conventions.md §3); a tap outside
-// the image reads `fill` of its source channel, so borders blend continuously into the fill.
+// the image reads `fill` of its channel, so borders blend continuously into the fill.
 
 struct WarpParams {
     // Invocations: output pixels N·H·W (one per pixel, all channels).
@@ -20,10 +20,10 @@ struct WarpParams {
     w: u32,
     channels: u32,
     stride: u32,
-    // 1: apply the channel permutation and re-normalisation (images); 0: plain warp (masks).
-    permute: u32,
+    // 1: apply the colour change (images, 3 channels); 0: plain warp (masks).
+    colour: u32,
     _pad: u32,
-    // Fill value of each source channel (the first `channels` are used; at most 4).
+    // Fill value of each channel (the first `channels` are used; at most 4).
     fill: vec4<f32>,
 }
 
@@ -72,22 +72,24 @@ fn warp(@builtin(global_invocation_id) gid: vec3<u32>) {
     let v01 = vx0 && vy1;
     let v11 = vx1 && vy1;
     let w = vec4<f32>(wx0 * wy0, wx1 * wy0, wx0 * wy1, wx1 * wy1);
+    var sampled = vec4<f32>(0.0);
     for (var c = 0u; c < wp.channels; c++) {
-        var sc = c;
-        if wp.permute != 0u {
-            sc = u32(sample[s + 14u + c]);
-        }
-        let fill = wp.fill[sc];
-        let base = (n * wp.channels + sc) * plane;
+        let fill = wp.fill[c];
+        let base = (n * wp.channels + c) * plane;
         let t = vec4<f32>(
             select(fill, src[base + r0 + cx0], v00),
             select(fill, src[base + r0 + cx1], v10),
             select(fill, src[base + r1 + cx0], v01),
             select(fill, src[base + r1 + cx1], v11),
         );
-        var v = w.x * t.x + w.y * t.y + w.z * t.z + w.w * t.w;
-        if wp.permute != 0u {
-            v = sample[s + 17u + c] * v + sample[s + 20u + c];
+        sampled[c] = w.x * t.x + w.y * t.y + w.z * t.z + w.w * t.w;
+    }
+    for (var c = 0u; c < wp.channels; c++) {
+        var v = sampled[c];
+        if wp.colour != 0u {
+            let g = s + 14u + 3u * c;
+            v = sample[g] * sampled.x + sample[g + 1u] * sampled.y + sample[g + 2u] * sampled.z
+                + sample[s + 23u + c];
         }
         dst[(n * wp.channels + c) * plane + p] = v;
     }

@@ -16,12 +16,16 @@ fn to32(x: &[f64]) -> Vec<f32> {
     x.iter().map(|&v| v as f32).collect()
 }
 
-/// Wide ranges, so that large parts of the image come from outside and every permutation shows.
+/// Wide ranges, so that large parts of the image come from outside and every permutation and
+/// strong colour changes show.
 fn wide() -> AugmentConfig {
     AugmentConfig {
         scale: (0.6, 1.5),
         rotation: std::f32::consts::PI,
         permute_channels: true,
+        saturation: (0.0, 1.6),
+        grayscale: 0.2,
+        brightness: (0.5, 1.8),
     }
 }
 
@@ -132,11 +136,38 @@ fn draws_are_deterministic_and_in_range() {
             .iter()
             .position(|q| *q == p.permutation)
             .unwrap()] = true;
+        assert!(
+            p.saturation == 0.0 || (0.5..=1.3).contains(&p.saturation),
+            "{p:?}"
+        );
+        assert!((0.75..=1.3 + 1e-12).contains(&p.brightness), "{p:?}");
     }
     assert!(
         seen.iter().all(|&s| s),
         "every permutation is drawn: {seen:?}"
     );
+    let greys = a.iter().filter(|p| p.saturation == 0.0).count();
+    assert!((1..=16).contains(&greys), "{greys} grey of 64");
+    // Without a colour change nothing more is drawn: the draws are those of before it existed.
+    let plain = AugmentConfig {
+        saturation: (1.0, 1.0),
+        grayscale: 0.0,
+        brightness: (1.0, 1.0),
+        ..config
+    };
+    let aug3 = Augmenter::new(ctx(), 64, 16, plain).unwrap();
+    let mut r = rng(5);
+    let drawn = aug3.draw_params(&mut r);
+    assert!(drawn
+        .iter()
+        .all(|p| p.saturation == 1.0 && p.brightness == 1.0));
+    let mut again = rng(5);
+    for _ in 0..64 {
+        again.next_f64();
+        again.next_f64();
+        again.next_u64();
+    }
+    assert_eq!(r.next_u64(), again.next_u64(), "three draws per sample");
     let fixed = AugmentConfig {
         permute_channels: false,
         ..config
@@ -231,7 +262,9 @@ fn warped_image_agrees_with_transformed_vertices() {
         AugmentConfig {
             scale: (0.8, 1.25),
             rotation: std::f32::consts::FRAC_PI_2,
+            // Permutations only: the dot stays in one channel, the others black.
             permute_channels: true,
+            ..AugmentConfig::none()
         },
     )
     .unwrap();
@@ -382,6 +415,22 @@ fn bad_shapes_and_parameters_are_errors() {
             rotation: f32::NAN,
             ..wide()
         },
+        AugmentConfig {
+            saturation: (-0.1, 1.0),
+            ..wide()
+        },
+        AugmentConfig {
+            grayscale: 1.5,
+            ..wide()
+        },
+        AugmentConfig {
+            brightness: (0.0, 1.0),
+            ..wide()
+        },
+        AugmentConfig {
+            brightness: (1.2, f32::INFINITY),
+            ..wide()
+        },
     ] {
         assert!(Augmenter::new(ctx(), 2, 16, config).is_err(), "{config:?}");
     }
@@ -392,4 +441,68 @@ fn bad_shapes_and_parameters_are_errors() {
         ..SampleParams::IDENTITY
     };
     assert!(aug.set_params(ctx(), &[bad, bad]).is_err());
+    let dark = SampleParams {
+        brightness: 0.0,
+        ..SampleParams::IDENTITY
+    };
+    assert!(aug.set_params(ctx(), &[dark, dark]).is_err());
+}
+
+#[test]
+fn colours_change_in_rgb_and_black_stays_black() {
+    // Constant colour images, no geometric change: de-normalised output channel c is
+    // β·(σ·q_c + (1 − σ)·luma(q)) with q_c = rgb[π(c)]; with a scale below 1 the border comes
+    // from outside the crop and must stay black under every colour change.
+    let (n, s) = (6, 12);
+    let aug = Augmenter::new(ctx(), n, s, wide()).unwrap();
+    let mut r = rng(75);
+    let params: Vec<SampleParams> = (0..n)
+        .map(|k| SampleParams {
+            scale: 0.6,
+            permutation: PERMUTATIONS[k],
+            saturation: [0.0, 0.3, 0.7, 1.0, 1.4, 1.6][k],
+            brightness: 0.5 + r.next_f64(),
+            ..SampleParams::IDENTITY
+        })
+        .collect();
+    aug.set_params(ctx(), &params).unwrap();
+    let rgb = [0.7f64, 0.35, 0.15];
+    let shape = Shape::new(n, 3, s, s);
+    let mut x = HostTensor::zeros(shape);
+    for (i, v) in x.data.iter_mut().enumerate() {
+        let c = (i / (s * s)) % 3;
+        *v = ((rgb[c] - IMAGENET_MEAN[c] as f64) / IMAGENET_STD[c] as f64) as f32;
+    }
+    let got = run(&aug, Kind::Image, &x);
+    let luma = [0.299, 0.587, 0.114];
+    for (k, p) in params.iter().enumerate() {
+        let q = p.permutation.map(|j| rgb[j]);
+        let y: f64 = (0..3).map(|j| luma[j] * q[j]).sum();
+        for c in 0..3 {
+            let back = |row: usize, col: usize| {
+                got[(k * 3 + c) * s * s + row * s + col] as f64 * IMAGENET_STD[c] as f64
+                    + IMAGENET_MEAN[c] as f64
+            };
+            let want = p.brightness * (p.saturation * q[c] + (1.0 - p.saturation) * y);
+            let centre = back(s / 2, s / 2);
+            assert!(
+                (centre - want).abs() < 1e-5,
+                "sample {k} channel {c}: {centre} vs {want}"
+            );
+            assert!(
+                back(0, 0).abs() < 1e-5,
+                "sample {k}: the corner is {}",
+                back(0, 0)
+            );
+        }
+        if p.saturation == 0.0 {
+            let grey: Vec<f64> = (0..3)
+                .map(|c| {
+                    got[(k * 3 + c) * s * s + (s / 2) * s + s / 2] as f64 * IMAGENET_STD[c] as f64
+                        + IMAGENET_MEAN[c] as f64
+                })
+                .collect();
+            assert!((grey[0] - grey[1]).abs() < 1e-5 && (grey[1] - grey[2]).abs() < 1e-5);
+        }
+    }
 }

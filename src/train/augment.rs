@@ -2,10 +2,14 @@
 //! and, color channel permutation"), on the GPU, applied to a [`Batch`](crate::data::Batch)
 //! after the loader's crop (crop ratio 3/4, done in `data::loader`).
 //!
-//! Per sample a random similarity about the crop centre and a random permutation of the RGB
-//! channels are drawn ([`Augmenter::draw`]):
+//! Per sample a random similarity about the crop centre, a random permutation of the RGB
+//! channels and a colour change are drawn ([`Augmenter::draw`]):
 //! - scale s uniform in `config.scale`, rotation θ uniform in [−`rotation`, `rotation`];
-//! - a permutation uniform over the 6 orders of (R, G, B) when `permute_channels`.
+//! - a permutation uniform over the 6 orders of (R, G, B) when `permute_channels`;
+//! - a saturation σ (0 with probability `grayscale`, else uniform in `saturation`) and a
+//!   brightness gain β (log-uniform in `brightness`), when either range is not the identity.
+//!   Not in the paper: a real photo's colours and exposure differ from a render's far more than
+//!   a permutation covers.
 //!
 //! In position units (docs/conventions.md §3: x = col / S, y = row / S, pixel centres at integer col/row)
 //! with centre c = (0.5, 0.5) and R(θ) = [[cos θ, −sin θ], [sin θ, cos θ]]:
@@ -16,9 +20,11 @@
 //!   positions do. Taps outside the crop read **black** (RGB 0, i.e. −mean/std per channel after
 //!   normalisation): black, unlike the mean colour, is unchanged by the channel permutation, and
 //!   it is what OpenCV's `warpAffine` (used by the usual hand-pose pipelines) fills with;
-//! - then the channels: output channel c holds input channel π(c) in RGB, i.e. the value is
-//!   de-normalised with π(c)'s mean/std and re-normalised with c's:
-//!   out_c = in_π(c)·std_π(c)/std_c + (mean_π(c) − mean_c)/std_c.
+//! - then the colours, in RGB (de-normalised with ImageNet's mean/std, then re-normalised):
+//!   q_c = rgb_π(c) (output channel c holds input channel π(c)), then
+//!   out_c = β·(σ·q_c + (1 − σ)·luma(q)) with luma(q) = 0.299 q_0 + 0.587 q_1 + 0.114 q_2: one
+//!   3 × 3 matrix and a bias per sample in normalised units ([`SampleParams::colour_affine`]).
+//!   Black stays black, so the fill is unchanged by every colour change.
 //!
 //! UV-map masks do not move (UV space is fixed); image-space masks / silhouettes can be warped
 //! with [`Augmenter::record_mask`] (bilinear, 0 outside: the result is soft at the edges). Depth
@@ -33,7 +39,8 @@
 //!
 //! Defaults ([`AugmentConfig::default`]; the paper gives no ranges): s ∈ [0.9, 1.1] and
 //! |θ| ≤ π/6 (30°) keep a hand framed at crop ratio 3/4 inside the crop, and match the ranges of
-//! common FreiHAND training pipelines; channel permutation on.
+//! common FreiHAND training pipelines; channel permutation on; σ ∈ [0.5, 1.3] with 10 % grey,
+//! β ∈ [0.75, 1.3].
 
 use crate::cpu::Rng;
 use crate::data::{IMAGENET_MEAN, IMAGENET_STD};
@@ -43,7 +50,9 @@ use crate::gpu::{grid_1d, Access, GpuContext, Recorder, ShaderSpec, Shape, Tenso
 const SHADER: &str = "augment.wgsl";
 const WORKGROUP: u32 = 256;
 /// Floats per sample in the coefficient buffer (layout in shaders/augment.wgsl).
-const STRIDE: usize = 24;
+const STRIDE: usize = 26;
+/// Luma weights (Rec. 601) of the saturation change.
+pub const LUMA: [f64; 3] = [0.299, 0.587, 0.114];
 
 /// The six orders of three channels, the identity first.
 pub const PERMUTATIONS: [[usize; 3]; 6] = [
@@ -64,6 +73,12 @@ pub struct AugmentConfig {
     pub rotation: f32,
     /// Draw a random permutation of the RGB channels per sample.
     pub permute_channels: bool,
+    /// Saturation range (lo, hi), 0 ≤ lo ≤ hi; drawn uniformly. 0 is grey, (1, 1) no change.
+    pub saturation: (f32, f32),
+    /// Probability of saturation 0 (a grey picture) instead of a draw from the range.
+    pub grayscale: f32,
+    /// Brightness gain range (lo, hi), 0 < lo ≤ hi; drawn log-uniformly.
+    pub brightness: (f32, f32),
 }
 
 impl Default for AugmentConfig {
@@ -72,6 +87,9 @@ impl Default for AugmentConfig {
             scale: (0.9, 1.1),
             rotation: std::f32::consts::FRAC_PI_6,
             permute_channels: true,
+            saturation: (0.5, 1.3),
+            grayscale: 0.1,
+            brightness: (0.75, 1.3),
         }
     }
 }
@@ -83,7 +101,15 @@ impl AugmentConfig {
             scale: (1.0, 1.0),
             rotation: 0.0,
             permute_channels: false,
+            saturation: (1.0, 1.0),
+            grayscale: 0.0,
+            brightness: (1.0, 1.0),
         }
+    }
+
+    /// Whether a colour change (saturation, brightness) is drawn at all.
+    pub fn changes_colour(&self) -> bool {
+        self.saturation != (1.0, 1.0) || self.grayscale > 0.0 || self.brightness != (1.0, 1.0)
     }
 
     pub fn validate(&self) -> Result<()> {
@@ -99,6 +125,24 @@ impl AugmentConfig {
                 self.rotation
             )));
         }
+        let (lo, hi) = self.saturation;
+        if !(lo >= 0.0 && lo <= hi && hi.is_finite()) {
+            return Err(Error::InvalidArgument(format!(
+                "augmentation saturation range ({lo}, {hi}) must satisfy 0 <= lo <= hi < inf"
+            )));
+        }
+        if !(0.0..=1.0).contains(&self.grayscale) {
+            return Err(Error::InvalidArgument(format!(
+                "augmentation grayscale probability {} must be in [0, 1]",
+                self.grayscale
+            )));
+        }
+        let (lo, hi) = self.brightness;
+        if !(lo > 0.0 && lo <= hi && hi.is_finite()) {
+            return Err(Error::InvalidArgument(format!(
+                "augmentation brightness range ({lo}, {hi}) must satisfy 0 < lo <= hi < inf"
+            )));
+        }
         Ok(())
     }
 }
@@ -111,6 +155,10 @@ pub struct SampleParams {
     pub rotation: f64,
     /// Output channel c holds input channel `permutation[c]`.
     pub permutation: [usize; 3],
+    /// σ: 1 keeps the colours, 0 is grey.
+    pub saturation: f64,
+    /// β: the gain of the RGB values.
+    pub brightness: f64,
 }
 
 impl SampleParams {
@@ -118,10 +166,13 @@ impl SampleParams {
         scale: 1.0,
         rotation: 0.0,
         permutation: [0, 1, 2],
+        saturation: 1.0,
+        brightness: 1.0,
     };
 
-    /// Draws one sample's parameters: scale, rotation, then the permutation (when enabled), in
-    /// that order from `rng`.
+    /// Draws one sample's parameters: scale, rotation, then the permutation (when enabled), then
+    /// saturation and brightness (when [`AugmentConfig::changes_colour`]), in that order from
+    /// `rng`.
     pub fn draw(config: &AugmentConfig, rng: &mut Rng) -> Self {
         let (lo, hi) = (config.scale.0 as f64, config.scale.1 as f64);
         let scale = lo + (hi - lo) * rng.next_f64();
@@ -132,10 +183,24 @@ impl SampleParams {
         } else {
             [0, 1, 2]
         };
+        let (mut saturation, mut brightness) = (1.0, 1.0);
+        if config.changes_colour() {
+            let grey = rng.next_f64() < config.grayscale as f64;
+            let (lo, hi) = (config.saturation.0 as f64, config.saturation.1 as f64);
+            let u = rng.next_f64();
+            saturation = if grey { 0.0 } else { lo + (hi - lo) * u };
+            let (lo, hi) = (
+                (config.brightness.0 as f64).ln(),
+                (config.brightness.1 as f64).ln(),
+            );
+            brightness = (lo + (hi - lo) * rng.next_f64()).exp();
+        }
         Self {
             scale,
             rotation,
             permutation,
+            saturation,
+            brightness,
         }
     }
 
@@ -154,6 +219,16 @@ impl SampleParams {
             return Err(Error::InvalidArgument(format!(
                 "augmentation scale {} / rotation {} must be finite, scale > 0",
                 self.scale, self.rotation
+            )));
+        }
+        if !(self.saturation >= 0.0
+            && self.saturation.is_finite()
+            && self.brightness > 0.0
+            && self.brightness.is_finite())
+        {
+            return Err(Error::InvalidArgument(format!(
+                "augmentation saturation {} / brightness {} must be finite, saturation >= 0, brightness > 0",
+                self.saturation, self.brightness
             )));
         }
         Ok(())
@@ -185,15 +260,27 @@ impl SampleParams {
         (a, b)
     }
 
-    /// (gain, bias) of output channel c: out_c = gain·in_π(c) + bias.
-    pub fn channel_affine(&self, c: usize) -> (f64, f64) {
-        let p = self.permutation[c];
-        if p == c {
-            return (1.0, 0.0);
+    /// The colour change in RGB: out = A·rgb, A = β·(σ·I + (1 − σ)·1·lumaᵀ)·P.
+    pub fn colour_matrix(&self) -> [[f64; 3]; 3] {
+        let (sigma, beta) = (self.saturation, self.brightness);
+        let mut a = [[0.0; 3]; 3];
+        for (c, row) in a.iter_mut().enumerate() {
+            for (j, &w) in LUMA.iter().enumerate() {
+                row[self.permutation[j]] += beta * (1.0 - sigma) * w;
+            }
+            row[self.permutation[c]] += beta * sigma;
         }
-        let (mp, sp) = (IMAGENET_MEAN[p] as f64, IMAGENET_STD[p] as f64);
-        let (mc, sc) = (IMAGENET_MEAN[c] as f64, IMAGENET_STD[c] as f64);
-        (sp / sc, (mp - mc) / sc)
+        a
+    }
+
+    /// (gains, bias) of output channel c in normalised units: out_c = Σ_k gains_k·in_k + bias.
+    pub fn colour_affine(&self, c: usize) -> ([f64; 3], f64) {
+        let a = self.colour_matrix()[c];
+        let mean = IMAGENET_MEAN.map(|m| m as f64);
+        let std = IMAGENET_STD.map(|s| s as f64);
+        let gains = [0, 1, 2].map(|k| a[k] * std[k] / std[c]);
+        let bias = ((0..3).map(|k| a[k] * mean[k]).sum::<f64>() - mean[c]) / std[c];
+        (gains, bias)
     }
 
     fn coefficients(&self, size: usize) -> [f32; STRIDE] {
@@ -211,10 +298,11 @@ impl SampleParams {
         k[12] = self.scale as f32;
         k[13] = (0.5 - 0.5 * self.scale) as f32;
         for c in 0..3 {
-            let (g, h) = self.channel_affine(c);
-            k[14 + c] = self.permutation[c] as f32;
-            k[17 + c] = g as f32;
-            k[20 + c] = h as f32;
+            let (g, h) = self.colour_affine(c);
+            for j in 0..3 {
+                k[14 + 3 * c + j] = g[j] as f32;
+            }
+            k[23 + c] = h as f32;
         }
         k
     }
@@ -233,7 +321,7 @@ crate::uniform_struct! {
         w: u32,
         channels: u32,
         stride: u32,
-        permute: u32,
+        colour: u32,
         _pad: u32,
         fill: [f32; 4],
     }
@@ -353,7 +441,7 @@ impl Augmenter {
         Ok(s)
     }
 
-    /// Warps the image [n ≤ batch, 3, S, S] (ImageNet-normalised) and permutes its channels.
+    /// Warps the image [n ≤ batch, 3, S, S] (ImageNet-normalised) and changes its colours.
     pub fn record_image(&self, rec: &mut Recorder, src: &Tensor, dst: &Tensor) -> Result<()> {
         let op = "augment image";
         let s = self.check_pair(op, src, dst)?;
@@ -368,7 +456,7 @@ impl Augmenter {
     }
 
     /// Warps image-space maps [n ≤ batch, C ≤ 4, S, S] (masks, silhouettes) with the image's
-    /// similarity: bilinear, 0 outside, no channel permutation.
+    /// similarity: bilinear, 0 outside, no colour change.
     pub fn record_mask(&self, rec: &mut Recorder, src: &Tensor, dst: &Tensor) -> Result<()> {
         let op = "augment mask";
         let s = self.check_pair(op, src, dst)?;
@@ -386,7 +474,7 @@ impl Augmenter {
         rec: &mut Recorder,
         src: &Tensor,
         dst: &Tensor,
-        permute: bool,
+        colour: bool,
         fill: [f32; 4],
     ) -> Result<()> {
         let s = src.shape();
@@ -399,7 +487,7 @@ impl Augmenter {
             w: s.w as u32,
             channels: s.c as u32,
             stride: STRIDE as u32,
-            permute: permute as u32,
+            colour: colour as u32,
             _pad: 0,
             fill,
         };
@@ -453,10 +541,10 @@ fn position_layout(s: Shape) -> Option<(usize, usize, usize)> {
     }
 }
 
-/// CPU reference (f64) of [`Augmenter::record_image`] (`permute = true`, black fill) and
-/// [`Augmenter::record_mask`] (`permute = false`, 0 fill) for `x` of shape `shape`
-/// [N ≤ params.len(), C, S, S].
-pub fn warp_ref(x: &[f64], shape: Shape, params: &[SampleParams], permute: bool) -> Vec<f64> {
+/// CPU reference (f64) of [`Augmenter::record_image`] (`colour = true`, black fill) and
+/// [`Augmenter::record_mask`] (`colour = false`, 0 fill) for `x` of shape `shape`
+/// [N ≤ params.len(), C, S, S] (C = 3 with `colour`).
+pub fn warp_ref(x: &[f64], shape: Shape, params: &[SampleParams], colour: bool) -> Vec<f64> {
     let (h, w) = (shape.h, shape.w);
     let plane = h * w;
     let mut out = vec![0.0; shape.len()];
@@ -478,24 +566,30 @@ pub fn warp_ref(x: &[f64], shape: Shape, params: &[SampleParams], permute: bool)
                     (fx, fy + 1.0, (1.0 - wx1) * wy1),
                     (fx + 1.0, fy + 1.0, wx1 * wy1),
                 ];
+                let sampled: Vec<f64> = (0..shape.c)
+                    .map(|ch| {
+                        let fill = if colour { black(ch) } else { 0.0 };
+                        let base = (n * shape.c + ch) * plane;
+                        let mut v = 0.0;
+                        for &(tx, ty, wt) in &taps {
+                            let inside = tx >= 0.0 && ty >= 0.0 && tx < w as f64 && ty < h as f64;
+                            let t = if inside {
+                                x[base + ty as usize * w + tx as usize]
+                            } else {
+                                fill
+                            };
+                            v += wt * t;
+                        }
+                        v
+                    })
+                    .collect();
                 for ch in 0..shape.c {
-                    let sc = if permute { p.permutation[ch] } else { ch };
-                    let fill = if permute { black(sc) } else { 0.0 };
-                    let base = (n * shape.c + sc) * plane;
-                    let mut v = 0.0;
-                    for &(tx, ty, wt) in &taps {
-                        let inside = tx >= 0.0 && ty >= 0.0 && tx < w as f64 && ty < h as f64;
-                        let t = if inside {
-                            x[base + ty as usize * w + tx as usize]
-                        } else {
-                            fill
-                        };
-                        v += wt * t;
-                    }
-                    if permute {
-                        let (g, b) = p.channel_affine(ch);
-                        v = g * v + b;
-                    }
+                    let v = if colour {
+                        let (g, b) = p.colour_affine(ch);
+                        (0..3).map(|k| g[k] * sampled[k]).sum::<f64>() + b
+                    } else {
+                        sampled[ch]
+                    };
                     out[(n * shape.c + ch) * plane + oy * w + ox] = v;
                 }
             }

@@ -530,16 +530,8 @@ impl<'a> Trainer<'a> {
             // The averaged weights are saved and validated with averaged running statistics.
             adam.track(ctx, &net.running_statistics(opts.stage))?;
         }
-        let augmenter = Augmenter::new(
-            ctx,
-            b,
-            s,
-            opts.augment.unwrap_or(AugmentConfig {
-                scale: (1.0, 1.0),
-                rotation: 0.0,
-                permute_channels: false,
-            }),
-        )?;
+        let augmenter =
+            Augmenter::new(ctx, b, s, opts.augment.unwrap_or_else(AugmentConfig::none))?;
         let v = model.template.vertex_count();
         let map = |r: usize, label: &str| Tensor::empty(ctx, Shape::new(b, 3, r, r), label);
         let sr = opts.stage == Stage::Sr;
