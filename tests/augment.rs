@@ -190,6 +190,16 @@ fn draws_are_deterministic_and_in_range() {
     assert_eq!(outs[0], outs[1]);
 }
 
+/// n samples of one RGB colour, ImageNet-normalised.
+fn constant_image(n: usize, s: usize, rgb: [f64; 3]) -> HostTensor {
+    let mut x = HostTensor::zeros(Shape::new(n, 3, s, s));
+    for (i, v) in x.data.iter_mut().enumerate() {
+        let c = (i / (s * s)) % 3;
+        *v = ((rgb[c] - IMAGENET_MEAN[c] as f64) / IMAGENET_STD[c] as f64) as f32;
+    }
+    x
+}
+
 #[test]
 fn channels_are_permuted_in_rgb() {
     // A constant colour image, no geometric change: de-normalised output channel c is the input's
@@ -205,13 +215,7 @@ fn channels_are_permuted_in_rgb() {
         .collect();
     aug.set_params(ctx(), &params).unwrap();
     let rgb = [0.8f64, 0.3, 0.1];
-    let shape = Shape::new(n, 3, s, s);
-    let mut x = HostTensor::zeros(shape);
-    for (i, v) in x.data.iter_mut().enumerate() {
-        let c = (i / (s * s)) % 3;
-        *v = ((rgb[c] - IMAGENET_MEAN[c] as f64) / IMAGENET_STD[c] as f64) as f32;
-    }
-    let got = run(&aug, Kind::Image, &x);
+    let got = run(&aug, Kind::Image, &constant_image(n, s, rgb));
     for (k, p) in params.iter().enumerate() {
         for c in 0..3 {
             let v = got[(k * 3 + c) * s * s + 3 * s + 5] as f64;
@@ -467,13 +471,7 @@ fn colours_change_in_rgb_and_black_stays_black() {
         .collect();
     aug.set_params(ctx(), &params).unwrap();
     let rgb = [0.7f64, 0.35, 0.15];
-    let shape = Shape::new(n, 3, s, s);
-    let mut x = HostTensor::zeros(shape);
-    for (i, v) in x.data.iter_mut().enumerate() {
-        let c = (i / (s * s)) % 3;
-        *v = ((rgb[c] - IMAGENET_MEAN[c] as f64) / IMAGENET_STD[c] as f64) as f32;
-    }
-    let got = run(&aug, Kind::Image, &x);
+    let got = run(&aug, Kind::Image, &constant_image(n, s, rgb));
     let luma = [0.299, 0.587, 0.114];
     for (k, p) in params.iter().enumerate() {
         let q = p.permutation.map(|j| rgb[j]);
