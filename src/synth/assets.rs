@@ -123,12 +123,12 @@ pub fn mottle(p: [f32; 3]) -> f32 {
     (0.65 * value_noise(p, 0.011) + 0.35 * value_noise(p, 0.004) - 0.5) as f32
 }
 
-fn smoothstep(e0: f64, e1: f64, x: f64) -> f64 {
+pub(crate) fn smoothstep(e0: f64, e1: f64, x: f64) -> f64 {
     let t = ((x - e0) / (e1 - e0)).clamp(0.0, 1.0);
     t * t * (3.0 - 2.0 * t)
 }
 
-fn d3(p: [f32; 3]) -> DVec3 {
+pub(crate) fn d3(p: [f32; 3]) -> DVec3 {
     DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64)
 }
 

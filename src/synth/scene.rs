@@ -19,7 +19,8 @@ use crate::hand::pose::random_rotation;
 use crate::hand::skinning::mirror_points;
 use crate::hand::{CropBox, HandPose, HandShape, Intrinsics, Side};
 use crate::synth::assets::{
-    f3, mottle, normals_of, tube_triangles, Assets, Vertex, TUBE_SEGMENTS, TUBE_VERTICES,
+    d3, f3, mottle, normals_of, smoothstep, tube_triangles, Assets, Vertex, TUBE_SEGMENTS,
+    TUBE_VERTICES,
 };
 use crate::synth::camera_fx::CameraFx;
 use crate::synth::distractors::{sample_distractors, Distractor};
@@ -214,11 +215,6 @@ pub struct Scene {
     pub photo_rgba: Option<Vec<u8>>,
 }
 
-fn smoothstep(e0: f64, e1: f64, x: f64) -> f64 {
-    let t = ((x - e0) / (e1 - e0)).clamp(0.0, 1.0);
-    t * t * (3.0 - 2.0 * t)
-}
-
 pub(super) fn srgb(c: [f64; 3]) -> [f64; 3] {
     c.map(|x| {
         let x = x / 255.0;
@@ -239,7 +235,7 @@ pub(super) fn to_f32(c: [f64; 3]) -> [f32; 3] {
 }
 
 /// HSV (h in turns) → linear RGB.
-pub(super) fn hsv(h: f64, s: f64, v: f64) -> [f64; 3] {
+fn hsv(h: f64, s: f64, v: f64) -> [f64; 3] {
     let h = h.rem_euclid(1.0) * 6.0;
     let c = v * s;
     let x = c * (1.0 - ((h % 2.0) - 1.0).abs());
@@ -885,10 +881,6 @@ impl Scene {
 
 fn round3(x: f32) -> f64 {
     (x as f64 * 1000.0).round() / 1000.0
-}
-
-pub(super) fn d3(p: [f32; 3]) -> DVec3 {
-    DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64)
 }
 
 pub(super) fn camera_project(k: &Intrinsics) -> impl Fn([f32; 3]) -> [f64; 2] + '_ {
