@@ -47,10 +47,11 @@ def render_errors(pred_path, val, limit):
 
 
 def photo_errors(path):
-    """Per photo hand: the mean 2D error in hand-box diagonals, from `i2uv eval-photos --json`."""
+    """Per photo hand, keyed by (image, hand): the mean 2D error in hand-box diagonals, from
+    `i2uv eval-photos --json`."""
     with open(path) as f:
         d = json.load(f)
-    return [h["ours"]["mean_error"] for h in d["hands"]]
+    return {(h["image"], h["hand"]): h["ours"]["mean_error"] for h in d["hands"]}
 
 
 def verdict(rows):
@@ -81,9 +82,13 @@ def main():
     table = [(name, len(a[name]), *paired(a[name], b[name])) for name in a]
     if args.shipped_photos:
         pa, pb = photo_errors(args.shipped_photos), photo_errors(args.candidate_photos)
-        if len(pa) != len(pb):
-            raise SystemExit(f"{len(pa)} photo hands against {len(pb)}: not the same landmark file")
-        table.append(("photos, diagonals", len(pa), *paired(pa, pb)))
+        if pa.keys() != pb.keys():
+            raise SystemExit(
+                f"{args.shipped_photos} and {args.candidate_photos} score different hands "
+                f"({sorted(pa.keys() ^ pb.keys())}): not the same landmark file"
+            )
+        keys = sorted(pa)
+        table.append(("photos, diagonals", len(keys), *paired([pa[k] for k in keys], [pb[k] for k in keys])))
 
     print(f"{'yardstick':>18} {'n':>4} {'shipped':>9} {'candidate':>9} {'diff':>9} {'SE':>8} {'cand. better':>12}")
     for name, n, ma, mb, d, se, share in table:

@@ -10,7 +10,7 @@ sets' spreads (ours over MediaPipe's; below 1 is a hand drawn too small):
 With --val (a held-out `i2uv synth` set), it also shows how a crop taken from a landmark box
 frames each gesture: the mesh's larger side as a share of the crop when the crop is sized from
 the joints' box as `i2uv eval-photos` sizes it (the training crops put it at 0.75, ±8 %, and the
-trainer scales by 0.9–1.1). Needs numpy (and mean_pose_baseline.py beside it for --val).
+trainer scales by 0.9–1.1). Needs numpy and mean_pose_baseline.py beside it.
 """
 
 import argparse
@@ -19,12 +19,7 @@ from collections import defaultdict
 
 import numpy as np
 
-
-def similarity_aligned(a, b):
-    """a aligned to b by a 2D rotation, scale and shift (least squares)."""
-    a0, b0 = a - a.mean(0), b - b.mean(0)
-    u, s, vt = np.linalg.svd(a0.T @ b0)
-    return s.sum() / (a0**2).sum() * a0 @ (u @ vt) + b.mean(0)
+from mean_pose_baseline import labels, procrustes
 
 
 def spread(p):
@@ -46,8 +41,6 @@ def hands(photos_json, landmarks_json):
 
 
 def framing_by_pose(val, joint_share):
-    from mean_pose_baseline import labels
-
     t = labels(val, ["K", "joints2d", "vertices"])
     with open(f"{val}/scenes.jsonl") as f:
         poses = [json.loads(line)["pose"] for line in f][: len(t["K"])]
@@ -78,7 +71,7 @@ def main():
         err = np.linalg.norm(ours - ref, axis=1).mean() / diag
         off = np.linalg.norm(ours.mean(0) - ref.mean(0)) / diag
         centred = np.linalg.norm((ours - ours.mean(0)) - (ref - ref.mean(0)), axis=1).mean() / diag
-        aligned = np.linalg.norm(similarity_aligned(ours, ref) - ref, axis=1).mean() / diag
+        aligned = np.linalg.norm(procrustes(ours, ref) - ref, axis=1).mean() / diag
         print(f"{name:>34} {err:6.3f} {off:6.3f} {centred:7.3f} {aligned:7.3f} {spread(ours) / spread(ref):5.2f}")
     if args.val:
         with open(args.photos) as f:
