@@ -15,6 +15,7 @@ default set, which earlier training runs read, stays as it was.
 """
 
 import argparse
+import json
 import os
 import sys
 
@@ -53,8 +54,6 @@ def save(src, dst):
 
 def plasma_photo(name):
     """The path of wallpaper `name`'s largest landscape image, and its licence and authors."""
-    import json
-
     root = os.path.join(PLASMA_DIR, name)
     images = os.path.join(root, "contents", "images")
 
@@ -63,6 +62,8 @@ def plasma_photo(name):
         return int(w) * int(h) if w.isdigit() and h.isdigit() and int(w) >= int(h) else -1
 
     best = max(os.listdir(images), key=pixels)
+    if pixels(best) < 0:
+        raise SystemExit(f"{images}: no landscape image named WIDTHxHEIGHT")
     with open(os.path.join(root, "metadata.json")) as f:
         meta = json.load(f)["KPlugin"]
     authors = ", ".join(a["Name"] for a in meta.get("Authors", []))
