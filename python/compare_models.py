@@ -9,8 +9,8 @@ hand, so the standard error is the spread of the differences, not of the errors:
         [--shipped-photos SHIPPED.photos.json --candidate-photos CANDIDATE.photos.json]
 
 The ship rule of docs/training.md ("Shipping a phase"), printed as the verdict: the candidate
-ships when it is better on one yardstick by more than twice that yardstick's paired standard
-error, and worse on neither by more than one standard error. Six photo hands resolve a few
+ships when it is better on one yardstick (PA-MPJPE, PA-MPVPE, the photos) by more than twice
+that yardstick's paired standard error, and worse on none by more than one standard error. Six photo hands resolve a few
 hundredths of a diagonal; 500 renders resolve a few tenths of a millimetre.
 
 Needs only numpy (and mean_pose_baseline.py beside it).
@@ -61,8 +61,8 @@ def verdict(rows):
     if worse:
         return f"does not ship: worse beyond one standard error on {', '.join(worse)}"
     if better:
-        return f"ships: better beyond two standard errors on {', '.join(better)}, worse on neither"
-    return "does not ship: not better beyond two standard errors on either yardstick"
+        return f"ships: better beyond two standard errors on {', '.join(better)}, worse on none"
+    return "does not ship: not better beyond two standard errors on any yardstick"
 
 
 def main():
@@ -93,8 +93,8 @@ def main():
     print(f"{'yardstick':>18} {'n':>4} {'shipped':>9} {'candidate':>9} {'diff':>9} {'SE':>8} {'cand. better':>12}")
     for name, n, ma, mb, d, se, share in table:
         print(f"{name:>18} {n:>4} {ma:9.4f} {mb:9.4f} {d:+9.4f} {se:8.4f} {share:12.0%}")
-    # PA-MPVPE goes with PA-MPJPE (the same renders); the rule weighs the joints and the photos.
-    rows = [(name, d, se) for name, _, _, _, d, se, _ in table if name != "PA-MPVPE mm"]
+    # The joints and the mesh can part: a phase has gained on one while losing on the other.
+    rows = [(name, d, se) for name, _, _, _, d, se, _ in table]
     print(verdict(rows))
 
 

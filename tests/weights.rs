@@ -69,6 +69,32 @@ fn save_and_load_round_trip_f32_and_f16() {
     }
 }
 
+#[test]
+fn f16_keeps_a_tensor_beyond_its_range_in_f32() {
+    let mut w = Weights::init(&ModelConfig::small(), 5).unwrap();
+    let key = "decoder.up.4.bn.running_var";
+    let var = w.params.get_mut(key).unwrap();
+    var.data[0] = 66_213.5; // beyond f16's largest finite value, 65 504
+    var.data[1] = -1.0e6;
+    assert_eq!(w.tensors_beyond_f16(), vec![key]);
+    let path = tmp("w16-range.safetensors");
+    w.save(&path, true).unwrap();
+    let back = Weights::load(&path).unwrap();
+    std::fs::remove_file(&path).unwrap();
+    // The tensor beyond the range comes back exactly, the others rounded to f16.
+    assert_eq!(back.params[key].data, w.params[key].data);
+    let mut rounded = 0;
+    for (k, p) in &w.params {
+        let q = &back.params[k];
+        assert!(q.data.iter().all(|x| x.is_finite()), "{k}");
+        rounded += p.data.iter().zip(&q.data).filter(|(a, b)| a != b).count();
+    }
+    assert!(
+        rounded > 1000,
+        "{rounded} values rounded: the rest was not stored as f16"
+    );
+}
+
 fn save_raw(params: &BTreeMap<String, Param>, config: &ModelConfig, name: &str) -> PathBuf {
     let path = tmp(name);
     write_tensor_file(&path, params, config.to_metadata()).unwrap();

@@ -176,6 +176,11 @@ fn convert(args: &ConvertArgs) -> anyhow::Result<()> {
         if args.f16 { "f16" } else { "f32" },
         weights.config.template
     );
+    if args.f16 {
+        for name in weights.tensors_beyond_f16() {
+            println!("  {name} kept as f32: it holds values beyond f16's range (±65504)");
+        }
+    }
     Ok(())
 }
 

@@ -274,7 +274,18 @@ impl Weights {
         Self::new(config, params, &what)
     }
 
-    /// Writes the weights atomically, as f32 or f16.
+    /// The tensors that `save(_, true)` keeps in f32: those with a finite value beyond f16's
+    /// range, which f16 would turn into infinity (a batch norm's running variance can grow there).
+    pub fn tensors_beyond_f16(&self) -> Vec<&str> {
+        self.params
+            .iter()
+            .filter(|(_, p)| beyond_f16(&p.data))
+            .map(|(k, _)| k.as_str())
+            .collect()
+    }
+
+    /// Writes the weights atomically, as f32 or f16 (f16 where every value fits; see
+    /// [`Weights::tensors_beyond_f16`]).
     pub fn save(&self, path: &Path, half: bool) -> Result<()> {
         let bytes = serialize(
             self.params.iter().map(|(k, p)| (k.as_str(), p)),
@@ -306,34 +317,41 @@ pub fn decode(dtype: safetensors::Dtype, bytes: &[u8]) -> std::result::Result<Ve
     }
 }
 
-/// Serialises tensors to safetensors bytes with `metadata`.
+/// The largest finite f16.
+const F16_MAX: f32 = 65504.0;
+
+/// Whether f16 would turn a finite value of `data` into infinity.
+fn beyond_f16(data: &[f32]) -> bool {
+    data.iter().any(|x| x.is_finite() && x.abs() > F16_MAX)
+}
+
+/// Serialises tensors to safetensors bytes with `metadata`; with `half`, each tensor whose values
+/// fit f16 is stored as f16 and the others as f32 (the reader takes either, tensor by tensor).
 pub fn serialize<'a>(
     tensors: impl Iterator<Item = (&'a str, &'a Param)>,
     metadata: HashMap<String, String>,
     half: bool,
 ) -> std::result::Result<Vec<u8>, String> {
-    let encoded: Vec<(String, Vec<usize>, Vec<u8>)> = tensors
+    let encoded: Vec<(String, safetensors::Dtype, Vec<usize>, Vec<u8>)> = tensors
         .map(|(name, p)| {
-            let bytes = if half {
-                p.data
+            let (dtype, bytes) = if half && !beyond_f16(&p.data) {
+                let bytes = p
+                    .data
                     .iter()
                     .flat_map(|&x| f32_to_f16(x).to_le_bytes())
-                    .collect()
+                    .collect();
+                (safetensors::Dtype::F16, bytes)
             } else {
-                bytemuck::cast_slice(&p.data).to_vec()
+                let bytes = bytemuck::cast_slice(&p.data).to_vec();
+                (safetensors::Dtype::F32, bytes)
             };
-            (name.to_string(), p.shape.clone(), bytes)
+            (name.to_string(), dtype, p.shape.clone(), bytes)
         })
         .collect();
-    let dtype = if half {
-        safetensors::Dtype::F16
-    } else {
-        safetensors::Dtype::F32
-    };
     let views = encoded
         .iter()
-        .map(|(name, shape, bytes)| {
-            safetensors::tensor::TensorView::new(dtype, shape.clone(), bytes)
+        .map(|(name, dtype, shape, bytes)| {
+            safetensors::tensor::TensorView::new(*dtype, shape.clone(), bytes)
                 .map(|v| (name.clone(), v))
                 .map_err(|e| format!("tensor '{name}': {e}"))
         })
