@@ -10,8 +10,9 @@ hand, so the standard error is the spread of the differences, not of the errors:
 
 The ship rule of docs/training.md ("Shipping a phase"), printed as the verdict: the candidate
 ships when it is better on one yardstick (PA-MPJPE, PA-MPVPE, the photos) by more than twice
-that yardstick's paired standard error, and worse on none by more than one standard error. Six photo hands resolve a few
-hundredths of a diagonal; 500 renders resolve a few tenths of a millimetre.
+that yardstick's paired standard error, and worse on none by more than one standard error. Six
+photo hands resolve a few hundredths of a diagonal; 500 renders resolve a few tenths of a
+millimetre.
 
 Needs only numpy (and mean_pose_baseline.py beside it).
 """
