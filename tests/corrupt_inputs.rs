@@ -597,6 +597,7 @@ fn write_dataset_dir(dir: &Path) {
         photo_rate: 0.0,
         synergy_rate: 0.45,
         distractor_rate: 0.0,
+        edge_rate: 0.0,
         backgrounds: None,
         template: TemplateMeta {
             name: "test".into(),

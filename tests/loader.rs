@@ -475,6 +475,26 @@ fn a_synergy_rate_gives_synth_and_train_the_same_poses() {
         err.contains("--distractor-rate 0.5") && err.contains("synth:"),
         "{err}"
     );
+    let past_the_edge = TrainOptions {
+        synergy_rate: None,
+        edge_rate: Some(0.3),
+        ..opts(&dir_arg, 0.0)
+    };
+    let err = Trainer::new(ctx(), &weights, model().clone(), past_the_edge)
+        .map(|_| ())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("--edge-rate 0.3") && err.contains("synth:"),
+        "{err}"
+    );
+    let rendered = TrainOptions {
+        synergy_rate: None,
+        edge_rate: Some(0.3),
+        ..opts("synth:3:4", 0.0)
+    };
+    let t = Trainer::new(ctx(), &weights, model().clone(), rendered).unwrap();
+    assert!(t.data_name().contains("edge rate 0.3"), "{}", t.data_name());
     let _ = std::fs::remove_dir_all(dir);
 }
 

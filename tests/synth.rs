@@ -838,3 +838,56 @@ fn skin_behind_the_hand_changes_the_picture_and_no_label() {
     }
     assert_eq!(parts.len(), 3, "{parts:?}");
 }
+
+#[test]
+fn a_photo_edge_blacks_the_crop_beyond_it_and_leaves_the_hand() {
+    // The same samples without and with the photo's edge inside the crop: the labels are bit for
+    // bit the same, the picture is black beyond the edge, untouched a pixel inside it, and no
+    // pixel of the hand lies wholly beyond it.
+    let samples = |rate: f64| {
+        let mut config = SynthConfig::new(29, 64);
+        config.edge_rate = rate;
+        let mut g = Generator::generic(ctx(), config).expect("generator");
+        g.generate(ctx(), 0..8).expect("samples")
+    };
+    let (plain, cut) = (samples(0.0), samples(1.0));
+    let (mut sides, mut deepest) = (std::collections::BTreeSet::new(), 0.0f32);
+    for (a, b) in plain.iter().zip(&cut) {
+        let i = a.scene.index;
+        assert!(a.scene.look.photo_edge.is_none(), "sample {i}");
+        let m = b.scene.look.photo_edge.margins;
+        assert!(
+            !b.scene.look.photo_edge.is_none(),
+            "sample {i}: rate 1 drew no edge"
+        );
+        sides.extend((0..4).filter(|&k| m[k] > 0.0));
+        deepest = deepest.max(m.iter().cloned().fold(0.0, f32::max));
+        assert_eq!(a.scene.joints, b.scene.joints, "sample {i}");
+        assert_eq!(a.mask, b.mask, "sample {i}: the mask changed");
+        assert_eq!(a.depth, b.depth, "sample {i}: the depth changed");
+        // Depth of pixel (x, y) into each band: ≥ 1 wholly inside it, ≤ 0 clear of it.
+        let into = |x: u32, y: u32| {
+            let (x, y, last) = (x as f32, y as f32, 63.0);
+            [m[0] - x, m[1] - y, m[2] - (last - x), m[3] - (last - y)]
+        };
+        for (x, y, p) in b.image.enumerate_pixels() {
+            let d = into(x, y);
+            if d.iter().any(|&d| d >= 1.0) {
+                assert_eq!(
+                    p.0,
+                    [0, 0, 0],
+                    "sample {i}: ({x}, {y}) lies beyond the edge {m:?}"
+                );
+                assert_eq!(
+                    a.mask.get_pixel(x, y)[0],
+                    0,
+                    "sample {i}: the hand at ({x}, {y}) lies beyond the edge {m:?}"
+                );
+            } else if d.iter().all(|&d| d <= 0.0) {
+                assert_eq!(&p.0, &a.image.get_pixel(x, y).0, "sample {i}: ({x}, {y})");
+            }
+        }
+    }
+    assert!(sides.len() >= 2, "{sides:?}");
+    assert!(deepest >= 3.0, "the deepest band is {deepest} pixels");
+}

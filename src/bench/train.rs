@@ -89,6 +89,7 @@ pub fn run(args: &TrainBenchArgs) -> anyhow::Result<()> {
         photo_rate: DEFAULT_PHOTO_RATE,
         synergy_rate: None,
         distractor_rate: None,
+        edge_rate: None,
         val: None,
         val_limit: 0,
         epochs: 1,

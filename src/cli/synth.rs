@@ -78,6 +78,10 @@ pub struct GenerateArgs {
     /// Probability of skin behind the hand: a face (with hair), an arm or both.
     #[arg(long, default_value_t = DEFAULT_DISTRACTOR_RATE)]
     pub distractor_rate: f64,
+    /// Probability that the crop runs past the photo's edge: black beyond it, as `infer` pads
+    /// a crop near a photo's border.
+    #[arg(long, default_value_t = 0.0)]
+    pub edge_rate: f64,
     /// Samples per label shard (i2uv format).
     #[arg(long, default_value_t = DEFAULT_SHARD)]
     pub shard_size: usize,
@@ -194,6 +198,7 @@ fn generate(a: &GenerateArgs) -> anyhow::Result<()> {
     config.photo_rate = a.photo_rate;
     config.synergy_rate = a.synergy_rate;
     config.distractor_rate = a.distractor_rate;
+    config.edge_rate = a.edge_rate;
     let photos = match &a.backgrounds {
         Some(dir) => Some(PhotoLibrary::open(dir)?),
         None => None,

@@ -51,6 +51,10 @@ pub struct TrainArgs {
     /// refused with a dataset directory.
     #[arg(long)]
     pub distractor_rate: Option<f64>,
+    /// Share of `synth:` crops that run past the photo's edge, black beyond it [default:
+    /// `i2uv synth`'s, 0]; refused with a dataset directory.
+    #[arg(long)]
+    pub edge_rate: Option<f64>,
     /// Held-out dataset, validated (PA-MPJPE / PA-MPVPE) at each epoch's end.
     #[arg(long)]
     pub val: Option<PathBuf>,
@@ -162,6 +166,7 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<()> {
         photo_rate: args.photo_rate,
         synergy_rate: args.synergy_rate,
         distractor_rate: args.distractor_rate,
+        edge_rate: args.edge_rate,
         val: args.val.clone(),
         val_limit: args.val_limit,
         val_every: args.val_every,

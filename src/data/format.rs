@@ -144,6 +144,9 @@ pub struct Meta {
     /// Share of samples with skin behind the hand (older datasets had none).
     #[serde(default)]
     pub distractor_rate: f64,
+    /// Share of crops that run past the photo's edge (older datasets had none).
+    #[serde(default)]
+    pub edge_rate: f64,
     pub backgrounds: Option<BackgroundsMeta>,
     pub template: TemplateMeta,
     pub render_batch: usize,

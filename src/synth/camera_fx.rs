@@ -97,3 +97,76 @@ pub fn jpeg_round_trip(img: &RgbImage, quality: u8) -> Result<RgbImage> {
         .map_err(|e| Error::InvalidArgument(format!("JPEG decoding: {e}")))?;
     Ok(back.to_rgb8())
 }
+
+/// Where a photo ends inside the crop. A box near a photo's border asks `infer` for a crop that
+/// runs past the photo, and `infer` fills what lies beyond with zeros; this draws such a crop:
+/// one side of it, or two at a corner, black from the crop's border to a depth short of the hand
+/// (the forearm may leave the photo, the hand does not). Applied last, after JPEG, as `infer`'s
+/// zeros come after the photo's own compression.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct PhotoEdge {
+    /// Depth of the black band from the crop's left, top, right and bottom borders, in output
+    /// pixels (0: none).
+    pub margins: [f32; 4],
+}
+
+impl PhotoEdge {
+    /// With probability `rate`: one side (a corner's two sides in 30 % of them), each black to a
+    /// uniform share of its room, the pixels between the crop's border and `hand`, the hand's
+    /// box (x0, y0, x1, y1 in output pixels, centres at integers) in the S × S crop.
+    pub fn sample(rng: &mut Rng, rate: f64, hand: [f64; 4], size: usize) -> Self {
+        let mut edge = Self::default();
+        if rate <= 0.0 || rng.next_f64() >= rate {
+            return edge;
+        }
+        let s = size as f64;
+        // Room from each border (at −0.5 and S − 0.5) to the hand's box.
+        let room = [
+            hand[0] + 0.5,
+            hand[1] + 0.5,
+            s - 0.5 - hand[2],
+            s - 0.5 - hand[3],
+        ];
+        let first = (rng.next_f64() * 4.0) as usize % 4;
+        let corner = rng.next_f64() < 0.3;
+        let turn = if rng.next_f64() < 0.5 { 1 } else { 3 };
+        let (a, b) = (rng.next_f64(), rng.next_f64());
+        edge.margins[first] = (a * room[first]).clamp(0.0, s) as f32;
+        if corner {
+            let second = (first + turn) % 4;
+            edge.margins[second] = (b * room[second]).clamp(0.0, s) as f32;
+        }
+        edge
+    }
+
+    pub fn is_none(&self) -> bool {
+        self.margins.iter().all(|&m| m <= 0.0)
+    }
+
+    /// Each pixel scaled by the share of it that lies inside the photo: black in a band, the
+    /// pixel its border crosses in part.
+    pub fn apply(&self, img: &mut RgbImage) {
+        if self.is_none() {
+            return;
+        }
+        let (w, h) = img.dimensions();
+        let [left, top, right, bottom] = self.margins;
+        // Pixel x spans [x − 0.5, x + 0.5]; a band of depth m from the border at −0.5 covers
+        // min(max(m − x, 0), 1) of it.
+        let inside = |x: u32, n: u32, near: f32, far: f32| {
+            let x = x as f32;
+            let from_far = (n - 1) as f32 - x;
+            (1.0 - (near - x).clamp(0.0, 1.0)) * (1.0 - (far - from_far).clamp(0.0, 1.0))
+        };
+        for y in 0..h {
+            let row = inside(y, h, top, bottom);
+            for x in 0..w {
+                let keep = row * inside(x, w, left, right);
+                if keep < 1.0 {
+                    let p = img.get_pixel_mut(x, y);
+                    p.0 = p.0.map(|c| (c as f32 * keep).round() as u8);
+                }
+            }
+        }
+    }
+}

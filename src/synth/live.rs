@@ -90,6 +90,9 @@ impl SampleSource for LiveSource {
         if g.config.distractor_rate != DEFAULT_DISTRACTOR_RATE {
             notes.push(format!("distractor rate {}", g.config.distractor_rate));
         }
+        if g.config.edge_rate != 0.0 {
+            notes.push(format!("edge rate {}", g.config.edge_rate));
+        }
         if let Some(p) = &g.photos {
             notes.push(format!(
                 "backgrounds {}, {} photos, rate {}",

@@ -83,6 +83,9 @@ pub struct SynthConfig {
     /// Probability of skin behind the hand: a face, an arm or both
     /// ([`distractors`](crate::synth::distractors)).
     pub distractor_rate: f64,
+    /// Probability that the crop runs past the photo's edge, black beyond it as `infer` pads
+    /// ([`PhotoEdge`](crate::synth::camera_fx::PhotoEdge)).
+    pub edge_rate: f64,
 }
 
 impl SynthConfig {
@@ -95,6 +98,7 @@ impl SynthConfig {
             photo_rate: DEFAULT_PHOTO_RATE,
             synergy_rate: DEFAULT_SYNERGY_RATE,
             distractor_rate: DEFAULT_DISTRACTOR_RATE,
+            edge_rate: 0.0,
         }
     }
 
@@ -110,6 +114,7 @@ impl SynthConfig {
             ("photo rate", self.photo_rate),
             ("synergy rate", self.synergy_rate),
             ("distractor rate", self.distractor_rate),
+            ("edge rate", self.edge_rate),
         ] {
             if !(0.0..=1.0).contains(&p) {
                 return Err(Error::InvalidArgument(format!(

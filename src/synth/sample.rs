@@ -31,7 +31,8 @@ impl Sample {
         let s = scene.size as u32;
         let image = RgbImage::from_raw(s, s, rendered.rgb)
             .ok_or_else(|| Error::InvalidArgument("rendered image of the wrong size".into()))?;
-        let image = scene.look.camera_fx.apply(image)?;
+        let mut image = scene.look.camera_fx.apply(image)?;
+        scene.look.photo_edge.apply(&mut image);
         let mask = GrayImage::from_raw(s, s, rendered.mask)
             .ok_or_else(|| Error::InvalidArgument("rendered mask of the wrong size".into()))?;
         let joints2d: Vec<[f32; 2]> = scene

@@ -22,7 +22,7 @@ use crate::synth::assets::{
     d3, f3, mottle, normals_of, smoothstep, tube_triangles, Assets, Vertex, TUBE_SEGMENTS,
     TUBE_VERTICES,
 };
-use crate::synth::camera_fx::CameraFx;
+use crate::synth::camera_fx::{CameraFx, PhotoEdge};
 use crate::synth::distractors::{sample_distractors, Distractor};
 use crate::synth::photos::{mean_linear, PhotoCrop, PhotoLibrary};
 use crate::synth::{stream, SideChoice, SynthConfig};
@@ -183,6 +183,8 @@ pub struct Look {
     pub grade: Grade,
     /// Motion blur and JPEG, applied after the readback.
     pub camera_fx: CameraFx,
+    /// The photo's edge inside the crop (`--edge-rate`), applied last.
+    pub photo_edge: PhotoEdge,
 }
 
 /// One sample's scene: labels (camera frame) and everything the renderer draws.
@@ -793,6 +795,18 @@ impl Scene {
             grade.gain = ceiling / lit.max(1e-4);
         }
         let camera_fx = CameraFx::sample(&mut rng, config.size);
+        let to_crop = |v: f64, k: usize| (v - corner[k]) * s / size;
+        let photo_edge = PhotoEdge::sample(
+            &mut stream(seed, index, 14),
+            config.edge_rate,
+            [
+                to_crop(lo[0], 0),
+                to_crop(lo[1], 1),
+                to_crop(hi[0], 0),
+                to_crop(hi[1], 1),
+            ],
+            config.size,
+        );
 
         let look = Look {
             skin,
@@ -805,6 +819,7 @@ impl Scene {
             sleeve,
             grade,
             camera_fx,
+            photo_edge,
         };
 
         let mesh = build_mesh(
@@ -859,7 +874,7 @@ impl Scene {
             });
             format!("#{:02x}{:02x}{:02x}", b[0], b[1], b[2])
         };
-        serde_json::json!({
+        let mut description = serde_json::json!({
             "index": self.index,
             "side": self.side,
             "pose": self.gesture,
@@ -875,7 +890,12 @@ impl Scene {
             "motion": round3(l.camera_fx.motion_px),
             "jpeg": l.camera_fx.jpeg_quality,
             "hand_depth": round3(self.joints[0][2]),
-        })
+        });
+        // Only where there is one, so that datasets without it read as they always have.
+        if !l.photo_edge.is_none() {
+            description["photo_edge"] = serde_json::json!(l.photo_edge.margins.map(round3));
+        }
+        description
     }
 }
 

@@ -482,6 +482,7 @@ pub fn meta_for(
         },
         synergy_rate: c.synergy_rate,
         distractor_rate: c.distractor_rate,
+        edge_rate: c.edge_rate,
         backgrounds: generator.photos.as_ref().map(|p| BackgroundsMeta {
             files: p.len(),
             fingerprint: p.fingerprint(),

@@ -63,6 +63,8 @@ pub struct TrainOptions {
     /// `synth:` data only: the share with skin behind the hand; `None` keeps the renderer's
     /// default ([`crate::synth::DEFAULT_DISTRACTOR_RATE`]).
     pub distractor_rate: Option<f64>,
+    /// `synth:` data only: the share of crops past the photo's edge; `None`: none.
+    pub edge_rate: Option<f64>,
     pub val: Option<PathBuf>,
     /// Validation samples used each epoch (the first ones of `val`).
     pub val_limit: usize,
@@ -464,6 +466,7 @@ impl<'a> Trainer<'a> {
                 let rendered = [
                     ("--synergy-rate", opts.synergy_rate, "poses"),
                     ("--distractor-rate", opts.distractor_rate, "pictures"),
+                    ("--edge-rate", opts.edge_rate, "pictures"),
                 ];
                 for (flag, rate, what) in rendered {
                     if let Some(rate) = rate {
@@ -485,6 +488,9 @@ impl<'a> Trainer<'a> {
                 }
                 if let Some(rate) = opts.distractor_rate {
                     config.distractor_rate = rate;
+                }
+                if let Some(rate) = opts.edge_rate {
+                    config.edge_rate = rate;
                 }
                 let photos = match &opts.backgrounds {
                     Some(dir) => Some(PhotoLibrary::open(dir)?),

@@ -124,6 +124,7 @@ pub fn train_options(
         photo_rate: i2uv::synth::DEFAULT_PHOTO_RATE,
         synergy_rate: None,
         distractor_rate: None,
+        edge_rate: None,
         val: None,
         val_limit: 0,
         epochs: 2,
