@@ -452,42 +452,25 @@ fn a_synergy_rate_gives_synth_and_train_the_same_poses() {
         .unwrap_err()
         .to_string();
     assert!(err.contains("synergy rate 1.5"), "{err}");
-    // A dataset on disk has its poses: a rate for it is refused, not ignored.
+    // A dataset on disk has its poses and pictures: a rate for them is refused, not ignored.
     let dir_arg = dir.display().to_string();
-    let err = Trainer::new(ctx(), &weights, model().clone(), opts(&dir_arg, 0.0))
-        .map(|_| ())
-        .unwrap_err()
-        .to_string();
-    assert!(
-        err.contains("--synergy-rate") && err.contains("synth:"),
-        "{err}"
-    );
-    let skin_behind = TrainOptions {
-        synergy_rate: None,
-        distractor_rate: Some(0.5),
+    let on_disk = |synergy, distractor, edge| TrainOptions {
+        synergy_rate: synergy,
+        distractor_rate: distractor,
+        edge_rate: edge,
         ..opts(&dir_arg, 0.0)
     };
-    let err = Trainer::new(ctx(), &weights, model().clone(), skin_behind)
-        .map(|_| ())
-        .unwrap_err()
-        .to_string();
-    assert!(
-        err.contains("--distractor-rate 0.5") && err.contains("synth:"),
-        "{err}"
-    );
-    let past_the_edge = TrainOptions {
-        synergy_rate: None,
-        edge_rate: Some(0.3),
-        ..opts(&dir_arg, 0.0)
-    };
-    let err = Trainer::new(ctx(), &weights, model().clone(), past_the_edge)
-        .map(|_| ())
-        .unwrap_err()
-        .to_string();
-    assert!(
-        err.contains("--edge-rate 0.3") && err.contains("synth:"),
-        "{err}"
-    );
+    for (options, flag) in [
+        (on_disk(Some(0.0), None, None), "--synergy-rate 0"),
+        (on_disk(None, Some(0.5), None), "--distractor-rate 0.5"),
+        (on_disk(None, None, Some(0.3)), "--edge-rate 0.3"),
+    ] {
+        let err = Trainer::new(ctx(), &weights, model().clone(), options)
+            .map(|_| ())
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains(flag) && err.contains("synth:"), "{err}");
+    }
     let rendered = TrainOptions {
         synergy_rate: None,
         edge_rate: Some(0.3),

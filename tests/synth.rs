@@ -782,18 +782,23 @@ fn camera_effects_and_gestures_are_drawn_from_seed_and_index() {
     );
 }
 
+/// The first 8 samples of `seed` at S = 64 with a rate `set` to 0, and to 1.
+fn at_rates_0_and_1(seed: u64, set: impl Fn(&mut SynthConfig, f64)) -> (Vec<Sample>, Vec<Sample>) {
+    let samples = |rate: f64| {
+        let mut config = SynthConfig::new(seed, 64);
+        set(&mut config, rate);
+        let mut g = Generator::generic(ctx(), config).expect("generator");
+        g.generate(ctx(), 0..8).expect("samples")
+    };
+    (samples(0.0), samples(1.0))
+}
+
 #[test]
 fn skin_behind_the_hand_changes_the_picture_and_no_label() {
     // The same samples without and with distractors (a face, hair, an arm): everything drawn
     // from other streams is the same, the distractors lie behind the hand, and so the labels are
     // bit for bit those without them while the pictures are not.
-    let samples = |rate: f64| {
-        let mut config = SynthConfig::new(23, 64);
-        config.distractor_rate = rate;
-        let mut g = Generator::generic(ctx(), config).expect("generator");
-        g.generate(ctx(), 0..8).expect("samples")
-    };
-    let (plain, busy) = (samples(0.0), samples(1.0));
+    let (plain, busy) = at_rates_0_and_1(23, |c, rate| c.distractor_rate = rate);
     let mut parts = std::collections::BTreeSet::new();
     for (a, b) in plain.iter().zip(&busy) {
         let i = a.scene.index;
@@ -844,13 +849,7 @@ fn a_photo_edge_blacks_the_crop_beyond_it_and_leaves_the_hand() {
     // The same samples without and with the photo's edge inside the crop: the labels are bit for
     // bit the same, the picture is black beyond the edge, untouched a pixel inside it, and no
     // pixel of the hand lies wholly beyond it.
-    let samples = |rate: f64| {
-        let mut config = SynthConfig::new(29, 64);
-        config.edge_rate = rate;
-        let mut g = Generator::generic(ctx(), config).expect("generator");
-        g.generate(ctx(), 0..8).expect("samples")
-    };
-    let (plain, cut) = (samples(0.0), samples(1.0));
+    let (plain, cut) = at_rates_0_and_1(29, |c, rate| c.edge_rate = rate);
     let (mut sides, mut deepest) = (std::collections::BTreeSet::new(), 0.0f32);
     for (a, b) in plain.iter().zip(&cut) {
         let i = a.scene.index;
