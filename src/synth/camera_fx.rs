@@ -1,7 +1,8 @@
 //! Camera effects of real photos applied on the CPU to the read-back picture, after the
 //! composite pass's lens blur, grading and sensor noise: motion blur (a hand or camera that
-//! moved during the exposure) and JPEG compression (what phones and the web store). Labels and
-//! masks are untouched: they describe the hand at the exposure's middle.
+//! moved during the exposure) and JPEG compression (what phones and the web store); then, in a
+//! share of the samples, the photo's edge inside the crop ([`PhotoEdge`]). Labels and masks are
+//! untouched: they describe the hand at the exposure's middle.
 
 use image::RgbImage;
 use serde::Serialize;

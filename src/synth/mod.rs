@@ -6,8 +6,8 @@
 //! (its larger side about 3/4 of the crop, jittered in size and position); skin tone, one to three
 //! coloured lights plus hemispherical ambient; a procedural or photographic background; a forearm
 //! (sometimes in a sleeve), random occluders in front of the hand and skin behind it (a face or
-//! an arm: [`distractors`]); colour jitter; motion blur
-//! and JPEG compression ([`camera_fx`], on the CPU after the readback). The
+//! an arm: [`distractors`]); colour jitter; motion blur, JPEG compression and, when asked, the
+//! photo's edge inside the crop ([`camera_fx`], on the CPU after the readback). The
 //! [`render::Renderer`] draws many samples per submission into an atlas of tiles (a scene pass
 //! writing the picture and the hand's depth and visibility, and a composite pass that blurs,
 //! grades and adds sensor noise), with one readback per batch.
