@@ -18,7 +18,7 @@ use crate::synth::sample::DEFAULT_BATCH;
 use crate::synth::writer::DEFAULT_SHARD;
 use crate::synth::{
     write_dataset, Assets, DatasetFormat, Generator, PhotoLibrary, SideChoice, SynthConfig,
-    WriteOptions, DEFAULT_DISTRACTOR_RATE, DEFAULT_PHOTO_RATE,
+    WriteOptions, DEFAULT_DISTRACTOR_RATE, DEFAULT_EDGE_RATE, DEFAULT_PHOTO_RATE,
 };
 
 #[derive(Args, Debug)]
@@ -80,7 +80,7 @@ pub struct GenerateArgs {
     pub distractor_rate: f64,
     /// Probability that the crop runs past the photo's edge: black beyond it, as `infer` pads
     /// a crop near a photo's border.
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = DEFAULT_EDGE_RATE)]
     pub edge_rate: f64,
     /// Samples per label shard (i2uv format).
     #[arg(long, default_value_t = DEFAULT_SHARD)]

@@ -14,7 +14,8 @@ use crate::hand::{Intrinsics, DEFAULT_SYNERGY_RATE};
 use crate::synth::sample::DEFAULT_BATCH;
 use crate::synth::writer::depth_image;
 use crate::synth::{
-    Assets, Generator, PhotoLibrary, Sample, SynthConfig, DEFAULT_DISTRACTOR_RATE, DEPTH_UNIT,
+    Assets, Generator, PhotoLibrary, Sample, SynthConfig, DEFAULT_DISTRACTOR_RATE,
+    DEFAULT_EDGE_RATE, DEPTH_UNIT,
 };
 
 /// The generator as a loader's source: epoch e renders indices e·count … (e + 1)·count − 1.
@@ -90,7 +91,7 @@ impl SampleSource for LiveSource {
         if g.config.distractor_rate != DEFAULT_DISTRACTOR_RATE {
             notes.push(format!("distractor rate {}", g.config.distractor_rate));
         }
-        if g.config.edge_rate != 0.0 {
+        if g.config.edge_rate != DEFAULT_EDGE_RATE {
             notes.push(format!("edge rate {}", g.config.edge_rate));
         }
         if let Some(p) = &g.photos {

@@ -66,6 +66,10 @@ pub const DEFAULT_PHOTO_RATE: f64 = 0.6;
 /// Share of samples with skin behind the hand (`--distractor-rate`).
 pub const DEFAULT_DISTRACTOR_RATE: f64 = 0.35;
 
+/// Share of crops that run past the photo's edge (`--edge-rate`): none unless asked, so that the
+/// default scene settings, and the held-out sets made with them, stay as they were.
+pub const DEFAULT_EDGE_RATE: f64 = 0.0;
+
 /// What a generator makes; everything else about a sample is drawn from (seed, index).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SynthConfig {
@@ -98,7 +102,7 @@ impl SynthConfig {
             photo_rate: DEFAULT_PHOTO_RATE,
             synergy_rate: DEFAULT_SYNERGY_RATE,
             distractor_rate: DEFAULT_DISTRACTOR_RATE,
-            edge_rate: 0.0,
+            edge_rate: DEFAULT_EDGE_RATE,
         }
     }
 
