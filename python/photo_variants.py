@@ -86,6 +86,8 @@ def main():
     if args.landmarks:
         variants["pad-edge"] = lambda im: pad(im, "edge")
         variants["pad-mean"] = lambda im: pad(im, "mean")
+        with open(args.landmarks) as f:
+            shifted = shifted_landmarks(json.load(f))
     for variant, change in variants.items():
         folder = os.path.join(args.out, variant)
         os.makedirs(folder, exist_ok=True)
@@ -94,11 +96,9 @@ def main():
             # Under the photo's own name, so that the landmark file finds it.
             save(change(im), os.path.join(folder, name), name)
         if variant.startswith("pad-"):
-            with open(args.landmarks) as f:
-                landmarks = shifted_landmarks(json.load(f))
             path = os.path.join(folder, "mediapipe_landmarks.json")
             with open(path + ".tmp", "w") as f:
-                json.dump(landmarks, f)
+                json.dump(shifted, f)
             os.replace(path + ".tmp", path)
     print(f"{len(variants)} variants of {len(names)} photos in {args.out}: {', '.join(variants)}")
 
