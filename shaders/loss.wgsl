@@ -6,8 +6,11 @@
 //   E_grad  = Σ_u-pairs w·|d[c+1] − d[c]| · inv_u + Σ_v-pairs w·|d[r+1] − d[r]| · inv_v,
 //             w = M·M of the pair, inv_u = 1 / (3·N·Σw_u), inv_v likewise
 //   E_verts = Σ |uv_to_mesh(P) − V_gt| · inv_verts               inv_verts = 1 / (3·N·V)
+//   E_joints = Σ |R·(uv_to_mesh(P) − V_gt)| · inv_joints         inv_joints = 1 / (3·N·J)
+// with R the [J, V] keypoint regressor: the keypoints of the prediction against those of the
+// ground-truth mesh, so the labels need no keypoints of their own.
 // (ΔP − ΔG = Δd.) Every reduction is a fixed-order sum: loss_rows gives one invocation a whole
-// (n, row) of the map, loss_verts one vertex, loss_reduce one workgroup sums those partials in
+// (n, row) of the map, loss_joints one keypoint, loss_verts one vertex, loss_reduce one workgroup sums those partials in
 // contiguous chunks and then the chunk sums in order. No atomics: results are bit-identical run
 // to run.
 
@@ -18,8 +21,8 @@ struct Params {
     res: u32,        // R
     vertices: u32,   // V
     accumulate: u32, // loss_grad_map: 1 = add to grad_pred, 0 = overwrite
-    slot: u32,       // loss_reduce: terms[3·slot .. 3·slot + 3]
-    _pad0: u32,
+    slot: u32,       // loss_reduce: terms[4·slot .. 4·slot + 4]
+    joints: u32,     // J, the regressor's rows
     inv_uv: f32,
     inv_u: f32,
     inv_v: f32,
@@ -27,7 +30,8 @@ struct Params {
     w_uv: f32,
     w_grad: f32,
     w_verts: f32,
-    _pad1: f32,
+    w_joints: f32,
+    inv_joints: f32,
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
@@ -79,12 +83,52 @@ fn loss_rows(@builtin(global_invocation_id) gid: vec3<u32>) {
     rows_out[i * 3u + 2u] = s_v;
 }
 
-// ---- loss_verts: per (n, v): ∂L/∂vertex = λ_verts·inv_verts·sign(d), partial Σ_c |d|.
+// ---- loss_joints: per (n, j): e = R[j]·(V_pred − V_gt) per channel; sign(e) for loss_verts,
+// partial Σ_c |e|.
+
+@group(0) @binding(1) var<storage, read> joints_pred: array<f32>;
+@group(0) @binding(2) var<storage, read> joints_gt: array<f32>;
+@group(0) @binding(3) var<storage, read> joints_regressor: array<f32>;
+@group(0) @binding(4) var<storage, read_write> joints_sign: array<f32>;
+@group(0) @binding(5) var<storage, read_write> joints_out: array<f32>;
+
+@compute @workgroup_size(64)
+fn loss_joints(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = gid.x + gid.y * params.row;
+    if i >= params.len {
+        return;
+    }
+    let nv = params.vertices;
+    let n = i / params.joints;
+    let j = i % params.joints;
+    var e = vec3<f32>(0.0);
+    for (var v = 0u; v < nv; v++) {
+        let w = joints_regressor[j * nv + v];
+        if w != 0.0 {
+            let o = (n * nv + v) * 3u;
+            e += w * vec3<f32>(
+                joints_pred[o] - joints_gt[o],
+                joints_pred[o + 1u] - joints_gt[o + 1u],
+                joints_pred[o + 2u] - joints_gt[o + 2u],
+            );
+        }
+    }
+    let s = sign(e);
+    joints_sign[i * 3u] = s.x;
+    joints_sign[i * 3u + 1u] = s.y;
+    joints_sign[i * 3u + 2u] = s.z;
+    joints_out[i] = abs(e.x) + abs(e.y) + abs(e.z);
+}
+
+// ---- loss_verts: per (n, v): ∂L/∂vertex = λ_verts·inv_verts·sign(d)
+// + λ_joints·inv_joints·Σ_j R[j, v]·sign(e_j) (loss_joints ran before), partial Σ_c |d|.
 
 @group(0) @binding(1) var<storage, read> verts_pred: array<f32>;
 @group(0) @binding(2) var<storage, read> verts_gt: array<f32>;
 @group(0) @binding(3) var<storage, read_write> verts_grad: array<f32>;
 @group(0) @binding(4) var<storage, read_write> verts_out: array<f32>;
+@group(0) @binding(5) var<storage, read> verts_regressor: array<f32>;
+@group(0) @binding(6) var<storage, read> verts_joint_sign: array<f32>;
 
 @compute @workgroup_size(256)
 fn loss_verts(@builtin(global_invocation_id) gid: vec3<u32>) {
@@ -92,12 +136,28 @@ fn loss_verts(@builtin(global_invocation_id) gid: vec3<u32>) {
     if i >= params.len {
         return;
     }
+    let nv = params.vertices;
+    let n = i / nv;
+    let v = i % nv;
+    var from_joints = vec3<f32>(0.0);
+    for (var j = 0u; j < params.joints; j++) {
+        let w = verts_regressor[j * nv + v];
+        if w != 0.0 {
+            let o = (n * params.joints + j) * 3u;
+            from_joints += w * vec3<f32>(
+                verts_joint_sign[o],
+                verts_joint_sign[o + 1u],
+                verts_joint_sign[o + 2u],
+            );
+        }
+    }
+    from_joints *= params.w_joints * params.inv_joints;
     let scale = params.w_verts * params.inv_verts;
     var s = 0.0;
     for (var c = 0u; c < 3u; c++) {
         let d = verts_pred[i * 3u + c] - verts_gt[i * 3u + c];
         s += abs(d);
-        verts_grad[i * 3u + c] = scale * sign(d);
+        verts_grad[i * 3u + c] = scale * sign(d) + from_joints[c];
     }
     verts_out[i] = s;
 }
@@ -159,23 +219,28 @@ fn loss_grad_map(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
 }
 
-// ---- loss_reduce: one workgroup; terms[3·slot ..] = (E_UV, E_grad, E_verts), unweighted.
-// len = N·R (rows of red_rows); vertices-partials: N·V of them, in red_verts.
+// ---- loss_reduce: one workgroup; terms[4·slot ..] = (E_UV, E_grad, E_verts, E_joints),
+// unweighted. len = N·R (rows of red_rows); N·V vertex partials in red_verts, N·J keypoint
+// partials in red_joints.
 
 const REDUCE: u32 = 64u;
 
 @group(0) @binding(1) var<storage, read> red_rows: array<f32>;
 @group(0) @binding(2) var<storage, read> red_verts: array<f32>;
-@group(0) @binding(3) var<storage, read_write> red_terms: array<f32>;
+@group(0) @binding(3) var<storage, read> red_joints: array<f32>;
+@group(0) @binding(4) var<storage, read_write> red_terms: array<f32>;
 
 var<workgroup> chunk: array<vec4<f32>, REDUCE>;
+var<workgroup> chunk_joints: array<f32, REDUCE>;
 
 @compute @workgroup_size(REDUCE)
 fn loss_reduce(@builtin(local_invocation_index) t: u32) {
     let rows = params.len;
     let verts = params.batch * params.vertices;
+    let joints = params.batch * params.joints;
     let rows_per = (rows + REDUCE - 1u) / REDUCE;
     let verts_per = (verts + REDUCE - 1u) / REDUCE;
+    let joints_per = (joints + REDUCE - 1u) / REDUCE;
     var acc = vec4<f32>(0.0);
     let r_end = min((t + 1u) * rows_per, rows);
     for (var j = t * rows_per; j < r_end; j++) {
@@ -185,16 +250,25 @@ fn loss_reduce(@builtin(local_invocation_index) t: u32) {
     for (var j = t * verts_per; j < v_end; j++) {
         acc.w += red_verts[j];
     }
+    var acc_joints = 0.0;
+    let j_end = min((t + 1u) * joints_per, joints);
+    for (var j = t * joints_per; j < j_end; j++) {
+        acc_joints += red_joints[j];
+    }
     chunk[t] = acc;
+    chunk_joints[t] = acc_joints;
     workgroupBarrier();
     if t == 0u {
         var total = vec4<f32>(0.0);
+        var total_joints = 0.0;
         for (var j = 0u; j < REDUCE; j++) {
             total += chunk[j];
+            total_joints += chunk_joints[j];
         }
-        let o = params.slot * 3u;
+        let o = params.slot * 4u;
         red_terms[o] = total.x * params.inv_uv;
         red_terms[o + 1u] = total.y * params.inv_u + total.z * params.inv_v;
         red_terms[o + 2u] = total.w * params.inv_verts;
+        red_terms[o + 3u] = total_joints * params.inv_joints;
     }
 }

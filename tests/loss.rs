@@ -20,6 +20,15 @@ fn f64s(x: &[f32]) -> Vec<f64> {
     x.iter().map(|&v| v as f64).collect()
 }
 
+fn weights(uv: f32, grad: f32, verts: f32, joints: f32) -> LossWeights {
+    LossWeights {
+        uv,
+        grad,
+        verts,
+        joints,
+    }
+}
+
 struct Level {
     sampler: UvSampler,
     mask: Vec<f32>,
@@ -57,13 +66,13 @@ fn upload_inputs(inp: &LossInputs, n: usize, res: usize, v: usize) -> Gpu {
 fn gradcheck_rows_pass() {
     let rows = gradcheck(ctx(), &mut Rng::new(5)).unwrap();
     println!("{}", format_table(&rows));
-    assert_eq!(rows.len(), 11);
+    assert_eq!(rows.len(), 13);
     for r in &rows {
         assert!(r.passed(), "{r:?}");
     }
 }
 
-/// Odd R, batch 2, random λ: overwrite (NaN-poisoned gradient) and accumulate (random preset)
+/// Odd R, batch 2, random λ (E_joints on): overwrite (NaN-poisoned gradient) and accumulate (random preset)
 /// against the f64 reference, terms in a non-zero slot with the other slots left alone,
 /// bit-identical on a second run.
 #[test]
@@ -73,16 +82,14 @@ fn gpu_matches_reference_both_modes() {
     for (res, n) in [(13, 2), (32, 3)] {
         let lv = level(&model.template, res);
         let v = lv.sampler.vertex_count;
-        let weights = LossWeights {
-            uv: 0.9,
-            grad: 1.7,
-            verts: 2.5,
-        };
+        let weights = weights(0.9, 1.7, 2.5, 1.3);
+        let regressor = f64s(&model.rig.regressor);
         let inp = LossInputs::random(&lv.sampler, n, 1e-3, &mut rng).unwrap();
         let want = level_loss_ref(
             &lv.sampler,
             &f64s(&lv.mask),
             weights,
+            Some(&regressor),
             &inp.pred,
             &inp.gt,
             &inp.gt_vertices,
@@ -90,8 +97,12 @@ fn gpu_matches_reference_both_modes() {
         )
         .unwrap();
         let g = upload_inputs(&inp, n, res, v);
-        let loss = UvLoss::new(ctx(), &lv.mask_t, &lv.sampler, weights, n).unwrap();
-        let preset_terms: Vec<f32> = (0..12).map(|i| 100.0 + i as f32).collect();
+        let loss = UvLoss::new(ctx(), &lv.mask_t, &lv.sampler, weights, n)
+            .unwrap()
+            .with_regressor(ctx(), &model.rig.regressor)
+            .unwrap();
+        assert!(want.terms[3] > 0.0);
+        let preset_terms: Vec<f32> = (0..16).map(|i| 100.0 + i as f32).collect();
         for accumulate in [false, true] {
             let preset = random(map_shape(n, res), &mut rng);
             let grad = if accumulate {
@@ -99,7 +110,7 @@ fn gpu_matches_reference_both_modes() {
             } else {
                 poisoned(map_shape(n, res))
             };
-            let terms = Tensor::from_data(ctx(), Shape::flat(12), &preset_terms, "terms").unwrap();
+            let terms = Tensor::from_data(ctx(), Shape::flat(16), &preset_terms, "terms").unwrap();
             let mut rec = Recorder::new(ctx());
             loss.record(
                 &mut rec, &g.pred, &g.gt, &g.gv, &grad, accumulate, &terms, 2,
@@ -126,11 +137,11 @@ fn gpu_matches_reference_both_modes() {
                 &expected,
                 1e-5,
             );
-            assert_close("terms", &out[1][6..9], &to_f32(&want.terms), 1e-5);
+            assert_close("terms", &out[1][8..12], &to_f32(&want.terms), 1e-5);
             let mut others = out[1].clone();
-            others.drain(6..9);
+            others.drain(8..12);
             let mut preset_others = preset_terms.clone();
-            preset_others.drain(6..9);
+            preset_others.drain(8..12);
             assert_eq!(others, preset_others, "other slots untouched");
             // Determinism: an overwrite replay gives the same bits.
             if !accumulate {
@@ -159,9 +170,13 @@ fn one_recording_replays_with_new_data() {
     let mut rng = Rng::new(3);
     let first = LossInputs::random(&lv.sampler, n, 1e-3, &mut rng).unwrap();
     let g = upload_inputs(&first, n, res, v);
-    let loss = UvLoss::new(ctx(), &lv.mask_t, &lv.sampler, LossWeights::default(), n).unwrap();
+    let regressor = f64s(&model.rig.regressor);
+    let loss = UvLoss::new(ctx(), &lv.mask_t, &lv.sampler, LossWeights::default(), n)
+        .unwrap()
+        .with_regressor(ctx(), &model.rig.regressor)
+        .unwrap();
     let grad = poisoned(map_shape(n, res));
-    let terms = poisoned(Shape::flat(3));
+    let terms = poisoned(Shape::flat(4));
     let mut rec = Recorder::new(ctx());
     loss.record(&mut rec, &g.pred, &g.gt, &g.gv, &grad, false, &terms, 0)
         .unwrap();
@@ -176,6 +191,7 @@ fn one_recording_replays_with_new_data() {
             &lv.sampler,
             &f64s(&lv.mask),
             LossWeights::default(),
+            Some(&regressor),
             &inp.pred,
             &inp.gt,
             &inp.gt_vertices,
@@ -190,8 +206,9 @@ fn one_recording_replays_with_new_data() {
             1e-5,
         );
         assert_close("terms", &out[1], &to_f32(&want.terms), 1e-5);
-        // The total with λ = 1 is the sum of the terms.
-        let total: f64 = want.terms.iter().sum();
+        // The default λ: the paper's three terms count, E_joints is reported but weighs 0.
+        let total: f64 = want.terms[..3].iter().sum();
+        assert!(want.terms[3] > 0.0);
         assert!((total - want.total).abs() <= 1e-12 * total.abs());
     }
 }
@@ -208,9 +225,13 @@ fn sr_loss_on_fine_template() {
     let mut rng = Rng::new(8);
     let inp = LossInputs::random(&lv.sampler, n, 1e-3, &mut rng).unwrap();
     let g = upload_inputs(&inp, n, res, v);
-    let loss = UvLoss::new(ctx(), &lv.mask_t, &lv.sampler, LossWeights::SR, n).unwrap();
+    let regressor = fine.regressor(&model);
+    let loss = UvLoss::new(ctx(), &lv.mask_t, &lv.sampler, LossWeights::SR, n)
+        .unwrap()
+        .with_regressor(ctx(), &regressor)
+        .unwrap();
     let grad = poisoned(map_shape(n, res));
-    let terms = poisoned(Shape::flat(3));
+    let terms = poisoned(Shape::flat(4));
     let mut rec = Recorder::new(ctx());
     loss.record(&mut rec, &g.pred, &g.gt, &g.gv, &grad, false, &terms, 0)
         .unwrap();
@@ -219,6 +240,7 @@ fn sr_loss_on_fine_template() {
         &lv.sampler,
         &f64s(&lv.mask),
         LossWeights::SR,
+        Some(&f64s(&regressor)),
         &inp.pred,
         &inp.gt,
         &inp.gt_vertices,
@@ -244,7 +266,7 @@ fn empty_mask_is_zero_not_nan() {
     let g = upload_inputs(&inp, n, res, v);
     let loss = UvLoss::new(ctx(), &mask, &sampler, LossWeights::default(), n).unwrap();
     let grad = poisoned(map_shape(n, res));
-    let terms = poisoned(Shape::flat(3));
+    let terms = poisoned(Shape::flat(4));
     let mut rec = Recorder::new(ctx());
     loss.record(&mut rec, &g.pred, &g.gt, &g.gv, &grad, false, &terms, 0)
         .unwrap();
@@ -254,6 +276,7 @@ fn empty_mask_is_zero_not_nan() {
         &sampler,
         &zeros,
         LossWeights::default(),
+        None,
         &inp.pred,
         &inp.gt,
         &inp.gt_vertices,
@@ -263,6 +286,7 @@ fn empty_mask_is_zero_not_nan() {
     let out = download_many(ctx(), &[&grad, &terms]).unwrap();
     assert_eq!(&out[1][..2], &[0.0, 0.0]);
     assert!(out[1][2] > 0.0);
+    assert_eq!(out[1][3], 0.0, "no regressor set: E_joints is 0");
     assert_close("grad", &out[0], &to_f32(&want.grad), 1e-5);
 }
 
@@ -286,7 +310,7 @@ fn bad_shapes_are_errors() {
     let map = || poisoned(map_shape(n, res));
     let (pred, gt, grad) = (map(), map(), map());
     let gv = poisoned(vertex_shape(n, v));
-    let terms = poisoned(Shape::flat(3));
+    let terms = poisoned(Shape::flat(4));
     let mut rec = Recorder::new(ctx());
     // Another batch, another R, wrong vertex count, terms slot out of range, aliasing.
     let other_n = poisoned(map_shape(n + 1, res));
@@ -304,4 +328,109 @@ fn bad_shapes_are_errors() {
         assert!(e.contains("uv_loss"), "{e}");
     }
     assert_eq!(rec.dispatch_count(), 0, "nothing recorded on error");
+}
+
+#[test]
+fn bad_regressors_are_errors() {
+    let model = HandModel::generic().unwrap();
+    let (res, n) = (16, 1);
+    let lv = level(&model.template, res);
+    let v = lv.sampler.vertex_count;
+    let plan = |w| UvLoss::new(ctx(), &lv.mask_t, &lv.sampler, w, n).unwrap();
+    let mut nan = model.rig.regressor.clone();
+    nan[5] = f32::NAN;
+    for bad in [vec![], vec![0.0; 21 * v + 1], vec![0.0; v - 1], nan] {
+        let e = plan(LossWeights::default())
+            .with_regressor(ctx(), &bad)
+            .err()
+            .expect("a bad regressor is refused")
+            .to_string();
+        assert!(e.contains("uv_loss") && e.contains("regressor"), "{e}");
+    }
+    // λ_joints without a regressor cannot silently train on a zero term.
+    let loss = plan(weights(1.0, 1.0, 1.0, 0.5));
+    let map = || poisoned(map_shape(n, res));
+    let (pred, gt, grad) = (map(), map(), map());
+    let gv = poisoned(vertex_shape(n, v));
+    let terms = poisoned(Shape::flat(4));
+    let mut rec = Recorder::new(ctx());
+    let e = loss
+        .record(&mut rec, &pred, &gt, &gv, &grad, false, &terms, 0)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("λ_joints"), "{e}");
+    assert_eq!(rec.dispatch_count(), 0);
+}
+
+/// The regressor's rows are convex, so a mesh shifted by t has every keypoint shifted by t:
+/// E_joints is mean |t| whatever the pose, while E_verts is the same mean. Shifted by a field
+/// that averages to 0 around each keypoint instead, E_joints is far below E_verts.
+#[test]
+fn keypoint_term_sees_shifts_of_the_keypoints() {
+    let model = HandModel::generic().unwrap();
+    let (res, n) = (32, 2);
+    let lv = level(&model.template, res);
+    let v = lv.sampler.vertex_count;
+    let mut rng = Rng::new(17);
+    let pred: Vec<f64> = (0..n * 3 * res * res)
+        .map(|_| rng.uniform(-1.0, 1.0) as f64)
+        .collect();
+    let verts = lv.sampler.uv_to_mesh_ref(&pred, n).unwrap();
+    let shift = [[0.03, -0.02, 0.05], [-0.04, 0.01, 0.02]];
+    let shifted: Vec<f64> = verts
+        .iter()
+        .enumerate()
+        .map(|(i, x)| x - shift[i / (3 * v)][i % 3])
+        .collect();
+    let mean_abs: f64 = shift.iter().flatten().map(|t: &f64| t.abs()).sum::<f64>() / 6.0;
+    let loss = UvLoss::new(
+        ctx(),
+        &lv.mask_t,
+        &lv.sampler,
+        weights(0.0, 0.0, 0.0, 1.0),
+        n,
+    )
+    .unwrap()
+    .with_regressor(ctx(), &model.rig.regressor)
+    .unwrap();
+    let upload_map =
+        |x: &[f64]| Tensor::from_data(ctx(), map_shape(n, res), &to_f32(x), "map").unwrap();
+    let (pred_t, gt_t) = (upload_map(&pred), upload_map(&pred));
+    let gv = Tensor::from_data(ctx(), vertex_shape(n, v), &to_f32(&shifted), "gv").unwrap();
+    let grad = poisoned(map_shape(n, res));
+    let terms = poisoned(Shape::flat(4));
+    let mut rec = Recorder::new(ctx());
+    loss.record(&mut rec, &pred_t, &gt_t, &gv, &grad, false, &terms, 0)
+        .unwrap();
+    rec.run().unwrap();
+    let out = terms.download(ctx()).unwrap();
+    assert!(
+        (out[3] as f64 - mean_abs).abs() < 1e-5,
+        "{} vs {mean_abs}",
+        out[3]
+    );
+    assert!(
+        (out[2] as f64 - mean_abs).abs() < 1e-5,
+        "{} vs {mean_abs}",
+        out[2]
+    );
+    // Alternating ±0.05 per vertex: each keypoint averages many of them.
+    let zigzag: Vec<f64> = verts
+        .iter()
+        .enumerate()
+        .map(|(i, x)| x + if (i / 3) % 2 == 0 { 0.05 } else { -0.05 })
+        .collect();
+    gv.upload(ctx(), &to_f32(&zigzag)).unwrap();
+    let mut rec = Recorder::new(ctx());
+    loss.record(&mut rec, &pred_t, &gt_t, &gv, &grad, false, &terms, 0)
+        .unwrap();
+    rec.run().unwrap();
+    let out = terms.download(ctx()).unwrap();
+    assert!((out[2] - 0.05).abs() < 1e-6, "E_verts {}", out[2]);
+    assert!(
+        out[3] < 0.5 * out[2],
+        "E_joints {} against E_verts {}",
+        out[3],
+        out[2]
+    );
 }

@@ -83,6 +83,7 @@ fn overfitting_eight_samples_drops_the_loss_tenfold() {
         uv: 1.0,
         grad: 0.0,
         verts: 0.0,
+        joints: 0.0,
     };
     opts.lr = 8e-3;
     opts.warmup = 20;
@@ -439,6 +440,7 @@ fn gradients_match_pytorch_autograd_on_the_tiny18_fixture() {
         &mut rec,
         &net,
         &model.template,
+        &model.rig.regressor,
         &mask_refs,
         &image,
         &gt_uv,
@@ -489,7 +491,15 @@ fn gradients_match_pytorch_autograd_on_the_tiny18_fixture() {
         .unwrap();
     let mut rec = Recorder::new(ctx());
     let step = record_sr_step(
-        &mut rec, &net, &fine.mesh, &fine_mask, &sr_in, &fine_gt, &fine_v, lw,
+        &mut rec,
+        &net,
+        &fine.mesh,
+        &fine.regressor(&model),
+        &fine_mask,
+        &sr_in,
+        &fine_gt,
+        &fine_v,
+        lw,
     )
     .unwrap();
     rec.run().unwrap();

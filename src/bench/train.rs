@@ -99,11 +99,7 @@ pub fn run(args: &TrainBenchArgs) -> anyhow::Result<()> {
         warmup: 0,
         weight_decay: 0.0,
         ema: args.ema,
-        loss: LossWeights {
-            uv: 1.0,
-            grad: 1.0,
-            verts: 1.0,
-        },
+        loss: LossWeights::default(),
         augment: Some(AugmentConfig::default()),
         seed: 0,
         // Never written: the bench saves no checkpoint.

@@ -84,13 +84,16 @@ pub struct TrainArgs {
     /// Keep an exponential moving average of the weights with this decay (e.g. 0.999).
     #[arg(long)]
     pub ema: Option<f32>,
-    /// λ of E_UV, E_grad, E_verts.
+    /// λ of E_UV, E_grad, E_verts (docs/conventions.md §5).
     #[arg(long, default_value_t = 1.0)]
     pub lambda_uv: f32,
     #[arg(long, default_value_t = 1.0)]
     pub lambda_grad: f32,
     #[arg(long, default_value_t = 1.0)]
     pub lambda_verts: f32,
+    /// λ of E_joints, the L1 of the 21 keypoints regressed from the mesh (not in the paper; 0: off).
+    #[arg(long, default_value_t = 0.0)]
+    pub lambda_joints: f32,
     /// Turn the augmentation (scale, rotation, colour-channel permutation) off.
     #[arg(long)]
     pub no_augment: bool,
@@ -181,6 +184,7 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<()> {
             uv: args.lambda_uv,
             grad: args.lambda_grad,
             verts: args.lambda_verts,
+            joints: args.lambda_joints,
         },
         augment: (!args.no_augment).then(AugmentConfig::default),
         seed: args.seed,

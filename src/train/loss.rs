@@ -11,17 +11,23 @@
 //!   straddle the mask border (a jump from the value to 0), so only pairs inside M count here.
 //! - **E_verts** = Σ |uv_to_mesh(P) − V_gt| / (3·N·V), the L1 mean over vertices and xyz, both in
 //!   UV-map units (docs/conventions.md §3), `uv_to_mesh` being [`UvToMesh`] (bilinear, align_corners=True).
-//! - Level loss = λ_uv·E_UV + λ_grad·E_grad + λ_verts·E_verts ([`LossWeights`], default 1 each).
+//! - **E_joints** = Σ |R·(uv_to_mesh(P) − V_gt)| / (3·N·J), the L1 mean over the J keypoints of
+//!   the regressor R [J, V] (J = R·V, docs/conventions.md §4): the prediction's keypoints against
+//!   those of the ground-truth mesh. Not one of the paper's terms; it weighs the fingertips, where
+//!   the keypoint error concentrates, beyond their share of the vertices.
+//! - Level loss = λ_uv·E_UV + λ_grad·E_grad + λ_verts·E_verts + λ_joints·E_joints
+//!   ([`LossWeights`]: 1, 1, 1 and 0 unless set).
 //!   The network's loss sums the levels I^0..I^3 with equal weights (the trainer records one
 //!   [`UvLoss`] per level, all with `accumulate = false`, each into its own gradient buffer);
 //!   SRNet's loss is E_UV_SR + E_verts_SR on the fine map and template: a [`UvLoss`] with
 //!   [`LossWeights::SR`] (λ_grad = 0; E_grad's value is still reported).
 //! - Decisions: a term whose count is 0 (empty mask, no valid pair) is 0 with gradient 0; the L1
 //!   subgradient at 0 is 0 (WGSL `sign`); term values are the unweighted means, in f32, written to
-//!   `terms[3·slot .. 3·slot + 3]` as (E_UV, E_grad, E_verts).
+//!   `terms[4·slot .. 4·slot + 4]` as (E_UV, E_grad, E_verts, E_joints).
 //!
-//! GPU: six dispatches per level, all gathers (no atomics, bit-identical run to run):
-//! `uv_to_mesh` (P → vertices), `loss_verts` (∂/∂vertices, per-vertex |·| sums),
+//! GPU: seven dispatches per level, all gathers (no atomics, bit-identical run to run):
+//! `uv_to_mesh` (P → vertices), `loss_joints` (per keypoint: the residual's sign and |·| sums),
+//! `loss_verts` (∂/∂vertices of E_verts and E_joints, per-vertex |·| sums),
 //! `uv_to_mesh_backward` (∂/∂vertices → map, the transpose gather of [`UvToMesh`]),
 //! `loss_rows` (per (n, row) sums for E_UV, E_u, E_v), `loss_grad_map` (per texel: E_UV and E_grad
 //! derivatives from the texel and its 4 neighbours, plus the E_verts map, plus the old gradient
@@ -37,21 +43,30 @@ use crate::hand::uv::{map_shape, vertex_shape, UvSampler, UvToMesh};
 const SHADER: &str = "loss.wgsl";
 const WORKGROUP: u32 = 256;
 const ROWS_WORKGROUP: u32 = 64;
+const JOINTS_WORKGROUP: u32 = 64;
 
-/// The λ of the three terms of a level loss.
+/// Values a level loss writes per slot of the terms buffer, in [`TERM_NAMES`] order.
+pub const TERMS_PER_LEVEL: usize = 4;
+/// The names of a level's terms, as logged (with the level's tag appended).
+pub const TERM_NAMES: [&str; TERMS_PER_LEVEL] = ["uv", "grad", "verts", "joints"];
+
+/// The λ of the four terms of a level loss.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LossWeights {
     pub uv: f32,
     pub grad: f32,
     pub verts: f32,
+    pub joints: f32,
 }
 
 impl Default for LossWeights {
+    /// The paper's loss: E_UV + E_grad + E_verts, no keypoint term.
     fn default() -> Self {
         Self {
             uv: 1.0,
             grad: 1.0,
             verts: 1.0,
+            joints: 0.0,
         }
     }
 }
@@ -62,7 +77,13 @@ impl LossWeights {
         uv: 1.0,
         grad: 0.0,
         verts: 1.0,
+        joints: 0.0,
     };
+
+    /// The λ in [`TERM_NAMES`] order.
+    pub fn as_array(&self) -> [f32; TERMS_PER_LEVEL] {
+        [self.uv, self.grad, self.verts, self.joints]
+    }
 }
 
 crate::uniform_struct! {
@@ -75,7 +96,7 @@ crate::uniform_struct! {
         vertices: u32,
         accumulate: u32,
         slot: u32,
-        _pad0: u32,
+        joints: u32,
         inv_uv: f32,
         inv_u: f32,
         inv_v: f32,
@@ -83,7 +104,11 @@ crate::uniform_struct! {
         w_uv: f32,
         w_grad: f32,
         w_verts: f32,
-        _pad1: f32,
+        w_joints: f32,
+        inv_joints: f32,
+        _pad0: u32,
+        _pad1: u32,
+        _pad2: u32,
     }
 }
 
@@ -152,6 +177,14 @@ pub struct UvLoss {
     row_sums: Tensor,
     /// Per (n, vertex): Σ_c |d|, [N·V].
     vert_sums: Tensor,
+    /// The keypoint regressor R [J, V] (zeros until [`UvLoss::with_regressor`]).
+    regressor: Tensor,
+    joint_count: usize,
+    has_regressor: bool,
+    /// Per (n, keypoint, channel): sign of R·(V_pred − V_gt), [N·J·3].
+    joint_sign: Tensor,
+    /// Per (n, keypoint): Σ_c |R·(V_pred − V_gt)|, [N·J].
+    joint_sums: Tensor,
 }
 
 impl UvLoss {
@@ -178,11 +211,7 @@ impl UvLoss {
         if batch == 0 {
             return Err(Error::InvalidArgument("uv_loss: batch 0".into()));
         }
-        for (name, w) in [
-            ("uv", weights.uv),
-            ("grad", weights.grad),
-            ("verts", weights.verts),
-        ] {
+        for (name, w) in TERM_NAMES.into_iter().zip(weights.as_array()) {
             if !w.is_finite() {
                 return Err(Error::InvalidArgument(format!(
                     "uv_loss: weight λ_{name} = {w} is not finite"
@@ -197,6 +226,7 @@ impl UvLoss {
         }
         let counts = MaskCounts::of(&host, res)?;
         let v = sampler.vertex_count;
+        let j = crate::hand::rig::KEYPOINT_NAMES.len();
         Ok(Self {
             batch,
             res,
@@ -210,7 +240,43 @@ impl UvLoss {
             verts_grad_map: Tensor::empty(ctx, map_shape(batch, res), "loss vertex gradient map")?,
             row_sums: Tensor::empty(ctx, Shape::flat(batch * res * 3), "loss row sums")?,
             vert_sums: Tensor::empty(ctx, Shape::flat(batch * v), "loss vertex sums")?,
+            regressor: Tensor::filled(ctx, Shape::flat(j * v), 0.0, "loss regressor")?,
+            joint_count: j,
+            has_regressor: false,
+            joint_sign: Tensor::empty(ctx, Shape::flat(batch * j * 3), "loss keypoint signs")?,
+            joint_sums: Tensor::empty(ctx, Shape::flat(batch * j), "loss keypoint sums")?,
         })
+    }
+
+    /// Sets the keypoint regressor R of E_joints: [J, V] row-major, V the sampler's vertices
+    /// (the template's `rig.regressor`, or [`crate::hand::FineHand::regressor`] on the fine mesh).
+    pub fn with_regressor(mut self, ctx: &GpuContext, regressor: &[f32]) -> Result<Self> {
+        let v = self.vertex_count;
+        if regressor.is_empty() || regressor.len() % v != 0 {
+            return Err(Error::shape(
+                "uv_loss",
+                format!(
+                    "regressor of {} values is not [J, {v}] for the sampler's {v} vertices",
+                    regressor.len()
+                ),
+            ));
+        }
+        if let Some(bad) = regressor.iter().find(|w| !w.is_finite()) {
+            return Err(Error::InvalidArgument(format!(
+                "uv_loss: regressor weight {bad} is not finite"
+            )));
+        }
+        let j = regressor.len() / v;
+        self.regressor = Tensor::from_data(ctx, Shape::flat(j * v), regressor, "loss regressor")?;
+        if j != self.joint_count {
+            self.joint_count = j;
+            self.joint_sign =
+                Tensor::empty(ctx, Shape::flat(self.batch * j * 3), "loss keypoint signs")?;
+            self.joint_sums =
+                Tensor::empty(ctx, Shape::flat(self.batch * j), "loss keypoint sums")?;
+        }
+        self.has_regressor = true;
+        Ok(self)
     }
 
     fn params(&self, len: usize, groups: [u32; 3], per_group: u32) -> Params {
@@ -221,6 +287,7 @@ impl UvLoss {
             batch: n as u32,
             res: self.res as u32,
             vertices: self.vertex_count as u32,
+            joints: self.joint_count as u32,
             inv_uv: inverse_mean(self.counts.mask, 3 * n) as f32,
             inv_u: inverse_mean(self.counts.pairs_u, 3 * n) as f32,
             inv_v: inverse_mean(self.counts.pairs_v, 3 * n) as f32,
@@ -228,12 +295,14 @@ impl UvLoss {
             w_uv: self.weights.uv,
             w_grad: self.weights.grad,
             w_verts: self.weights.verts,
+            w_joints: self.weights.joints,
+            inv_joints: inverse_mean(self.joint_count as f64, 3 * n) as f32,
             ..Params::default()
         }
     }
 
-    /// Writes dL/dP (λ-weighted sum of the three terms; `accumulate` adds to grad_pred) and the
-    /// three unweighted term values into terms[slot*3 .. slot*3+3] of a small terms buffer (f32,
+    /// Writes dL/dP (λ-weighted sum of the four terms; `accumulate` adds to grad_pred) and the
+    /// four unweighted term values into terms[slot*4 .. slot*4+4] of a small terms buffer (f32,
     /// deterministic reductions).
     #[allow(clippy::too_many_arguments)]
     pub fn record(
@@ -266,15 +335,21 @@ impl UvLoss {
                 ));
             }
         }
-        if terms.shape().len() < 3 * slot + 3 {
+        let need = TERMS_PER_LEVEL * (slot + 1);
+        if terms.shape().len() < need {
             return Err(Error::shape(
                 "uv_loss",
                 format!(
-                    "terms buffer {} has no room for slot {slot} (needs {} values)",
-                    terms.shape(),
-                    3 * slot + 3
+                    "terms buffer {} has no room for slot {slot} (needs {need} values)",
+                    terms.shape()
                 ),
             ));
+        }
+        if self.weights.joints != 0.0 && !self.has_regressor {
+            return Err(Error::InvalidArgument(format!(
+                "uv_loss: λ_joints = {} needs the keypoint regressor (UvLoss::with_regressor)",
+                self.weights.joints
+            )));
         }
         for (what, t) in [("prediction", pred), ("ground truth", gt)] {
             if grad_pred.same_buffer(t) {
@@ -283,8 +358,33 @@ impl UvLoss {
                 )));
             }
         }
-        // Vertices and their gradient.
+        // Vertices, the keypoints' residual signs, the vertices' gradient.
         self.to_mesh.record(rec, pred, &self.verts_pred)?;
+        let len = n * self.joint_count;
+        let groups = grid_1d(len, JOINTS_WORKGROUP);
+        let spec = ShaderSpec::new(
+            SHADER,
+            "loss_joints",
+            &[
+                Access::Read,
+                Access::Read,
+                Access::Read,
+                Access::ReadWrite,
+                Access::ReadWrite,
+            ],
+        );
+        rec.dispatch(
+            &spec,
+            &self.params(len, groups, JOINTS_WORKGROUP),
+            &[
+                &self.verts_pred,
+                gt_vertices,
+                &self.regressor,
+                &self.joint_sign,
+                &self.joint_sums,
+            ],
+            groups,
+        )?;
         let len = n * v;
         let groups = grid_1d(len, WORKGROUP);
         let spec = ShaderSpec::new(
@@ -295,6 +395,8 @@ impl UvLoss {
                 Access::Read,
                 Access::ReadWrite,
                 Access::ReadWrite,
+                Access::Read,
+                Access::Read,
             ],
         );
         rec.dispatch(
@@ -305,6 +407,8 @@ impl UvLoss {
                 gt_vertices,
                 &self.verts_grad,
                 &self.vert_sums,
+                &self.regressor,
+                &self.joint_sign,
             ],
             groups,
         )?;
@@ -352,12 +456,12 @@ impl UvLoss {
         let spec = ShaderSpec::new(
             SHADER,
             "loss_reduce",
-            &[Access::Read, Access::Read, Access::ReadWrite],
+            &[Access::Read, Access::Read, Access::Read, Access::ReadWrite],
         );
         rec.dispatch(
             &spec,
             &p,
-            &[&self.row_sums, &self.vert_sums, terms],
+            &[&self.row_sums, &self.vert_sums, &self.joint_sums, terms],
             [1, 1, 1],
         )
     }
@@ -489,20 +593,69 @@ pub fn verts_term_ref(
     Ok((value * inv, sampler.uv_to_mesh_backward_ref(&dv, n)?))
 }
 
-/// A level loss in f64: the three unweighted terms, the weighted total and its gradient.
+/// E_joints and ∂E_joints/∂P (f64): `regressor` [J, V], `gt_vertices` [N, V, 3].
+pub fn joints_term_ref(
+    sampler: &UvSampler,
+    regressor: &[f64],
+    pred: &[f64],
+    gt_vertices: &[f64],
+    n: usize,
+) -> Result<(f64, Vec<f64>)> {
+    let v = sampler.vertex_count;
+    check_len(
+        "uv_loss E_joints",
+        "ground-truth vertices",
+        gt_vertices.len(),
+        n * v * 3,
+    )?;
+    if regressor.is_empty() || regressor.len() % v != 0 {
+        return Err(Error::shape(
+            "uv_loss E_joints",
+            format!("regressor of {} values for {v} vertices", regressor.len()),
+        ));
+    }
+    let j = regressor.len() / v;
+    let verts = sampler.uv_to_mesh_ref(pred, n)?;
+    let inv = inverse_mean(j as f64, 3 * n);
+    let mut value = 0.0;
+    let mut dv = vec![0.0; verts.len()];
+    for b in 0..n {
+        for row in regressor.chunks_exact(v) {
+            for c in 0..3 {
+                let at = |x: usize| (b * v + x) * 3 + c;
+                let e: f64 = row
+                    .iter()
+                    .enumerate()
+                    .map(|(x, w)| w * (verts[at(x)] - gt_vertices[at(x)]))
+                    .sum();
+                value += e.abs();
+                let g = sgn(e) * inv;
+                for (x, w) in row.iter().enumerate() {
+                    dv[at(x)] += w * g;
+                }
+            }
+        }
+    }
+    Ok((value * inv, sampler.uv_to_mesh_backward_ref(&dv, n)?))
+}
+
+/// A level loss in f64: the four unweighted terms, the weighted total and its gradient.
 #[derive(Clone, Debug)]
 pub struct LevelLossRef {
-    /// (E_UV, E_grad, E_verts).
-    pub terms: [f64; 3],
+    /// (E_UV, E_grad, E_verts, E_joints); E_joints is 0 without a regressor.
+    pub terms: [f64; TERMS_PER_LEVEL],
     pub total: f64,
     pub grad: Vec<f64>,
 }
 
-/// The f64 reference of [`UvLoss::record`] (mask [R, R], maps [N, 3, R, R], vertices [N, V, 3]).
+/// The f64 reference of [`UvLoss::record`] (mask [R, R], maps [N, 3, R, R], vertices [N, V, 3],
+/// the regressor [J, V] of [`UvLoss::with_regressor`] if one was set).
+#[allow(clippy::too_many_arguments)]
 pub fn level_loss_ref(
     sampler: &UvSampler,
     mask: &[f64],
     weights: LossWeights,
+    regressor: Option<&[f64]>,
     pred: &[f64],
     gt: &[f64],
     gt_vertices: &[f64],
@@ -512,13 +665,18 @@ pub fn level_loss_ref(
     let (e_uv, g_uv) = uv_term_ref(pred, gt, mask, n, res)?;
     let (e_grad, g_grad) = grad_term_ref(pred, gt, mask, n, res)?;
     let (e_verts, g_verts) = verts_term_ref(sampler, pred, gt_vertices, n)?;
-    let (wu, wg, wv) = (weights.uv as f64, weights.grad as f64, weights.verts as f64);
+    let (e_joints, g_joints) = match regressor {
+        Some(r) => joints_term_ref(sampler, r, pred, gt_vertices, n)?,
+        None => (0.0, vec![0.0; pred.len()]),
+    };
+    let terms = [e_uv, e_grad, e_verts, e_joints];
+    let w = weights.as_array().map(|x| x as f64);
     let grad = (0..pred.len())
-        .map(|i| wu * g_uv[i] + wg * g_grad[i] + wv * g_verts[i])
+        .map(|i| w[0] * g_uv[i] + w[1] * g_grad[i] + w[2] * g_verts[i] + w[3] * g_joints[i])
         .collect();
     Ok(LevelLossRef {
-        terms: [e_uv, e_grad, e_verts],
-        total: wu * e_uv + wg * e_grad + wv * e_verts,
+        total: terms.iter().zip(w).map(|(t, w)| t * w).sum(),
+        terms,
         grad,
     })
 }
@@ -529,7 +687,9 @@ pub fn level_loss_ref(
 /// Random inputs for a level loss whose L1 kinks are all at least `margin` away, so that central
 /// finite differences with a step ≪ margin see a linear function: P random; G = P − d with
 /// d = ±(margin + U(0, margin)) in a checkerboard over (r + c + channel), so |d| ≥ margin and
-/// every neighbour difference |Δd| ≥ 2·margin; GT vertices = uv_to_mesh(P) ± (margin + U).
+/// every neighbour difference |Δd| ≥ 2·margin; GT vertices = uv_to_mesh(P) − s·(margin + U) with
+/// one random sign s per (sample, channel), so that any convex regressor row (weights ≥ 0 summing
+/// to 1, as the template's) puts the keypoint residual at least `margin` from its kink too.
 pub struct LossInputs {
     pub pred: Vec<f64>,
     pub gt: Vec<f64>,
@@ -556,12 +716,17 @@ impl LossInputs {
                 p - s * (margin + margin * rng.next_f64())
             })
             .collect();
+        let signs: Vec<f64> = (0..n * 3)
+            .map(|_| if rng.next_f64() < 0.5 { -1.0 } else { 1.0 })
+            .collect();
+        let per_sample = 3 * sampler.vertex_count;
         let gt_vertices = sampler
             .uv_to_mesh_ref(&pred, n)?
             .into_iter()
-            .map(|x| {
-                let s = if rng.next_f64() < 0.5 { -1.0 } else { 1.0 };
-                x + s * (margin + margin * rng.next_f64())
+            .enumerate()
+            .map(|(i, x)| {
+                let s = signs[(i / per_sample) * 3 + i % 3];
+                x - s * (margin + margin * rng.next_f64())
             })
             .collect();
         Ok(Self {
@@ -586,6 +751,8 @@ pub fn gradcheck(ctx: &GpuContext, rng: &mut Rng) -> Result<Vec<GradCheckRow>> {
     let sampler = UvSampler::new(&model.template, res)?;
     let mask: Vec<f64> = layout.mask().iter().map(|&m| m as f64).collect();
     let v = sampler.vertex_count;
+    let regressor32 = &model.rig.regressor;
+    let regressor: Vec<f64> = regressor32.iter().map(|&w| w as f64).collect();
     let shape = format!("N={n} R={res} V={v}");
     // Step 1e-5 against kinks ≥ 1e-2 away: every FD stays on one linear piece.
     let h = 1e-5;
@@ -621,6 +788,18 @@ pub fn gradcheck(ctx: &GpuContext, rng: &mut Rng) -> Result<Vec<GradCheckRow>> {
     );
     rows.push(GradCheckRow::cpu(
         "uv_loss E_verts / d_pred",
+        &shape,
+        &a,
+        &fd,
+    ));
+    let (_, a) = joints_term_ref(&sampler, &regressor, p, gv, n)?;
+    let fd = finite_differences(
+        |x| joints_term_ref(&sampler, &regressor, x, gv, n).map_or(f64::NAN, |r| r.0),
+        p,
+        h,
+    );
+    rows.push(GradCheckRow::cpu(
+        "uv_loss E_joints / d_pred",
         &shape,
         &a,
         &fd,
@@ -665,13 +844,15 @@ pub fn gradcheck(ctx: &GpuContext, rng: &mut Rng) -> Result<Vec<GradCheckRow>> {
         uv: 0.7,
         grad: 1.3,
         verts: 0.4,
+        joints: 0.9,
     };
+    let r = Some(regressor.as_slice());
     let total_fd = finite_differences(
-        |x| level_loss_ref(&sampler, &mask, mixed, x, g, gv, n).map_or(f64::NAN, |r| r.total),
+        |x| level_loss_ref(&sampler, &mask, mixed, r, x, g, gv, n).map_or(f64::NAN, |l| l.total),
         p,
         h,
     );
-    let expected = level_loss_ref(&sampler, &mask, mixed, p, g, gv, n)?;
+    let expected = level_loss_ref(&sampler, &mask, mixed, r, p, g, gv, n)?;
     rows.push(GradCheckRow::cpu(
         "uv_loss weighted / d_pred",
         &shape,
@@ -687,17 +868,29 @@ pub fn gradcheck(ctx: &GpuContext, rng: &mut Rng) -> Result<Vec<GradCheckRow>> {
         &to_f32(gv),
         "gradcheck gt vertices",
     )?;
-    let unit = |uv, grad, verts| LossWeights { uv, grad, verts };
+    let unit = |uv, grad, verts, joints| LossWeights {
+        uv,
+        grad,
+        verts,
+        joints,
+    };
     for (name, weights) in [
-        ("E_UV", unit(1.0, 0.0, 0.0)),
-        ("E_grad", unit(0.0, 1.0, 0.0)),
-        ("E_verts", unit(0.0, 0.0, 1.0)),
+        ("E_UV", unit(1.0, 0.0, 0.0, 0.0)),
+        ("E_grad", unit(0.0, 1.0, 0.0, 0.0)),
+        ("E_verts", unit(0.0, 0.0, 1.0, 0.0)),
+        ("E_joints", unit(0.0, 0.0, 0.0, 1.0)),
         ("weighted", mixed),
     ] {
-        let expected = level_loss_ref(&sampler, &mask, weights, p, g, gv, n)?;
-        let loss = UvLoss::new(ctx, &mask_t, &sampler, weights, n)?;
+        let expected = level_loss_ref(&sampler, &mask, weights, r, p, g, gv, n)?;
+        let loss =
+            UvLoss::new(ctx, &mask_t, &sampler, weights, n)?.with_regressor(ctx, regressor32)?;
         let grad_t = Tensor::filled(ctx, map_shape(n, res), f32::NAN, "gradcheck grad")?;
-        let terms = Tensor::filled(ctx, Shape::flat(6), f32::NAN, "gradcheck terms")?;
+        let terms = Tensor::filled(
+            ctx,
+            Shape::flat(2 * TERMS_PER_LEVEL),
+            f32::NAN,
+            "gradcheck terms",
+        )?;
         let mut rec = Recorder::new(ctx);
         loss.record(&mut rec, &pred_t, &gt_t, &gv_t, &grad_t, false, &terms, 1)?;
         rec.run()?;
@@ -710,9 +903,9 @@ pub fn gradcheck(ctx: &GpuContext, rng: &mut Rng) -> Result<Vec<GradCheckRow>> {
         ));
         if name == "weighted" {
             rows.push(GradCheckRow::gpu(
-                "uv_loss values (E_UV, E_grad, E_verts)",
+                "uv_loss values (E_UV, E_grad, E_verts, E_joints)",
                 &shape,
-                &out[1][3..6],
+                &out[1][TERMS_PER_LEVEL..],
                 &expected.terms,
             ));
         }

@@ -224,6 +224,8 @@ fn retarget(
 struct Supervision<'a> {
     /// The template whose vertices and UV layout the loss uses.
     mesh: &'a TemplateMesh,
+    /// Its keypoint regressor [J, V] (E_joints).
+    regressor: &'a [f32],
     /// The stage's input: the image, or SRNet's coarse map.
     input: &'a Tensor,
     /// Ground-truth maps and masks of the supervised levels (finest first).
@@ -237,7 +239,7 @@ fn widen(v: &[f32]) -> Vec<f64> {
     v.iter().map(|&x| x as f64).collect()
 }
 
-/// The f64 side of a stage: the loss terms of the f64 forward (three per supervised level), the
+/// The f64 side of a stage: the loss terms of the f64 forward (four per supervised level), the
 /// supervised maps it predicts, and every parameter's gradient, evaluated at the GPU's forward
 /// (`gpu_tape`, the values of every tensor of the GPU step's tape; see [`Tape::pinned`]).
 struct CpuStep {
@@ -260,6 +262,7 @@ fn cpu_step(
     let levels = sup.gt.len();
     let (input, gt_vertices) = (widen(&host[0]), widen(&host[1]));
     let (gt, masks) = host[2..].split_at(levels);
+    let regressor = widen(sup.regressor);
     let (gt, masks): (Vec<_>, Vec<_>) = (
         gt.iter().map(|g| widen(g)).collect(),
         masks.iter().map(|m| widen(m)).collect(),
@@ -298,6 +301,7 @@ fn cpu_step(
                 &sampler,
                 &masks[l],
                 sup.weights,
+                Some(&regressor),
                 tape.data(outputs[l]),
                 &gt[l],
                 &gt_vertices,
@@ -432,10 +436,12 @@ pub fn gradcheck(ctx: &GpuContext, rng: &mut Rng) -> Result<Vec<GradCheckRow>> {
     pack(ctx, &net, Stage::Affine)?;
     pack(ctx, &net, Stage::Sr)?;
     let model = HandModel::generic()?;
+    // E_joints is off by default in training; on here, so that the whole step checks it.
     let lw = LossWeights {
         uv: 1.0,
         grad: 1.0,
         verts: 1.0,
+        joints: 0.5,
     };
     let mut rows = Vec::new();
 
@@ -448,6 +454,7 @@ pub fn gradcheck(ctx: &GpuContext, rng: &mut Rng) -> Result<Vec<GradCheckRow>> {
         &mut rec,
         &net,
         &model.template,
+        &model.rig.regressor,
         &masks,
         &image,
         &gt.maps,
@@ -457,6 +464,7 @@ pub fn gradcheck(ctx: &GpuContext, rng: &mut Rng) -> Result<Vec<GradCheckRow>> {
     )?;
     let sup = Supervision {
         mesh: &model.template,
+        regressor: &model.rig.regressor,
         input: &image,
         gt: gt.maps.iter().collect(),
         masks,
@@ -476,6 +484,7 @@ pub fn gradcheck(ctx: &GpuContext, rng: &mut Rng) -> Result<Vec<GradCheckRow>> {
     )?;
 
     let fine = FineHand::new(&model)?;
+    let fine_regressor = fine.regressor(&model);
     let fine_gt = synthetic_targets(ctx, &fine.mesh, n, size, 1, rng)?;
     // SRNet's input: the fine map, perturbed (a stand-in for a coarse prediction).
     let noisy = fine_gt.maps[0].to_host(ctx)?;
@@ -486,6 +495,7 @@ pub fn gradcheck(ctx: &GpuContext, rng: &mut Rng) -> Result<Vec<GradCheckRow>> {
         &mut rec,
         &net,
         &fine.mesh,
+        &fine_regressor,
         &fine_gt.masks[0],
         &input,
         &fine_gt.maps[0],
@@ -495,6 +505,7 @@ pub fn gradcheck(ctx: &GpuContext, rng: &mut Rng) -> Result<Vec<GradCheckRow>> {
     // The SR step drops E_grad (paper §3.3); the CPU side does the same.
     let sup = Supervision {
         mesh: &fine.mesh,
+        regressor: &fine_regressor,
         input: &input,
         gt: vec![&fine_gt.maps[0]],
         masks: vec![&fine_gt.masks[0]],

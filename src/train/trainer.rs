@@ -41,7 +41,7 @@ use crate::train::checkpoint::{
 use crate::train::log::{
     plot_log, read_log, write_log, LogLine, StepLog, ValLog, LOG_FILE, PLOT_FILE,
 };
-use crate::train::loss::{LossWeights, UvLoss};
+use crate::train::loss::{LossWeights, UvLoss, TERMS_PER_LEVEL, TERM_NAMES};
 use crate::train::net::{Stage, TrainNet};
 use crate::train::optim::{cosine_lr, Adam, AdamConfig};
 use crate::train::tape::{Grads, Tape};
@@ -213,7 +213,7 @@ pub struct StepGraph {
     pub outputs: Vec<crate::train::tape::Act>,
     /// The gradient of the total loss w.r.t. each supervised output (after the backward).
     pub output_grads: Vec<Tensor>,
-    /// The unweighted loss terms, three per supervised map (uv, grad, verts).
+    /// The unweighted loss terms, [`TERMS_PER_LEVEL`] per supervised map ([`TERM_NAMES`]).
     pub terms: Tensor,
     pub term_names: Vec<String>,
     pub term_weights: Vec<f32>,
@@ -234,7 +234,7 @@ impl StepGraph {
 }
 
 fn term_names(w: LossWeights, tag: &str, names: &mut Vec<String>, weights: &mut Vec<f32>) {
-    for (n, w) in [("uv", w.uv), ("grad", w.grad), ("verts", w.verts)] {
+    for (n, w) in TERM_NAMES.into_iter().zip(w.as_array()) {
         names.push(format!("{n}{tag}"));
         weights.push(w);
     }
@@ -242,11 +242,13 @@ fn term_names(w: LossWeights, tag: &str, names: &mut Vec<String>, weights: &mut 
 
 /// Records the AffineNet step on fixed buffers: forward from `image`, the losses of I^0..I^3
 /// (equal weights) against `gt_uv[l]` under `masks[l]` and `gt_vertices`, and the backward.
+/// `regressor` is the template's keypoint regressor [J, V] (E_joints).
 #[allow(clippy::too_many_arguments)]
 pub fn record_affine_step(
     rec: &mut Recorder,
     net: &TrainNet,
     template: &crate::hand::TemplateMesh,
+    regressor: &[f32],
     masks: &[&Tensor],
     image: &Tensor,
     gt_uv: &[Tensor],
@@ -262,13 +264,14 @@ pub fn record_affine_step(
     rec.stage("forward");
     let uv = net.record_affine(rec, &mut t, input)?;
     rec.stage("loss");
-    let terms = Tensor::empty(ctx, Shape::new(1, 4 * 3, 1, 1), "loss terms")?;
+    let terms = Tensor::empty(ctx, Shape::new(1, 4 * TERMS_PER_LEVEL, 1, 1), "loss terms")?;
     let mut grads = Grads::new(ctx, &t);
     let (mut names, mut term_w, mut losses) = (Vec::new(), Vec::new(), Vec::new());
     let mut output_grads = Vec::new();
     for (l, &level) in uv.iter().take(4).enumerate() {
         let sampler = UvSampler::new(template, size >> l)?;
-        let loss = UvLoss::new(ctx, masks[l], &sampler, weights, batch)?;
+        let loss =
+            UvLoss::new(ctx, masks[l], &sampler, weights, batch)?.with_regressor(ctx, regressor)?;
         let (g, acc) = grads.seed(&t, level)?;
         loss.record(
             rec,
@@ -301,11 +304,13 @@ pub fn record_affine_step(
 
 /// Records the SRNet step: forward from `input`, E_UV_SR + E_verts_SR against the fine map
 /// `gt_fine` (under `mask`) and the fine vertices `gt_vertices`, and the backward.
+/// `regressor` is the fine mesh's keypoint regressor [J, V] (E_joints).
 #[allow(clippy::too_many_arguments)]
 pub fn record_sr_step(
     rec: &mut Recorder,
     net: &TrainNet,
     fine: &crate::hand::TemplateMesh,
+    regressor: &[f32],
     mask: &Tensor,
     input: &Tensor,
     gt_fine: &Tensor,
@@ -319,7 +324,7 @@ pub fn record_sr_step(
     rec.stage("forward");
     let out = net.record_sr(rec, &mut t, x)?;
     rec.stage("loss");
-    let terms = Tensor::empty(ctx, Shape::new(1, 3, 1, 1), "loss terms")?;
+    let terms = Tensor::empty(ctx, Shape::new(1, TERMS_PER_LEVEL, 1, 1), "loss terms")?;
     let mut grads = Grads::new(ctx, &t);
     let sampler = UvSampler::new(fine, input.shape().h)?;
     // SRNet's loss has no gradient term (paper §3.3).
@@ -327,7 +332,7 @@ pub fn record_sr_step(
         grad: 0.0,
         ..weights
     };
-    let loss = UvLoss::new(ctx, mask, &sampler, w, batch)?;
+    let loss = UvLoss::new(ctx, mask, &sampler, w, batch)?.with_regressor(ctx, regressor)?;
     let (g, acc) = grads.seed(&t, out)?;
     loss.record(rec, t.get(out), gt_fine, gt_vertices, &g, acc, &terms, 0)?;
     let (mut names, mut term_w) = (Vec::new(), Vec::new());
@@ -368,6 +373,7 @@ impl<'a> Setup<'_, 'a> {
             &mut step,
             self.net,
             &self.model.template,
+            &self.model.rig.regressor,
             &masks,
             &image,
             &gt_uv,
@@ -425,6 +431,7 @@ impl<'a> Setup<'_, 'a> {
             &mut step,
             self.net,
             &self.fine.mesh,
+            &self.fine.regressor(self.model),
             mask,
             &sr_in,
             &gt_fine,
