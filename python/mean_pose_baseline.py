@@ -14,7 +14,8 @@ forgive a wrong global rotation, this one does not. With --pred (the `--dump-pre
 those predictions the same ways, beside the mean pose. With --pred and --by KEY (a field of
 the held-out set's scenes.jsonl: pose, background, side, sleeve, ...) it also breaks both
 predictors' PA-MPJPE and RR-MPJPE down by that field's value, to show where the network is no
-better than the mean hand.
+better than the mean hand. With --pred and --per-joint it breaks both predictors' PA-MPJPE
+down by keypoint (after the same per-sample alignment): where along the fingers the error sits.
 
 Reads i2uv synth datasets (labels/*.safetensors); needs only numpy.
 """
@@ -91,9 +92,10 @@ def main():
     ap.add_argument("--val-limit", type=int, default=200)
     ap.add_argument("--pred", help="`i2uv eval --dump-pred` output for the same samples")
     ap.add_argument("--by", help="with --pred: break the joint errors down by this scenes.jsonl field")
+    ap.add_argument("--per-joint", action="store_true", help="with --pred: PA error per keypoint")
     args = ap.parse_args()
-    if args.by and not args.pred:
-        raise SystemExit("--by needs --pred")
+    if (args.by or args.per_joint) and not args.pred:
+        raise SystemExit("--by and --per-joint need --pred")
     # Per sample, for --by: the mean pose's PA and RR joint errors.
     mean_errors = {}
     for key, name in [("joints3d", "PA-MPJPE"), ("vertices", "PA-MPVPE")]:
@@ -103,6 +105,7 @@ def main():
         print(f"mean-pose {name} over {len(val)} samples: {1000 * err.mean():.2f} mm")
         if key == "joints3d":
             mean_errors["PA"] = err
+            mean_errors["per joint"] = pa_joint_errors([mean] * len(val), val)
             mean_errors["RR"] = np.linalg.norm(val - mean, axis=2).mean(1)
     print(f"mean-pose RR-MPJPE over {len(val)} samples: {1000 * mean_errors['RR'].mean():.2f} mm")
     if not args.pred:
@@ -120,11 +123,39 @@ def main():
         print(f"predictions {label}: {1000 * err.mean():.2f} mm")
         if key == "joints3d":
             pred_errors["PA"] = err
+            pred_errors["per joint"] = pa_joint_errors(pred, gt)
             rel = (pred - pred[:, :1]) - (gt - gt[:, :1])
             pred_errors["RR"] = np.linalg.norm(rel, axis=2).mean(1)
     print(f"predictions RR-MPJPE: {1000 * pred_errors['RR'].mean():.2f} mm")
     if args.by:
         breakdown(args, pred_errors, mean_errors)
+    if args.per_joint:
+        per_joint(pred_errors["per joint"], mean_errors["per joint"])
+
+
+# FreiHAND's keypoint order (docs/conventions.md §4): the wrist, then four per finger from the
+# hand outwards (the thumb's CMC, MCP, IP, tip; the others' MCP, PIP, DIP, tip).
+FINGERS = ["thumb", "index", "middle", "ring", "little"]
+
+
+def pa_joint_errors(preds, gts):
+    """Per sample and keypoint: the distance after the sample's Procrustes alignment, [S, J]."""
+    return np.array([np.linalg.norm(procrustes(p, g) - g, axis=1) for p, g in zip(preds, gts)])
+
+
+def per_joint(pred, mean):
+    """The PA error per keypoint of the predictions and of the mean pose, in mm, one row per
+    finger (base to tip) and the wrist."""
+    p, m = 1000 * pred.mean(0), 1000 * mean.mean(0)
+    print("\nPA error per keypoint (mm: predictions / mean pose), base of the finger to its tip")
+    print(f"{'wrist':>8}  {p[0]:5.1f} / {m[0]:5.1f}")
+    for f, name in enumerate(FINGERS):
+        cells = "  ".join(f"{p[j]:5.1f} / {m[j]:5.1f}" for j in range(1 + 4 * f, 5 + 4 * f))
+        print(f"{name:>8}  {cells}")
+    tips = [4, 8, 12, 16, 20]
+    rest = [j for j in range(len(p)) if j not in tips]
+    print(f"{'tips':>8}  {p[tips].mean():5.1f} / {m[tips].mean():5.1f}; "
+          f"the other 16: {p[rest].mean():5.1f} / {m[rest].mean():5.1f}")
 
 
 def scene_field(data, key, n):
