@@ -14,7 +14,7 @@ use crate::model::{ModelConfig, Weights};
 use crate::synth::DEFAULT_PHOTO_RATE;
 use crate::train::augment::AugmentConfig;
 use crate::train::checkpoint::CHECKPOINT_FILE;
-use crate::train::loss::LossWeights;
+use crate::train::loss::{LossWeights, TERM_NAMES};
 use crate::train::net::Stage;
 use crate::train::trainer::{Event, TrainOptions, Trainer};
 
@@ -200,10 +200,11 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<()> {
     }
     let total = trainer.total_steps();
     eprintln!(
-        "{}: {} stage, data {}, {} steps per epoch, {} steps in all (from step {}); {:.2} GFLOP per sample, {:.0} MiB of activations and gradients",
+        "{}: {} stage, data {}, loss λ {}, {} steps per epoch, {} steps in all (from step {}); {:.2} GFLOP per sample, {:.0} MiB of activations and gradients",
         ctx.describe().lines().next().unwrap_or(""),
         stage.name(),
         trainer.data_name(),
+        loss_weights_text(trainer.opts.loss),
         trainer.steps_per_epoch,
         total,
         trainer.step,
@@ -309,4 +310,14 @@ pub fn gradcheck(args: &GradcheckArgs) -> anyhow::Result<()> {
     }
     println!("all {} gradient checks passed", rows.len());
     Ok(())
+}
+
+/// The λ of the loss terms as the run prints them: `uv 1, grad 1, verts 1, joints 0`.
+fn loss_weights_text(w: LossWeights) -> String {
+    TERM_NAMES
+        .iter()
+        .zip(w.as_array())
+        .map(|(n, w)| format!("{n} {w}"))
+        .collect::<Vec<_>>()
+        .join(", ")
 }
