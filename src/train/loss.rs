@@ -568,6 +568,19 @@ pub fn grad_term_ref(
     Ok((su * inv_u + sv * inv_v, grad))
 }
 
+/// uv_to_mesh(P) [N, V, 3] (f64), after checking that `gt_vertices` has that shape too.
+fn predicted_vertices(
+    op: &str,
+    sampler: &UvSampler,
+    pred: &[f64],
+    gt_vertices: &[f64],
+    n: usize,
+) -> Result<Vec<f64>> {
+    let want = n * sampler.vertex_count * 3;
+    check_len(op, "ground-truth vertices", gt_vertices.len(), want)?;
+    sampler.uv_to_mesh_ref(pred, n)
+}
+
 /// E_verts and ∂E_verts/∂P (f64): `gt_vertices` [N, V, 3].
 pub fn verts_term_ref(
     sampler: &UvSampler,
@@ -576,13 +589,7 @@ pub fn verts_term_ref(
     n: usize,
 ) -> Result<(f64, Vec<f64>)> {
     let v = sampler.vertex_count;
-    check_len(
-        "uv_loss E_verts",
-        "ground-truth vertices",
-        gt_vertices.len(),
-        n * v * 3,
-    )?;
-    let verts = sampler.uv_to_mesh_ref(pred, n)?;
+    let verts = predicted_vertices("uv_loss E_verts", sampler, pred, gt_vertices, n)?;
     let inv = inverse_mean(v as f64, 3 * n);
     let mut value = 0.0;
     let mut dv = vec![0.0; verts.len()];
@@ -602,12 +609,6 @@ pub fn joints_term_ref(
     n: usize,
 ) -> Result<(f64, Vec<f64>)> {
     let v = sampler.vertex_count;
-    check_len(
-        "uv_loss E_joints",
-        "ground-truth vertices",
-        gt_vertices.len(),
-        n * v * 3,
-    )?;
     if regressor.is_empty() || regressor.len() % v != 0 {
         return Err(Error::shape(
             "uv_loss E_joints",
@@ -615,7 +616,7 @@ pub fn joints_term_ref(
         ));
     }
     let j = regressor.len() / v;
-    let verts = sampler.uv_to_mesh_ref(pred, n)?;
+    let verts = predicted_vertices("uv_loss E_joints", sampler, pred, gt_vertices, n)?;
     let inv = inverse_mean(j as f64, 3 * n);
     let mut value = 0.0;
     let mut dv = vec![0.0; verts.len()];
