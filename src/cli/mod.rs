@@ -127,6 +127,14 @@ enum BenchCommand {
 
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
+    // Training renders or decodes on a worker thread beside the step; see `cpu_driver_threads`.
+    // Set while the process has one thread, since the environment is shared by all of them.
+    if matches!(cli.command, Command::Train(_))
+        && std::env::var_os(crate::gpu::CPU_DRIVER_THREADS_VAR).is_none()
+    {
+        let threads = crate::gpu::cpu_driver_threads().to_string();
+        std::env::set_var(crate::gpu::CPU_DRIVER_THREADS_VAR, threads);
+    }
     let result = match cli.command {
         Command::Info => info(),
         Command::Bench(BenchCommand::Kernels(args)) => crate::bench::kernels::run(&args),
@@ -158,6 +166,13 @@ pub fn main() -> ExitCode {
 fn info() -> anyhow::Result<()> {
     let ctx = GpuContext::new()?;
     println!("{}", ctx.describe());
+    if let Some(threads) = std::env::var_os(crate::gpu::CPU_DRIVER_THREADS_VAR) {
+        let var = crate::gpu::CPU_DRIVER_THREADS_VAR;
+        println!(
+            "threads:   {var}={} (a CPU driver's compute threads)",
+            threads.to_string_lossy()
+        );
+    }
     Ok(())
 }
 

@@ -100,6 +100,24 @@ pub const OPTIONAL_FEATURES: wgpu::Features = wgpu::Features::TIMESTAMP_QUERY
     .union(wgpu::Features::SHADER_F16)
     .union(wgpu::Features::SUBGROUP);
 
+/// The variable with which Mesa's CPU driver (lavapipe/llvmpipe) sizes its compute thread pool;
+/// it is read once, when the driver starts, and other drivers ignore it.
+pub const CPU_DRIVER_THREADS_VAR: &str = "LP_NUM_THREADS";
+
+/// The compute threads worth asking lavapipe for while other work shares the cores: two per core,
+/// at most its limit of 16.
+///
+/// lavapipe hands each thread an equal share of a dispatch's workgroups up front, so with one
+/// thread per core, a thread that another busy thread preempts (the training loader's renderer)
+/// leaves the other core idle until its share is done; with two per core the scheduler fills that
+/// core with another share. A process sets [`CPU_DRIVER_THREADS_VAR`] to this before any thread
+/// exists, since the environment is process-wide: `i2uv train` does, unless it is set already.
+/// A forward alone gains nothing from it (docs/performance.md, "Training step").
+pub fn cpu_driver_threads() -> usize {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    (2 * cores).min(16)
+}
+
 /// Ranks adapters: real GPUs first, then virtual ones, then CPU rasterisers (lavapipe).
 fn preference(info: &wgpu::AdapterInfo) -> u32 {
     match info.device_type {

@@ -7,7 +7,7 @@ pub mod shaders;
 pub mod tensor;
 pub mod uniform;
 
-pub use context::{GpuContext, KernelProfile};
+pub use context::{cpu_driver_threads, GpuContext, KernelProfile, CPU_DRIVER_THREADS_VAR};
 pub use pipeline::{Access, ShaderSpec};
 pub use recorder::{submit_all, DispatchTime, Recorder, Recording};
 pub use tensor::{download_many, Shape, Tensor};
