@@ -16,6 +16,10 @@ the held-out set's scenes.jsonl: pose, background, side, sleeve, ...) it also br
 predictors' PA-MPJPE and RR-MPJPE down by that field's value, to show where the network is no
 better than the mean hand. With --pred and --per-joint it breaks both predictors' PA-MPJPE
 down by keypoint (after the same per-sample alignment): where along the fingers the error sits.
+With --pred and --calibration it measures, per keypoint group, how far the predictions move from
+the mean hand towards the truth (both aligned to the truth): the slope of the predictions' offset
+from the mean hand on the truth's (1: the full way), and of the truth's on the predictions' (1:
+an offset the network predicts is, on average, as large in truth; above 1: too timid).
 
 Reads i2uv synth datasets (labels/*.safetensors); needs only numpy.
 """
@@ -93,9 +97,11 @@ def main():
     ap.add_argument("--pred", help="`i2uv eval --dump-pred` output for the same samples")
     ap.add_argument("--by", help="with --pred: break the joint errors down by this scenes.jsonl field")
     ap.add_argument("--per-joint", action="store_true", help="with --pred: PA error per keypoint")
+    ap.add_argument("--calibration", action="store_true",
+                    help="with --pred: how far the predictions move from the mean hand to the truth")
     args = ap.parse_args()
-    if (args.by or args.per_joint) and not args.pred:
-        raise SystemExit("--by and --per-joint need --pred")
+    if (args.by or args.per_joint or args.calibration) and not args.pred:
+        raise SystemExit("--by, --per-joint and --calibration need --pred")
     # Per sample, for --by: the mean pose's PA and RR joint errors.
     mean_errors = {}
     for key, name in [("joints3d", "PA-MPJPE"), ("vertices", "PA-MPVPE")]:
@@ -131,6 +137,9 @@ def main():
         breakdown(args, pred_errors, mean_errors)
     if args.per_joint:
         per_joint(pred_errors["per joint"], mean_errors["per joint"])
+    if args.calibration:
+        mean = points(args.train, "joints3d").mean(0)
+        calibration(np.asarray(xyz, dtype=np.float64), labels(args.val, ["joints3d"], args.val_limit)["joints3d"], mean)
 
 
 # FreiHAND's keypoint order (docs/conventions.md §4): the wrist, then four per finger from the
@@ -156,6 +165,24 @@ def per_joint(pred, mean):
     rest = [j for j in range(len(p)) if j not in tips]
     print(f"{'tips':>8}  {p[tips].mean():5.1f} / {m[tips].mean():5.1f}; "
           f"the other 16: {p[rest].mean():5.1f} / {m[rest].mean():5.1f}")
+
+
+def calibration(pred, gt, mean):
+    """Per keypoint group: regresses the predictions' offsets from the mean hand on the truth's and
+    back, every hand aligned to its truth (the mean hand too), over x, y and z together."""
+    tips = [4, 8, 12, 16, 20]
+    rest = [j for j in range(gt.shape[1]) if j not in tips]
+    cross, truth2, pred2 = (np.zeros(gt.shape[1]) for _ in range(3))
+    for p, g in zip(pred, gt):
+        m = procrustes(mean, g)
+        dp, dg = procrustes(p, g) - m, g - m
+        cross += (dp * dg).sum(1)
+        truth2 += (dg * dg).sum(1)
+        pred2 += (dp * dp).sum(1)
+    print("\nOffsets from the mean hand: predictions on the truth (1 = the full way) / the truth on the predictions (1 = calibrated)")
+    for name, js in [("all 21", list(range(gt.shape[1]))), ("tips", tips), ("other 16", rest)]:
+        c = cross[js].sum()
+        print(f"{name:>9}  {c / truth2[js].sum():.3f} / {c / pred2[js].sum():.3f}")
 
 
 def scene_field(data, key, n):

@@ -90,6 +90,14 @@ struct ConvertArgs {
     /// sr`) joined with affine weights trained apart.
     #[arg(long, value_name = "W")]
     srnet_from: Option<PathBuf>,
+    /// Widen the backbone to this base width (a multiple of the file's), computing the same
+    /// outputs: each channel copied, the weights that read it split between the copies
+    /// (docs/training.md, "Widening a trained backbone").
+    #[arg(long, value_name = "WIDTH")]
+    backbone_width: Option<usize>,
+    /// Seed of the random shares in which --backbone-width splits each weight.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
 }
 
 #[derive(Args, Debug)]
@@ -182,6 +190,11 @@ fn convert(args: &ConvertArgs) -> anyhow::Result<()> {
         weights = weights
             .with_srnet_from(&Weights::load(sr)?)
             .with_context(|| format!("taking SRNet from {}", sr.display()))?;
+    }
+    if let Some(width) = args.backbone_width {
+        let from = weights.config.backbone_width;
+        weights = crate::model::widen_backbone(&weights, width, args.seed)?;
+        println!("widened the backbone from base width {from} to {width}");
     }
     weights.save(&args.out, args.f16)?;
     println!(

@@ -6,7 +6,9 @@ pub mod network;
 pub mod parity;
 pub mod reference;
 pub mod weights;
+pub mod widen;
 
 pub use config::{Backbone, ModelConfig};
 pub use network::{Forward, HandNet};
 pub use weights::Weights;
+pub use widen::widen_backbone;
