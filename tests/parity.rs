@@ -9,7 +9,7 @@ use i2uv::cpu::{relative_l2, HostTensor};
 use i2uv::model::parity::{check_fixture as check_fixture_dir, to_host, OUTPUT_NAMES};
 use i2uv::model::reference;
 use i2uv::model::weights::read_tensor_file;
-use i2uv::model::{HandNet, ModelConfig, Weights};
+use i2uv::model::{ModelConfig, Weights};
 use i2uv::Shape;
 
 fn fixture(name: &str) -> PathBuf {
@@ -64,10 +64,7 @@ fn small_config_matches_cpu_forward() {
         }
     }
     let image = HostTensor::normal(Shape::new(1, 3, 128, 128), 1.0, &mut r);
-    let net = HandNet::new(ctx(), &weights).unwrap();
-    let forward = net.plan(ctx(), 1, false).unwrap();
-    forward.run(ctx(), &image.data).unwrap();
-    let gpu = forward.outputs(ctx()).unwrap();
+    let gpu = gpu_forward(&weights, &image);
     let cpu = reference::forward(&weights, &image).unwrap();
     for key in OUTPUT_NAMES {
         let e = relative_l2(&gpu.get(key).unwrap().data, &cpu.get(key).unwrap().data);

@@ -8,7 +8,7 @@ use common::*;
 use i2uv::cpu::{relative_l2, HostTensor};
 use i2uv::model::parity::OUTPUT_NAMES;
 use i2uv::model::reference::{self, CpuNet, Tape};
-use i2uv::model::{widen_backbone, Backbone, HandNet, ModelConfig, Weights};
+use i2uv::model::{widen_backbone, Backbone, ModelConfig, Weights};
 use i2uv::ops::batch_norm_train::BnMode;
 use i2uv::Shape;
 
@@ -94,10 +94,7 @@ fn gpu_runs_the_widened_network() {
     let narrow = trained_like(Backbone::ResNet18, 13);
     let wide = widen_backbone(&narrow, 2 * narrow.config.backbone_width, 3).unwrap();
     let x = image(&narrow.config, 1, 9);
-    let net = HandNet::new(ctx(), &wide).unwrap();
-    let forward = net.plan(ctx(), 1, false).unwrap();
-    forward.run(ctx(), &x.data).unwrap();
-    let gpu = forward.outputs(ctx()).unwrap();
+    let gpu = gpu_forward(&wide, &x);
     let cpu = reference::forward(&narrow, &x).unwrap();
     for key in OUTPUT_NAMES {
         let e = relative_l2(&gpu.get(key).unwrap().data, &cpu.get(key).unwrap().data);

@@ -42,6 +42,17 @@ pub fn assert_close(what: &str, actual: &[f32], expected: &[f32], tolerance: f64
     }
 }
 
+/// The inference forward of `weights` on the GPU, every output read back.
+pub fn gpu_forward(
+    weights: &i2uv::model::Weights,
+    image: &HostTensor,
+) -> i2uv::model::network::Outputs {
+    let net = i2uv::model::HandNet::new(ctx(), weights).expect("network");
+    let forward = net.plan(ctx(), image.shape.n, false).expect("plan");
+    forward.run(ctx(), &image.data).expect("forward");
+    forward.outputs(ctx()).expect("outputs")
+}
+
 /// A tiny network configuration (64-pixel input, 8 channels throughout) for end-to-end tests
 /// that need weights but not a real hand.
 pub fn tiny_config() -> i2uv::model::ModelConfig {
