@@ -20,6 +20,9 @@ With --pred and --calibration it measures, per keypoint group, how far the predi
 the mean hand towards the truth (both aligned to the truth): the slope of the predictions' offset
 from the mean hand on the truth's (1: the full way), and of the truth's on the predictions' (1:
 an offset the network predicts is, on average, as large in truth; above 1: too timid).
+With --pred and --axes it splits the aligned joints' error along the camera's axes: depth (z),
+which one view leaves ambiguous, against the image plane (x, y), which the picture shows. A list
+field for --by (occluders, distractors) is broken down by its length.
 
 Reads i2uv synth datasets (labels/*.safetensors); needs only numpy.
 """
@@ -84,6 +87,13 @@ def procrustes(pred, gt):
     return scale * p @ r + mg
 
 
+def axis_residuals(preds, gts):
+    """RMS over samples and joints of the Procrustes-aligned residual along x, y and z, in mm:
+    whether the error is depth (ambiguous in one view) or in the image plane (visible)."""
+    res = np.concatenate([procrustes(p, g) - g for p, g in zip(preds, gts)])
+    return 1000.0 * np.sqrt((res**2).mean(0))
+
+
 def pa_errors(preds, gts):
     """Per sample: the mean distance of the Procrustes-aligned points to the ground truth."""
     return np.array([np.linalg.norm(procrustes(p, g) - g, axis=1).mean() for p, g in zip(preds, gts)])
@@ -99,9 +109,11 @@ def main():
     ap.add_argument("--per-joint", action="store_true", help="with --pred: PA error per keypoint")
     ap.add_argument("--calibration", action="store_true",
                     help="with --pred: how far the predictions move from the mean hand to the truth")
+    ap.add_argument("--axes", action="store_true",
+                    help="with --pred: the aligned joints' residual along the camera's x, y and z")
     args = ap.parse_args()
-    if (args.by or args.per_joint or args.calibration) and not args.pred:
-        raise SystemExit("--by, --per-joint and --calibration need --pred")
+    if (args.by or args.per_joint or args.calibration or args.axes) and not args.pred:
+        raise SystemExit("--by, --per-joint, --calibration and --axes need --pred")
     # Per sample, for --by: the mean pose's PA and RR joint errors.
     mean_errors = {}
     for key, name in [("joints3d", "PA-MPJPE"), ("vertices", "PA-MPVPE")]:
@@ -140,6 +152,13 @@ def main():
     if args.calibration:
         mean = points(args.train, "joints3d").mean(0)
         calibration(np.asarray(xyz, dtype=np.float64), labels(args.val, ["joints3d"], args.val_limit)["joints3d"], mean)
+    if args.axes:
+        gt = labels(args.val, ["joints3d"], args.val_limit)["joints3d"]
+        mean = points(args.train, "joints3d").mean(0)
+        print("\naligned joints' residual along the camera axes (RMS, mm; z is depth)")
+        for name, pred in [("predictions", np.asarray(xyz, dtype=np.float64)), ("mean pose", [mean] * len(gt))]:
+            x, y, z = axis_residuals(pred, gt)
+            print(f"{name:>12}  x {x:6.2f}  y {y:6.2f}  z {z:6.2f}")
 
 
 # FreiHAND's keypoint order (docs/conventions.md §4): the wrist, then four per finger from the
@@ -196,7 +215,8 @@ def scene_field(data, key, n):
         raise SystemExit(f"{path}: {len(scenes)} lines for {n} samples")
     if any(key not in s for s in scenes):
         raise SystemExit(f"{path}: not every line has the field {key!r} (has {sorted(scenes[0])})")
-    return np.array([str(s[key]) for s in scenes])
+    # A list (the occluders, the distractors) is broken down by its length.
+    return np.array([str(len(s[key])) if isinstance(s[key], list) else str(s[key]) for s in scenes])
 
 
 def breakdown(args, pred, mean):
