@@ -33,14 +33,14 @@ trap 'rm -rf "$work"' EXIT
 
 "$i2uv" convert "$src" ${SRNET:+--srnet-from "$SRNET"} --f16 --out "$shipped"
 "$i2uv" eval --weights "$shipped" --data "$val" --limit "$limit" --json \
-    --dump-pred "$work/pred.json" > "$work/eval.json"
+    --dump-pred "$work/pred.json" --dump-pred-fine "$work/pred-fine.json" > "$work/eval.json"
 python3 python/mean_pose_baseline.py --train "$train" --val "$val" --val-limit "$limit" \
     --pred "$work/pred.json" > "$work/baseline.txt"
 "$i2uv" eval-sr --weights "$shipped" --data "$val" --limit "$limit" --json > "$work/sr.json"
 landmarks=docs/samples/photos/mediapipe_landmarks.json
 "$i2uv" eval-photos --weights "$shipped" --landmarks "$landmarks" --json \
     --sheet docs/images/model-photos.png > "$work/photos.json"
-"$i2uv" synth preview "$val" --count 12 --cols 6 --pred "$work/pred.json" \
+"$i2uv" synth preview "$val" --count 12 --cols 6 --pred "$work/pred-fine.json" \
     --out docs/images/model-synth.png
 run=$(dirname "$src")
 [ -f "$run/loss.png" ] && cp "$run/loss.png" docs/images/model-loss.png

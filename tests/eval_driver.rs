@@ -281,6 +281,7 @@ fn eval_commands_on_synth_datasets() {
     // The command on the FreiHAND one (named by its rgb folder) in a child process, while this
     // one scores the i2uv one through the library (each compiles the shaders once).
     let pf = root.join("pred-freihand.json");
+    let pff = root.join("pred-freihand-fine.json");
     let child = common::i2uv_command(&[
         "eval",
         "--weights",
@@ -290,6 +291,8 @@ fn eval_commands_on_synth_datasets() {
         "--json",
         "--dump-pred",
         pf.to_str().unwrap(),
+        "--dump-pred-fine",
+        pff.to_str().unwrap(),
     ])
     .stdout(std::process::Stdio::piped())
     .stderr(std::process::Stdio::piped())
@@ -310,8 +313,23 @@ fn eval_commands_on_synth_datasets() {
         "{stderr}"
     );
     let rf: Report = serde_json::from_slice(&o.stdout).unwrap();
-    let pa = serde_json::to_string(&pa).unwrap();
+    // The fine mesh beside the coarse one: SRNet's vertex count, finite; `--dump-pred-fine`
+    // holds the same joints as `--dump-pred` with the fine mesh.
+    let fine_count = i2uv::hand::fine::FineHand::new(&HandModel::generic().unwrap())
+        .unwrap()
+        .vertex_count();
+    assert_eq!(pa.vertices_fine.len(), 4);
+    assert!(pa
+        .vertices_fine
+        .iter()
+        .all(|v| v.len() == fine_count && v.iter().flatten().all(|c| c.is_finite())));
+    let pa = serde_json::to_string(&pa.freihand).unwrap();
     let pf = std::fs::read_to_string(&pf).unwrap();
+    let (xyz, _): (Vec<Points>, Vec<Points>) = serde_json::from_str(&pf).unwrap();
+    let (xyz_fine, verts_fine): (Vec<Points>, Vec<Points>) =
+        serde_json::from_str(&std::fs::read_to_string(&pff).unwrap()).unwrap();
+    assert_eq!(xyz_fine, xyz);
+    assert!(verts_fine.iter().all(|v| v.len() == fine_count));
     for (r, pred, gt) in [(&ra, &pa, &ga), (&rf, &pf, &gf)] {
         assert_plausible(r, 4);
         assert_pred(pred, gt);

@@ -81,3 +81,50 @@ fn the_shipped_model_beats_the_mean_pose_on_held_out_renders() {
         "the shipped model ({ours_mm:.2} mm) does not beat the mean pose ({constant_mm:.2} mm)"
     );
 }
+
+#[test]
+fn the_overlay_draws_the_fine_mesh_over_the_hand() {
+    use i2uv::infer::{export, preprocess, Frame};
+    let weights = Weights::load(Path::new(SHIPPED)).unwrap();
+    let dir = common::fresh_path("shipped-overlay");
+    common::write_synth(&dir, HELD_OUT_SEED + 1, weights.config.input_size, 8);
+    let data = i2uv::data::Dataset::open(&dir).unwrap();
+    let mut rec = HandReconstructor::builder(common::ctx(), &weights)
+        .build()
+        .unwrap();
+    let fine_edges = i2uv::synth::preview::edges(&rec.fine().mesh.faces);
+    let mut sides = Vec::new();
+    for i in 0..data.len() {
+        let s = data.sample(i).unwrap();
+        let photo = image::DynamicImage::ImageRgb8(s.image.clone()).to_rgba8();
+        let frame = Frame {
+            image: &photo,
+            crop: preprocess::crop_for(photo.width(), photo.height(), None).unwrap(),
+            side: s.side,
+            camera: None,
+        };
+        let hand = rec.reconstruct(&[frame]).unwrap().remove(0);
+        assert_eq!(hand.uv_fine.len(), rec.fine().vertex_count());
+        let drawn = export::overlay(&photo, &hand, &fine_edges);
+        let plain = export::overlay(&photo, &hand, &[]);
+        // The pixels the wireframe alone changed: most lie on the rendered hand (its mask, the
+        // parts an occluder hides included), for either side.
+        let mask = s.mask.expect("synth writes masks");
+        let (mut on, mut all) = (0usize, 0usize);
+        for (x, y, p) in drawn.enumerate_pixels() {
+            if *p != *plain.get_pixel(x, y) {
+                all += 1;
+                on += usize::from(mask.get_pixel(x, y).0[0] != 0);
+            }
+        }
+        assert!(all > 200, "sample {i}: the wireframe covers {all} pixels");
+        let share = on as f64 / all as f64;
+        assert!(
+            share > 0.7,
+            "sample {i} ({:?}): {share:.2} of the wireframe on the hand",
+            s.side
+        );
+        sides.push(s.side);
+    }
+    assert!(sides.contains(&Side::Left) && sides.contains(&Side::Right));
+}

@@ -600,13 +600,13 @@ fn the_command_writes_a_dataset_and_a_contact_sheet() {
 
     // `synth preview --pred`: predictions (here the ground truth, then the same moved 3 cm
     // along x) drawn instead of the ground truth; too few of them is an error.
-    let preview = |pred: Option<&std::path::Path>, out: &str| {
+    let preview_with = |pred: Option<&std::path::Path>, out: &str, extra: &[&str]| {
         let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_i2uv"));
         c.args(["synth", "preview"])
             .arg(&dir)
             .arg("--out")
             .arg(dir.join(out));
-        c.args(["--count", "4"]);
+        c.args(["--count", "4"]).args(extra);
         if let Some(p) = pred {
             c.arg("--pred").arg(p);
         }
@@ -616,7 +616,10 @@ fn the_command_writes_a_dataset_and_a_contact_sheet() {
             String::from_utf8_lossy(&o.stderr).into_owned(),
         )
     };
-    let write_pred = |name: &str, shift: f32, count: usize| {
+    let preview = |pred: Option<&std::path::Path>, out: &str| preview_with(pred, out, &[]);
+    let template = i2uv::hand::HandModel::generic().unwrap().template;
+    // `fine`: the mesh subdivided once, as SRNet's fine mesh is (`eval --dump-pred-fine`).
+    let write_pred_with = |name: &str, shift: f32, count: usize, fine: bool| {
         let (mut joints, mut verts) = (Vec::new(), Vec::new());
         for i in 0..count {
             let s = data.sample(i).unwrap();
@@ -624,25 +627,44 @@ fn the_command_writes_a_dataset_and_a_contact_sheet() {
                 v.iter().map(|p| [p[0] + shift, p[1], p[2]]).collect()
             };
             joints.push(moved(&s.joints3d));
-            verts.push(moved(&s.vertices));
+            let v = if fine {
+                let posed = template.with_positions(s.vertices.clone()).unwrap();
+                i2uv::hand::fine::subdivide(&posed).0.positions
+            } else {
+                s.vertices.clone()
+            };
+            verts.push(moved(&v));
         }
         let path = dir.join(name);
         std::fs::write(&path, serde_json::to_string(&(joints, verts)).unwrap()).unwrap();
         path
     };
-    let (same, moved, short) = (
+    let write_pred =
+        |name: &str, shift: f32, count: usize| write_pred_with(name, shift, count, false);
+    let (same, moved, short, fine) = (
         write_pred("same.json", 0.0, 4),
         write_pred("moved.json", 0.03, 4),
         write_pred("short.json", 0.0, 2),
+        write_pred_with("fine.json", 0.0, 4, true),
     );
+    // Vertices of no known topology: the joints only.
+    let i2uv::eval::driver::FreihandPred(joints, mut verts) =
+        serde_json::from_str(&std::fs::read_to_string(&same).unwrap()).unwrap();
+    verts.iter_mut().for_each(|v| v.truncate(10));
+    let none = dir.join("none.json");
+    std::fs::write(&none, serde_json::to_string(&(joints, verts)).unwrap()).unwrap();
     for (pred, out) in [
         (None, "truth.png"),
         (Some(&same), "same.png"),
         (Some(&moved), "moved.png"),
+        (Some(&fine), "fine.png"),
+        (Some(&none), "none.png"),
     ] {
         let (code, err) = preview(pred.map(|p| p.as_path()), out);
         assert_eq!(code, Some(0), "{err}");
     }
+    let (code, err) = preview_with(None, "plain.png", &["--plain"]);
+    assert_eq!(code, Some(0), "{err}");
     let read = |name: &str| image::open(dir.join(name)).unwrap().to_rgb8();
     let (truth, drawn_same, drawn_moved) =
         (read("preview.png"), read("same.png"), read("moved.png"));
@@ -652,6 +674,16 @@ fn the_command_writes_a_dataset_and_a_contact_sheet() {
         a.pixels().zip(b.pixels()).filter(|(p, q)| p != q).count()
     };
     assert!(differing(&drawn_same, &drawn_moved) > 100);
+    // The fine mesh is drawn with its own wireframe: as much of the hand as the coarse one
+    // covers, against the skeleton alone for vertices of neither topology.
+    let plain = read("plain.png");
+    let drawn = |name: &str| differing(&plain, &read(name));
+    let (coarse_px, fine_px, skeleton_px) =
+        (drawn("same.png"), drawn("fine.png"), drawn("none.png"));
+    assert!(
+        fine_px > skeleton_px + 500 && fine_px as f64 >= 0.95 * coarse_px as f64,
+        "pixels drawn: fine {fine_px}, coarse {coarse_px}, skeleton only {skeleton_px}"
+    );
     let (code, err) = preview(Some(&short), "short.png");
     assert_eq!(code, Some(1), "{err}");
     assert!(err.contains("cover 2 samples"), "{err}");

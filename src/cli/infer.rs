@@ -87,6 +87,10 @@ pub struct EvalArgs {
     /// Write predictions in FreiHAND's format `[xyz, verts]`.
     #[arg(long)]
     pub dump_pred: Option<PathBuf>,
+    /// Write the joints with SRNet's fine mesh in the same format (`[xyz, fine verts]`), for
+    /// `synth preview --pred`.
+    #[arg(long)]
+    pub dump_pred_fine: Option<PathBuf>,
 }
 
 /// `--data` must have depth maps (an i2uv dataset's depth/%08d.png).
@@ -372,7 +376,7 @@ fn write_outputs(
         &base("json"),
         serde_json::to_string_pretty(&json)?.as_bytes(),
     )?;
-    let ov = export::overlay(img, hand, &coarse.faces);
+    let ov = export::overlay(img, hand, &crate::synth::preview::edges(&fine.faces));
     crate::hand::render::write_png(&base("overlay.png"), &ov)?;
     Ok(())
 }
@@ -521,7 +525,10 @@ pub fn eval(args: &EvalArgs) -> anyhow::Result<()> {
         Ok(driver::evaluate(rec, &samples, run.batch, |n| bar.step(n))?)
     })?;
     if let Some(p) = &args.dump_pred {
-        write_atomic(p, serde_json::to_string(&pred)?.as_bytes())?;
+        write_atomic(p, serde_json::to_string(&pred.freihand)?.as_bytes())?;
+    }
+    if let Some(p) = &args.dump_pred_fine {
+        write_atomic(p, serde_json::to_string(&pred.with_fine_mesh())?.as_bytes())?;
     }
     if run.json {
         println!("{}", serde_json::to_string_pretty(&report)?);

@@ -1,5 +1,5 @@
 //! `i2uv eval-photos`: our 2D joints on real photos against MediaPipe's landmarks, beside the
-//! constant predictor's (`eval::photos`, docs/validation.md).
+//! constant predictor's (`eval::photos`, docs/validation.md); `--sheet` draws our fine mesh too.
 
 use std::path::{Path, PathBuf};
 
@@ -14,7 +14,7 @@ use crate::hand::CropBox;
 use crate::infer::preprocess;
 use crate::infer::HandReconstructor;
 use crate::synth::assets::Assets;
-use crate::synth::preview::{contact_sheet, skeleton};
+use crate::synth::preview::{contact_sheet, edges, skeleton, wireframe};
 use image::{Rgb, RgbImage};
 
 #[derive(Args, Debug)]
@@ -96,7 +96,8 @@ pub fn eval_photos(args: &EvalPhotosArgs) -> anyhow::Result<()> {
     let mut bar = Progress::new(file.images.len(), "photos");
     let report = photos::evaluate(&mut rec, &file, &dir, &framing, |n| bar.step(n))?;
     if let Some(path) = &args.sheet {
-        write_sheet(&report, &file, &dir, path)?;
+        let fine_edges = edges(&rec.fine().mesh.faces);
+        write_sheet(&report, &file, &dir, &fine_edges, path)?;
     }
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
@@ -145,11 +146,13 @@ fn crop_tile(photo: &image::RgbaImage, crop: &CropBox) -> RgbImage {
     })
 }
 
-/// Each hand of `report`: its crop, the reference's joints in white, ours in colour.
+/// Each hand of `report`: its crop, our fine mesh (`fine_edges`: the fine topology's edges), the
+/// reference's joints in white and ours in colour.
 fn write_sheet(
     report: &photos::PhotoReport,
     file: &LandmarkFile,
     dir: &Path,
+    fine_edges: &[[u32; 2]],
     out: &Path,
 ) -> anyhow::Result<()> {
     let mut tiles = Vec::with_capacity(report.hands.len());
@@ -168,6 +171,8 @@ fn write_sheet(
         let mut tile = crop_tile(&photo, &h.crop);
         let theirs: Vec<[f64; 2]> = reference.landmarks.iter().map(to_tile).collect();
         let ours: Vec<[f64; 2]> = h.joints2d.iter().map(to_tile).collect();
+        let mesh: Vec<[f64; 2]> = h.fine2d.iter().map(to_tile).collect();
+        wireframe(&mut tile, &mesh, fine_edges, 0.3);
         skeleton(&mut tile, &theirs, Some([255, 255, 255]), 1.0);
         skeleton(&mut tile, &ours, None, 1.0);
         tiles.push(tile);

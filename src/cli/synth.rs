@@ -114,7 +114,8 @@ pub struct PreviewArgs {
     #[arg(long)]
     pub plain: bool,
     /// Draw predictions instead of the ground truth: `i2uv eval --dump-pred FILE` on the same
-    /// dataset (joints and vertices in camera metres, in the dataset's sample order).
+    /// dataset (joints and vertices in camera metres, in the dataset's sample order), or
+    /// `--dump-pred-fine FILE` for the fine mesh.
     #[arg(long, conflicts_with = "plain")]
     pub pred: Option<PathBuf>,
 }
@@ -320,6 +321,10 @@ pub fn write_sheet(sheet: &Sheet, out: &Path) -> anyhow::Result<()> {
         None => HandModel::generic()?.template,
     };
     let wire = edges(&mesh.faces);
+    // Predictions may carry the fine mesh (`eval --dump-pred-fine`): the template subdivided once.
+    let (fine, _) = crate::hand::fine::subdivide(&mesh);
+    let fine_wire = edges(&fine.faces);
+    let fine_count = fine.vertex_count();
     let count = sheet.count.min(dataset.len());
     if let Some(FreihandPred(joints, vertices)) = sheet.pred {
         if joints.len() < count || vertices.len() < count {
@@ -357,6 +362,8 @@ pub fn write_sheet(sheet: &Sheet, out: &Path) -> anyhow::Result<()> {
         };
         let edges_here: &[[u32; 2]] = if vertices.len() == mesh.vertex_count() {
             &wire
+        } else if vertices.len() == fine_count {
+            &fine_wire
         } else {
             &[]
         };

@@ -268,15 +268,32 @@ pub fn read_location(loc: &DatasetLocation) -> Result<Vec<GtSample>> {
 #[derive(Serialize, Deserialize, Default)]
 pub struct FreihandPred(pub Vec<Vec<[f32; 3]>>, pub Vec<Vec<[f32; 3]>>);
 
+/// What [`evaluate`] predicted, sample by sample.
+#[derive(Default)]
+pub struct Predictions {
+    /// The joints and the coarse mesh, as FreiHAND's scripts read them.
+    pub freihand: FreihandPred,
+    /// SRNet's fine mesh, in the same frame.
+    pub vertices_fine: Vec<Vec<[f32; 3]>>,
+}
+
+impl Predictions {
+    /// The joints with the fine mesh in place of the coarse one, in FreiHAND's format (which
+    /// `synth preview --pred` draws).
+    pub fn with_fine_mesh(&self) -> FreihandPred {
+        FreihandPred(self.freihand.0.clone(), self.vertices_fine.clone())
+    }
+}
+
 /// Evaluates `samples` in batches of `batch`; also returns the predictions.
 pub fn evaluate(
     rec: &mut HandReconstructor,
     samples: &[GtSample],
     batch: usize,
     mut progress: impl FnMut(usize),
-) -> Result<(Report, FreihandPred)> {
+) -> Result<(Report, Predictions)> {
     let mut ev = Evaluator::new();
-    let mut pred = FreihandPred::default();
+    let mut pred = Predictions::default();
     for chunk in samples.chunks(batch.max(1)) {
         let images = load_images(chunk)?;
         let frames = frames_for(chunk, &images)?;
@@ -289,8 +306,9 @@ pub fn evaluate(
                 &to_f64(&h.joints3d),
                 &to_f64(&h.vertices),
             )?;
-            pred.0.push(h.joints3d);
-            pred.1.push(h.vertices);
+            pred.freihand.0.push(h.joints3d);
+            pred.freihand.1.push(h.vertices);
+            pred.vertices_fine.push(h.vertices_fine);
         }
         progress(chunk.len());
     }

@@ -370,6 +370,9 @@ pub struct HandResult {
     /// Our joints and the constant predictor's, photo pixels.
     pub joints2d: Vec<[f64; 2]>,
     pub constant2d: Vec<[f64; 2]>,
+    /// Our fine mesh's vertices, photo pixels: for pictures, not written to the report.
+    #[serde(skip)]
+    pub fine2d: Vec<[f64; 2]>,
     pub ours: Score2d,
     pub constant: Score2d,
 }
@@ -455,6 +458,7 @@ pub fn evaluate(
                 constant: score_2d(&constant2d, &h.landmarks, diagonal)?,
                 joints2d,
                 constant2d,
+                fine2d: crate::infer::export::photo_pixels(&out.uv_fine, &out.crop),
             });
         }
         progress(1);

@@ -153,31 +153,29 @@ fn line(img: &mut RgbImage, a: [f32; 2], b: [f32; 2], c: [u8; 3], alpha: f32, wi
     }
 }
 
-/// The photo with the coarse mesh's wireframe, the skeleton and the joints drawn over it.
-pub fn overlay(photo: &RgbaImage, hand: &Hand, faces: &[[u32; 3]]) -> RgbImage {
+/// Crop-normalised UV values' x and y (a [`Hand`]'s `uv_coarse` or `uv_fine`) as pixels of the
+/// photo the crop was cut from.
+pub fn photo_pixels(uv: &[[f32; 3]], crop: &crate::hand::CropBox) -> Vec<[f64; 2]> {
+    uv.iter()
+        .map(|v| {
+            [
+                crop.x0 + v[0] as f64 * crop.size,
+                crop.y0 + v[1] as f64 * crop.size,
+            ]
+        })
+        .collect()
+}
+
+/// The photo with the fine mesh's wireframe, the skeleton and the joints drawn over it.
+/// `fine_edges`: the fine topology's edges (`synth::preview::edges` of its faces).
+pub fn overlay(photo: &RgbaImage, hand: &Hand, fine_edges: &[[u32; 2]]) -> RgbImage {
     let mut img = RgbImage::from_fn(photo.width(), photo.height(), |x, y| {
         let p = photo.get_pixel(x, y).0;
         Rgb([p[0], p[1], p[2]])
     });
-    let px: Vec<[f32; 2]> = hand
-        .uv_coarse
-        .iter()
-        .map(|v| {
-            [
-                (hand.crop.x0 + v[0] as f64 * hand.crop.size) as f32,
-                (hand.crop.y0 + v[1] as f64 * hand.crop.size) as f32,
-            ]
-        })
-        .collect();
+    let px = photo_pixels(&hand.uv_fine, &hand.crop);
+    crate::synth::preview::wireframe(&mut img, &px, fine_edges, 0.35);
     let thick = ((photo.width().max(photo.height()) / 300) as i64).max(1);
-    for f in faces {
-        for k in 0..3 {
-            let (a, b) = (f[k] as usize, f[(k + 1) % 3] as usize);
-            if a < b && a < px.len() && b < px.len() {
-                line(&mut img, px[a], px[b], [90, 200, 255], 0.45, 1);
-            }
-        }
-    }
     for (j, &p) in JOINT_PARENTS.iter().enumerate().skip(1) {
         if j < hand.joints2d.len() {
             line(

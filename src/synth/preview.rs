@@ -78,11 +78,53 @@ pub fn annotate(o: &Overlay) -> RgbImage {
         ]
     };
     let px: Vec<[f64; 3]> = o.vertices.iter().map(|&v| project(v)).collect();
+    draw_edges(&mut img, &px, o.edges, MESH_COLOUR, |k, z| {
+        if let Some(d) = o.depth {
+            if d[k] > 0.0 && z > d[k] as f64 + 0.004 {
+                return None;
+            }
+        }
+        let hidden = o
+            .mask
+            .is_some_and(|m| m.as_raw()[k] == crate::synth::MASK_HIDDEN);
+        Some(if hidden { 0.12 } else { 0.3 })
+    });
+    let joints: Vec<[f64; 2]> = o
+        .joints
+        .iter()
+        .map(|&j| {
+            let p = project(j);
+            [p[0], p[1]]
+        })
+        .collect();
+    skeleton(&mut img, &joints, None, scale);
+    img
+}
+
+/// The wireframe's colour in every picture.
+const MESH_COLOUR: [u8; 3] = [70, 225, 255];
+
+/// Draws `edges` between the vertices at `px` (pixels x, y and a depth), each pixel once, at the
+/// opacity `alpha(pixel index, depth there)` gives, or not where it gives `None`.
+fn draw_edges(
+    img: &mut RgbImage,
+    px: &[[f64; 3]],
+    edges: &[[u32; 2]],
+    colour: [u8; 3],
+    alpha: impl Fn(usize, f64) -> Option<f32>,
+) {
+    let (w, h) = (img.width() as usize, img.height() as usize);
     let mut drawn = vec![false; w * h];
-    for e in o.edges {
-        let (a, b) = (px[e[0] as usize], px[e[1] as usize]);
+    for e in edges {
+        let (Some(&a), Some(&b)) = (px.get(e[0] as usize), px.get(e[1] as usize)) else {
+            continue;
+        };
         let len = (b[0] - a[0]).hypot(b[1] - a[1]);
-        let steps = (len * 2.0).ceil().max(1.0) as usize;
+        // A non-finite vertex (untrained weights) draws nothing rather than a line to nowhere.
+        if !len.is_finite() {
+            continue;
+        }
+        let steps = (len * 2.0).ceil().clamp(1.0, 1e5) as usize;
         for s in 0..=steps {
             let t = s as f64 / steps as f64;
             let x = a[0] + (b[0] - a[0]) * t;
@@ -95,35 +137,19 @@ pub fn annotate(o: &Overlay) -> RgbImage {
             if drawn[k] {
                 continue;
             }
-            if let Some(d) = o.depth {
-                let z = a[2] + (b[2] - a[2]) * t;
-                if d[k] > 0.0 && z > d[k] as f64 + 0.004 {
-                    continue;
-                }
+            if let Some(opacity) = alpha(k, a[2] + (b[2] - a[2]) * t) {
+                drawn[k] = true;
+                blend(img, xi, yi, colour, opacity);
             }
-            drawn[k] = true;
-            let hidden = o
-                .mask
-                .is_some_and(|m| m.as_raw()[k] == crate::synth::MASK_HIDDEN);
-            blend(
-                &mut img,
-                xi,
-                yi,
-                [70, 225, 255],
-                if hidden { 0.12 } else { 0.3 },
-            );
         }
     }
-    let joints: Vec<[f64; 2]> = o
-        .joints
-        .iter()
-        .map(|&j| {
-            let p = project(j);
-            [p[0], p[1]]
-        })
-        .collect();
-    skeleton(&mut img, &joints, None, scale);
-    img
+}
+
+/// Draws the wireframe of `edges` ([`edges`]) between the vertices at `px` (pixels), as the
+/// contact sheets draw a mesh.
+pub fn wireframe(img: &mut RgbImage, px: &[[f64; 2]], edges: &[[u32; 2]], alpha: f32) {
+    let px: Vec<[f64; 3]> = px.iter().map(|p| [p[0], p[1], 0.0]).collect();
+    draw_edges(img, &px, edges, MESH_COLOUR, |_, _| Some(alpha));
 }
 
 /// Draws the 21 joints at `joints` (pixels) with their bones: in the keypoint colours, or all
