@@ -93,7 +93,7 @@ fn the_overlay_draws_the_fine_mesh_over_the_hand() {
         .build()
         .unwrap();
     let fine_edges = i2uv::synth::preview::edges(&rec.fine().mesh.faces);
-    let mut sides = Vec::new();
+    let (mut sides, mut lowest) = (Vec::new(), 1.0f64);
     for i in 0..data.len() {
         let s = data.sample(i).unwrap();
         let photo = image::DynamicImage::ImageRgb8(s.image.clone()).to_rgba8();
@@ -125,6 +125,11 @@ fn the_overlay_draws_the_fine_mesh_over_the_hand() {
             s.side
         );
         sides.push(s.side);
+        lowest = lowest.min(share);
     }
+    eprintln!(
+        "{} renders: at least {lowest:.2} of the wireframe on the hand",
+        sides.len()
+    );
     assert!(sides.contains(&Side::Left) && sides.contains(&Side::Right));
 }
