@@ -328,10 +328,12 @@ fn frame_job(job: &Job) -> anyhow::Result<(image::RgbaImage, CropBox)> {
     Ok((img, crop))
 }
 
-/// One hand's outputs: meshes (OBJ, GLB), joints (JSON) and the overlay.
+/// One hand's outputs: meshes (OBJ, GLB), joints (JSON) and the overlay (`fine_edges`: the
+/// fine topology's edges, for its wireframe).
 fn write_outputs(
     out: &Path,
     rec: &HandReconstructor,
+    fine_edges: &[[u32; 2]],
     job: &Job,
     img: &image::RgbaImage,
     hand: &crate::infer::Hand,
@@ -376,7 +378,7 @@ fn write_outputs(
         &base("json"),
         serde_json::to_string_pretty(&json)?.as_bytes(),
     )?;
-    let ov = export::overlay(img, hand, &crate::synth::preview::edges(&fine.faces));
+    let ov = export::overlay(img, hand, fine_edges);
     crate::hand::render::write_png(&base("overlay.png"), &ov)?;
     Ok(())
 }
@@ -402,6 +404,8 @@ pub fn infer(args: &InferArgs) -> anyhow::Result<()> {
     let mut rec = HandReconstructor::builder(&ctx, &weights)
         .model(model)
         .build()?;
+    // The overlays' wireframe: the fine topology's edges, once.
+    let fine_edges = crate::synth::preview::edges(&rec.fine().mesh.faces);
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let k_fixed = args.k.as_deref().map(parse_k).transpose()?;
@@ -447,7 +451,9 @@ pub fn infer(args: &InferArgs) -> anyhow::Result<()> {
         match rec.reconstruct(&frames) {
             Ok(hands) => {
                 for ((job, img, _), hand) in loaded.iter().zip(&hands) {
-                    if let Err(e) = write_outputs(&args.out, &rec, job, img, hand, trained) {
+                    if let Err(e) =
+                        write_outputs(&args.out, &rec, &fine_edges, job, img, hand, trained)
+                    {
                         fail(&mut bar, job, e);
                     }
                 }
