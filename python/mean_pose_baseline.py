@@ -122,6 +122,7 @@ def main():
         err = pa_errors([mean] * len(val), val)
         print(f"mean-pose {name} over {len(val)} samples: {1000 * err.mean():.2f} mm")
         if key == "joints3d":
+            mean_joints = mean
             mean_errors["PA"] = err
             mean_errors["per joint"] = pa_joint_errors([mean] * len(val), val)
             mean_errors["RR"] = np.linalg.norm(val - mean, axis=2).mean(1)
@@ -140,6 +141,7 @@ def main():
         label = "PA-MPJPE" if key == "joints3d" else "PA-MPVPE"
         print(f"predictions {label}: {1000 * err.mean():.2f} mm")
         if key == "joints3d":
+            pred_joints, gt_joints = pred, gt
             pred_errors["PA"] = err
             pred_errors["per joint"] = pa_joint_errors(pred, gt)
             rel = (pred - pred[:, :1]) - (gt - gt[:, :1])
@@ -150,14 +152,11 @@ def main():
     if args.per_joint:
         per_joint(pred_errors["per joint"], mean_errors["per joint"])
     if args.calibration:
-        mean = points(args.train, "joints3d").mean(0)
-        calibration(np.asarray(xyz, dtype=np.float64), labels(args.val, ["joints3d"], args.val_limit)["joints3d"], mean)
+        calibration(pred_joints, gt_joints, mean_joints)
     if args.axes:
-        gt = labels(args.val, ["joints3d"], args.val_limit)["joints3d"]
-        mean = points(args.train, "joints3d").mean(0)
         print("\naligned joints' residual along the camera axes (RMS, mm; z is depth)")
-        for name, pred in [("predictions", np.asarray(xyz, dtype=np.float64)), ("mean pose", [mean] * len(gt))]:
-            x, y, z = axis_residuals(pred, gt)
+        for name, pred in [("predictions", pred_joints), ("mean pose", [mean_joints] * len(gt_joints))]:
+            x, y, z = axis_residuals(pred, gt_joints)
             print(f"{name:>12}  x {x:6.2f}  y {y:6.2f}  z {z:6.2f}")
 
 
