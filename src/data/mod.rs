@@ -1,6 +1,6 @@
 //! Datasets on disk: their formats and the readers that training and evaluation share.
 //!
-//! - [`format`]: file names, `meta.json` ([`format::Meta`]), mask, depth and side values;
+//! - [`format`](mod@format): file names, `meta.json` ([`format::Meta`]), mask, depth and side values;
 //! - [`shards`]: label shards (`labels/%05d.safetensors`), built by the writer and read back;
 //! - [`freihand`]: FreiHAND's layout (its sets, label files, images);
 //! - [`Dataset`]: the samples of either layout, one at a time;
@@ -9,7 +9,7 @@
 //! - [`source`]: where a loader's samples come from ([`SampleSource`]: a dataset, or the
 //!   synthetic renderer in the process) and the `--data` argument ([`DataSpec`]).
 //!
-//! The writer (`synth::writer`) takes its names and header structs from [`format`] and
+//! The writer (`synth::writer`) takes its names and header structs from [`format`](mod@format) and
 //! [`shards`], and `eval` reads through the same [`shards::ShardFile`] and
 //! [`freihand::FreihandLabels`] as the training loader.
 

@@ -3,8 +3,8 @@
 //! Layouts read ([`locate`] resolves `--data DIR`):
 //! - i2uv (`i2uv synth`): `meta.json` (with `count`, and `shards`), `images/%08d.png`
 //!   (the S × S crops), label shards `labels/%05d.safetensors` holding, per sample in order, `K`
-//!   [n, 3, 3] (the crop's intrinsics), `joints3d` [n, 21, 3], `vertices` [n, V, 3] (metres,
-//!   camera frame) and `side` [n] (0 right, 1 left; any int or float dtype);
+//!   `[n, 3, 3]` (the crop's intrinsics), `joints3d` `[n, 21, 3]`, `vertices` `[n, V, 3]` (metres,
+//!   camera frame) and `side` `[n]` (0 right, 1 left; any int or float dtype);
 //! - FreiHAND (FreiHAND_pub_v2, FreiHAND_pub_v2_eval, and `i2uv synth --format freihand`):
 //!   `ROOT/{set}_K.json`, `ROOT/{set}_xyz.json`, `ROOT/{set}_verts.json` beside
 //!   `ROOT/{set}/rgb/%08d.jpg`, set `evaluation` or `training`; right hands, except in our own

@@ -3,17 +3,17 @@
 //!
 //! | tensor | dtype, shape | meaning |
 //! | --- | --- | --- |
-//! | `joint_parents` | I32 [J] | parent of each joint, −1 for the root; a parent comes before its children |
-//! | `bind_positions` | F32 [J, 3] | joint centres at rest (template frame, metres) |
-//! | `bind_frames` | F32 [J, 3, 3] | joint frames at rest, row-major; column k is local axis k (WebXR: −Z along the bone toward the tip, −Y out of the palm) |
-//! | `joint_ray` | I32 [J] | what the shape scales treat the bone as: 0 palm (wrist, finger metacarpals), 1 thumb … 5 little |
-//! | `skin_weights` | F32 [V, J] | linear-blend-skinning weights, rows sum to 1 |
-//! | `keypoint_rest` | F32 [21, 3] | the 21 FreiHAND keypoints at rest (docs/conventions.md §4) |
-//! | `keypoint_joint` | I32 [21] | the joint each keypoint moves with |
-//! | `regressor` | F32 [21, V] | J = R · V: keypoints from vertices |
-//! | `dof_joint` | I32 [D] | joint each degree of freedom rotates, in [`DOF_NAMES`] order |
-//! | `dof_axis` | F32 [D, 3] | its rotation axis in the joint's frame |
-//! | `dof_limits` | F32 [D, 2] | its range in radians |
+//! | `joint_parents` | I32 `[J]` | parent of each joint, −1 for the root; a parent comes before its children |
+//! | `bind_positions` | F32 `[J, 3]` | joint centres at rest (template frame, metres) |
+//! | `bind_frames` | F32 `[J, 3, 3]` | joint frames at rest, row-major; column k is local axis k (WebXR: −Z along the bone toward the tip, −Y out of the palm) |
+//! | `joint_ray` | I32 `[J]` | what the shape scales treat the bone as: 0 palm (wrist, finger metacarpals), 1 thumb … 5 little |
+//! | `skin_weights` | F32 `[V, J]` | linear-blend-skinning weights, rows sum to 1 |
+//! | `keypoint_rest` | F32 `[21, 3]` | the 21 FreiHAND keypoints at rest (docs/conventions.md §4) |
+//! | `keypoint_joint` | I32 `[21]` | the joint each keypoint moves with |
+//! | `regressor` | F32 `[21, V]` | J = R · V: keypoints from vertices |
+//! | `dof_joint` | I32 `[D]` | joint each degree of freedom rotates, in [`DOF_NAMES`] order |
+//! | `dof_axis` | F32 `[D, 3]` | its rotation axis in the joint's frame |
+//! | `dof_limits` | F32 `[D, 2]` | its range in radians |
 //!
 //! Metadata: `format = i2uv-hand-rig`, `joint_names`, `keypoint_names`, `dof_names`
 //! (comma-separated), `side` (`right`: left hands are mirrored), `source`.

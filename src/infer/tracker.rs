@@ -67,7 +67,7 @@ impl HandTracker {
     }
 
     /// Starts (or restarts) the track at `crop`, e.g. a detector's box through
-    /// [`crop_for`](crate::infer::preprocess::crop_for).
+    /// [`crate::infer::preprocess::crop_for`].
     pub fn start(&mut self, crop: CropBox) {
         self.reset();
         self.next_crop = Some(crop);

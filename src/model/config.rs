@@ -62,7 +62,7 @@ pub struct ModelConfig {
     pub input_size: usize,
     /// Widths of the laterals E^1..E^5.
     pub encoder_widths: [usize; 5],
-    /// Decoder widths D[0]..D[4] (D[0] at full resolution).
+    /// Decoder widths `D[0]..D[4]` (`D[0]` at full resolution).
     pub decoder_widths: [usize; 5],
     /// SRNet widths w1, w2.
     pub sr_widths: [usize; 2],

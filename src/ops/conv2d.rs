@@ -102,7 +102,7 @@ impl Conv2dDesc {
 }
 
 /// Host parameters. weight is OIHW [cout, cin, k, k]; the epilogue is
-/// y = act(acc * scale[co] + shift[co] (+ residual)). A conv bias is shift with scale 1; a folded BN gives both.
+/// `y = act(acc * scale[co] + shift[co] (+ residual))`. A conv bias is shift with scale 1; a folded BN gives both.
 #[derive(Clone, Debug)]
 pub struct Conv2dParams {
     pub desc: Conv2dDesc,
@@ -334,7 +334,7 @@ impl Conv2d {
     }
 
     /// Whether [`Conv2d::record`] runs the direct kernel with shared weight loads for `input`
-    /// ([`Conv2d::shares_with`] at the launch block's rows).
+    /// (`Conv2d::shares_with` at the launch block's rows).
     pub fn shares_weights(&self, input: Shape) -> bool {
         self.launch_method(input) == Method::Direct
             && self.shares_with(input, self.launch_tile(input).units)

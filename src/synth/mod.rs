@@ -85,7 +85,7 @@ pub struct SynthConfig {
     /// ([`HandPose::natural`](crate::hand::HandPose::natural)).
     pub synergy_rate: f64,
     /// Probability of skin behind the hand: a face, an arm or both
-    /// ([`distractors`](crate::synth::distractors)).
+    /// ([`distractors`]).
     pub distractor_rate: f64,
     /// Probability that the crop runs past the photo's edge, black beyond it as `infer` pads
     /// ([`PhotoEdge`](crate::synth::camera_fx::PhotoEdge)).

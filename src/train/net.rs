@@ -2,7 +2,7 @@
 //! (batch statistics, running statistics updated), every activation kept for the backward, and
 //! parameters, gradients and optimiser state living on the GPU.
 //!
-//! The forward is recorded as a [`Tape`](crate::train::tape::Tape) of nodes; the backward walks
+//! The forward is recorded as a [`Tape`] of nodes; the backward walks
 //! it in reverse.
 
 use std::collections::{BTreeMap, HashMap};
