@@ -208,3 +208,141 @@ fn srnet_tensors_join_weights_trained_apart() {
         .to_string();
     assert!(err.contains("input sizes"), "{err}");
 }
+
+#[test]
+fn averaging_gives_the_element_wise_mean_of_one_network() {
+    let mut a = Weights::init(&ModelConfig::small(), 11).unwrap();
+    a.config.template = "0123456789abcdef".into();
+    let mut b = Weights::init(&a.config, 12).unwrap();
+    let mut c = Weights::init(&a.config, 13).unwrap();
+    // Batch-norm statistics away from (0, 1), so that they are averaged as well.
+    for (w, v) in [(&mut b, 0.5f32), (&mut c, 3.0)] {
+        for (key, p) in w.params.iter_mut() {
+            if key.ends_with("running_var") {
+                p.data.iter_mut().for_each(|x| *x = v);
+            }
+        }
+    }
+    let mean = Weights::average(&[("a", &a), ("b", &b), ("c", &c)]).unwrap();
+    assert_eq!(mean.config, a.config);
+    assert_eq!(mean.params.len(), a.params.len());
+    let mut random = 0;
+    for (key, p) in &mean.params {
+        let (pa, pb, pc) = (&a.params[key], &b.params[key], &c.params[key]);
+        assert_eq!(p.shape, pa.shape, "{key}");
+        for i in 0..p.data.len() {
+            let want = ((pa.data[i] as f64 + pb.data[i] as f64 + pc.data[i] as f64) / 3.0) as f32;
+            assert_eq!(p.data[i], want, "{key}[{i}]");
+        }
+        // Where the seeds made the inputs differ (convs), the mean is neither of them.
+        if pa.data != pb.data {
+            assert!(p.data != pa.data && p.data != pb.data, "{key}");
+            random += 1;
+        }
+    }
+    assert!(random >= 80, "only {random} tensors were random");
+    let var = &mean.params["decoder.fuse.0.bn.running_var"].data;
+    assert!(
+        var.iter().all(|&v| (v - 1.5).abs() < 1e-6),
+        "{:?}",
+        &var[..4]
+    );
+
+    // One file is itself; a file averaged with itself too.
+    assert_eq!(Weights::average(&[("a", &a)]).unwrap().params, a.params);
+    assert_eq!(
+        Weights::average(&[("a", &a), ("a again", &a)])
+            .unwrap()
+            .params,
+        a.params
+    );
+}
+
+#[test]
+fn averaging_refuses_different_networks_and_templates() {
+    let a = Weights::init(&ModelConfig::small(), 1).unwrap();
+    let err = Weights::average(&[]).unwrap_err().to_string();
+    assert!(err.contains("no weights"), "{err}");
+
+    let mut other_template = a.clone();
+    other_template.config.template = "fedcba9876543210".into();
+    let err = Weights::average(&[
+        ("first.safetensors", &a),
+        ("second.safetensors", &other_template),
+    ])
+    .unwrap_err()
+    .to_string();
+    assert!(
+        err.contains("second.safetensors") && err.contains("template"),
+        "{err}"
+    );
+
+    let wider = ModelConfig::named_with_width("small", Some(64)).unwrap();
+    let narrow = ModelConfig::named_with_width("small", Some(32)).unwrap();
+    let (w64, w32) = (
+        Weights::init(&wider, 2).unwrap(),
+        Weights::init(&narrow, 3).unwrap(),
+    );
+    let err = Weights::average(&[("w32", &w32), ("w64", &w64)])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("w64") && err.contains("width 64") && err.contains("width 32"),
+        "{err}"
+    );
+}
+
+#[test]
+fn convert_writes_the_mean_of_several_files() {
+    let exe = env!("CARGO_BIN_EXE_i2uv");
+    let (a, b) = (
+        Weights::init(&ModelConfig::small(), 21).unwrap(),
+        Weights::init(&ModelConfig::small(), 22).unwrap(),
+    );
+    let (pa, pb, out) = (
+        tmp("avg-a.safetensors"),
+        tmp("avg-b.safetensors"),
+        tmp("avg.safetensors"),
+    );
+    a.save(&pa, false).unwrap();
+    b.save(&pb, true).unwrap();
+    let run = std::process::Command::new(exe)
+        .args(["convert"])
+        .args([&pa, &pb])
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert!(String::from_utf8_lossy(&run.stdout).contains("averaged 2 weights files"));
+    // b went through f16, so the mean is of what b's file holds.
+    let b16 = Weights::load(&pb).unwrap();
+    let want = Weights::average(&[("a", &a), ("b", &b16)]).unwrap();
+    assert_eq!(Weights::load(&out).unwrap().params, want.params);
+
+    // A file of another network is refused by name, and nothing is written.
+    let other = tmp("avg-other.safetensors");
+    let w32 = ModelConfig::named_with_width("small", Some(32)).unwrap();
+    Weights::init(&w32, 23)
+        .unwrap()
+        .save(&other, false)
+        .unwrap();
+    let refused = tmp("avg-refused.safetensors");
+    let run = std::process::Command::new(exe)
+        .args(["convert"])
+        .args([&pa, &other])
+        .arg("--out")
+        .arg(&refused)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(!run.status.success() && err.contains("avg-other"), "{err}");
+    assert!(!refused.exists());
+    for p in [pa, pb, out, other] {
+        std::fs::remove_file(p).ok();
+    }
+}

@@ -35,7 +35,8 @@ enum Command {
     Bench(BenchCommand),
     /// Write weights initialised as PyTorch initialises these layers.
     Init(InitArgs),
-    /// Rewrite a weights file as f16 (for shipping) or f32, with its configuration and template.
+    /// Rewrite a weights file as f16 (for shipping) or f32, with its configuration and template;
+    /// given several, write their mean.
     Convert(ConvertArgs),
     /// Run the network on tensor `image` of a safetensors file; write uv4..uv0 and sr.
     Run(RunArgs),
@@ -78,8 +79,11 @@ struct InitArgs {
 
 #[derive(Args, Debug)]
 struct ConvertArgs {
-    /// The weights file to read (f32, f16 or bf16).
-    weights: PathBuf,
+    /// The weights file to read (f32, f16 or bf16). Given several files of one configuration
+    /// and template, their element-wise mean is written (weight averaging: docs/training.md,
+    /// "Averaging weights").
+    #[arg(required = true, num_args = 1..)]
+    weights: Vec<PathBuf>,
     /// Where to write it (atomically; may be the same file).
     #[arg(long)]
     out: PathBuf,
@@ -185,7 +189,19 @@ fn info() -> anyhow::Result<()> {
 }
 
 fn convert(args: &ConvertArgs) -> anyhow::Result<()> {
-    let mut weights = Weights::load(&args.weights)?;
+    let inputs = args
+        .weights
+        .iter()
+        .map(|path| Ok((path.display().to_string(), Weights::load(path)?)))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let mut weights = if let [(_, only)] = inputs.as_slice() {
+        only.clone()
+    } else {
+        let named: Vec<(&str, &Weights)> = inputs.iter().map(|(n, w)| (n.as_str(), w)).collect();
+        let mean = Weights::average(&named)?;
+        println!("averaged {} weights files", inputs.len());
+        mean
+    };
     if let Some(sr) = &args.srnet_from {
         weights = weights
             .with_srnet_from(&Weights::load(sr)?)

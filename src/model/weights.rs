@@ -254,6 +254,66 @@ impl Weights {
         Self::new(self.config.clone(), params, "joined weights")
     }
 
+    /// The element-wise mean of several weights files of one configuration and template (a
+    /// "soup", or stochastic weight averaging over the ends of training runs): weights that
+    /// descend from one another average to a point that is often better than each of them
+    /// (docs/training.md, "Averaging weights"). Batch-norm statistics are averaged like the rest.
+    /// Each input comes with the name that errors give it (its path, say).
+    pub fn average(all: &[(&str, &Weights)]) -> Result<Self> {
+        let Some(&(first_name, first)) = all.first() else {
+            return Err(Error::InvalidArgument("no weights to average".to_string()));
+        };
+        for &(name, w) in &all[1..] {
+            let (a, b) = (&first.config, &w.config);
+            if a.template != b.template {
+                return Err(Error::InvalidArgument(format!(
+                    "{name} was trained for template '{}', {first_name} for '{}': only weights \
+                     of one template average",
+                    b.template, a.template
+                )));
+            }
+            if a != b {
+                let describe = |c: &ModelConfig| {
+                    format!(
+                        "{} width {}, S = {}, decoder {:?}, SRNet {:?}",
+                        c.backbone.name(),
+                        c.backbone_width,
+                        c.input_size,
+                        c.decoder_widths,
+                        c.sr_widths
+                    )
+                };
+                return Err(Error::InvalidArgument(format!(
+                    "{name} ({}) and {first_name} ({}) are different networks: only weights of \
+                     one configuration average",
+                    describe(b),
+                    describe(a)
+                )));
+            }
+        }
+        // Summed in f64 and rounded to f32 once.
+        let scale = 1.0 / all.len() as f64;
+        let mut params = BTreeMap::new();
+        for (key, p) in &first.params {
+            let mut sum = vec![0f64; p.data.len()];
+            for (_, w) in all {
+                // Same configuration, so `Weights::new` guaranteed the same keys and shapes.
+                for (s, &v) in sum.iter_mut().zip(&w.params[key].data) {
+                    *s += v as f64;
+                }
+            }
+            let data = sum.iter().map(|&s| (s * scale) as f32).collect();
+            params.insert(
+                key.clone(),
+                Param {
+                    shape: p.shape.clone(),
+                    data,
+                },
+            );
+        }
+        Self::new(first.config.clone(), params, "averaged weights")
+    }
+
     pub fn get(&self, key: &str) -> Result<&Param> {
         self.params
             .get(key)
