@@ -292,9 +292,19 @@ fn averaging_refuses_different_networks_and_templates() {
     );
 }
 
+/// `i2uv convert INPUTS... --out OUT`.
+fn convert(inputs: &[&PathBuf], out: &PathBuf) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_i2uv"))
+        .arg("convert")
+        .args(inputs)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap()
+}
+
 #[test]
 fn convert_writes_the_mean_of_several_files() {
-    let exe = env!("CARGO_BIN_EXE_i2uv");
     let (a, b) = (
         Weights::init(&ModelConfig::small(), 21).unwrap(),
         Weights::init(&ModelConfig::small(), 22).unwrap(),
@@ -306,13 +316,7 @@ fn convert_writes_the_mean_of_several_files() {
     );
     a.save(&pa, false).unwrap();
     b.save(&pb, true).unwrap();
-    let run = std::process::Command::new(exe)
-        .args(["convert"])
-        .args([&pa, &pb])
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
+    let run = convert(&[&pa, &pb], &out);
     assert!(
         run.status.success(),
         "{}",
@@ -332,13 +336,7 @@ fn convert_writes_the_mean_of_several_files() {
         .save(&other, false)
         .unwrap();
     let refused = tmp("avg-refused.safetensors");
-    let run = std::process::Command::new(exe)
-        .args(["convert"])
-        .args([&pa, &other])
-        .arg("--out")
-        .arg(&refused)
-        .output()
-        .unwrap();
+    let run = convert(&[&pa, &other], &refused);
     let err = String::from_utf8_lossy(&run.stderr);
     assert!(!run.status.success() && err.contains("avg-other"), "{err}");
     assert!(!refused.exists());
