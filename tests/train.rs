@@ -10,7 +10,7 @@ use common::ctx;
 use i2uv::hand::HandModel;
 use i2uv::model::weights::read_tensor_file;
 use i2uv::train::augment::AugmentConfig;
-use i2uv::train::checkpoint::{CHECKPOINT_FILE, EMA_WEIGHTS_FILE, WEIGHTS_FILE};
+use i2uv::train::checkpoint::{CHECKPOINT_FILE, EMA_WEIGHTS_FILE, SNAPSHOT_DIR, WEIGHTS_FILE};
 use i2uv::train::log::{read_log, LogLine, LOG_FILE, PLOT_FILE};
 use i2uv::train::loss::LossWeights;
 use i2uv::train::net::Stage;
@@ -212,6 +212,54 @@ fn the_ema_weights_carry_averaged_running_statistics() {
         let want: Vec<f32> = w.iter().map(|&x| x as f32).collect();
         common::assert_close(name, got, &want, 1e-5);
         assert_ne!(got, r, "{name}: the average equals the raw statistics");
+    }
+}
+
+#[test]
+fn snapshots_keep_the_validated_weights_along_the_run() {
+    let config = tiny_config(64);
+    let weights = tiny_weights(&config, 9).unwrap();
+    for ema in [Some(0.8f32), None] {
+        let out = temp_dir(&format!("snapshots-{}", ema.is_some()));
+        let mut opts = options(out.clone(), 4, 2);
+        opts.ema = ema;
+        opts.snapshot_every = Some(2);
+        opts.checkpoint_every = 100;
+        let mut t = Trainer::new(ctx(), &weights, HandModel::generic().unwrap(), opts).unwrap();
+        t.run(|_| {}).unwrap();
+        assert_eq!(t.step, 4);
+        let dir = out.join(SNAPSHOT_DIR);
+        let mut names: Vec<String> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        names.sort();
+        assert_eq!(
+            names,
+            ["step-000002.safetensors", "step-000004.safetensors"]
+        );
+        // The last one is what the run ends with: its EMA weights with --ema, else its weights.
+        let last = if ema.is_some() {
+            EMA_WEIGHTS_FILE
+        } else {
+            WEIGHTS_FILE
+        };
+        let end = tensors(&dir.join(&names[1]));
+        assert_eq!(end, tensors(&out.join(last)));
+        let earlier = tensors(&dir.join(&names[0]));
+        assert_eq!(earlier.len(), end.len());
+        assert!(
+            earlier.iter().zip(&end).any(|(a, b)| a.1 != b.1),
+            "the snapshot of step 2 equals the end"
+        );
+        // Averaging the snapshots is what they are for: they load as one network.
+        let loaded: Vec<i2uv::Weights> = names
+            .iter()
+            .map(|n| i2uv::Weights::load(&dir.join(n)).unwrap())
+            .collect();
+        let named: Vec<(&str, &i2uv::Weights)> =
+            names.iter().map(String::as_str).zip(&loaded).collect();
+        i2uv::Weights::average(&named).unwrap();
     }
 }
 

@@ -107,6 +107,7 @@ pub fn run(args: &TrainBenchArgs) -> anyhow::Result<()> {
         checkpoint_every: u64::MAX,
         max_steps: None,
         val_every: None,
+        snapshot_every: None,
         time_limit: None,
         prefetch: args.prefetch,
     };

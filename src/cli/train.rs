@@ -108,6 +108,10 @@ pub struct TrainArgs {
     /// Steps between checkpoints.
     #[arg(long, default_value_t = 250)]
     pub checkpoint_every: u64,
+    /// Keep the weights (the EMA weights with --ema) every N steps in RUN/snapshots/, for
+    /// averaging along the run (`i2uv convert A B ... --out MEAN`).
+    #[arg(long, value_name = "N")]
+    pub snapshot_every: Option<u64>,
     /// Stop after this many steps (resume later with --resume).
     #[arg(long)]
     pub max_steps: Option<u64>,
@@ -191,6 +195,7 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<()> {
         out: args.out.clone(),
         checkpoint_every: args.checkpoint_every.max(1),
         max_steps: args.max_steps,
+        snapshot_every: args.snapshot_every,
         time_limit,
         prefetch: args.prefetch,
     };

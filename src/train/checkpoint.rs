@@ -14,6 +14,8 @@ use crate::train::net::Stage;
 pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
 pub const WEIGHTS_FILE: &str = "weights.safetensors";
 pub const EMA_WEIGHTS_FILE: &str = "weights-ema.safetensors";
+/// The folder of `--snapshot-every`'s weights files, `step-NNNNNN.safetensors`.
+pub const SNAPSHOT_DIR: &str = "snapshots";
 
 /// The options a run must be resumed with: they fix its data order and its step.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

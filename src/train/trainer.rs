@@ -36,7 +36,7 @@ use crate::synth::{Assets, PhotoLibrary, SynthConfig};
 use crate::train::augment::{AugmentConfig, Augmenter};
 use crate::train::checkpoint::{
     read_checkpoint, write_checkpoint, ResumePoint, RunIdentity, CHECKPOINT_FILE, EMA_WEIGHTS_FILE,
-    WEIGHTS_FILE,
+    SNAPSHOT_DIR, WEIGHTS_FILE,
 };
 use crate::train::log::{
     plot_log, read_log, write_log, LogLine, StepLog, ValLog, LOG_FILE, PLOT_FILE,
@@ -88,6 +88,9 @@ pub struct TrainOptions {
     pub max_steps: Option<u64>,
     /// Also validate every this many steps (besides each epoch's end).
     pub val_every: Option<u64>,
+    /// Keep a copy of the weights (the EMA weights with `ema`) every this many steps, in
+    /// `snapshots/step-NNNNNN.safetensors`, for averaging along the run (`i2uv convert A B ...`).
+    pub snapshot_every: Option<u64>,
     /// Stop at the first step end after this much wall time in this invocation, with a
     /// checkpoint (the run can be resumed).
     pub time_limit: Option<std::time::Duration>,
@@ -824,6 +827,16 @@ impl<'a> Trainer<'a> {
         Ok(())
     }
 
+    /// Writes the weights that are validated (the EMA weights with `--ema`) to
+    /// `snapshots/step-NNNNNN.safetensors`, atomically; returns the path.
+    pub fn save_snapshot(&self) -> Result<PathBuf> {
+        let dir = self.opts.out.join(SNAPSHOT_DIR);
+        std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+        let path = dir.join(format!("step-{:06}.safetensors", self.step));
+        self.weights(self.opts.ema.is_some())?.save(&path, false)?;
+        Ok(path)
+    }
+
     fn run_identity(&self) -> RunIdentity {
         RunIdentity {
             stage: self.opts.stage,
@@ -898,6 +911,13 @@ impl Trainer<'_> {
                     on_event(Event::Val(&v));
                     lines.push(LogLine::Val { val: v });
                 }
+            }
+            if self
+                .opts
+                .snapshot_every
+                .is_some_and(|n| n > 0 && self.step % n == 0)
+            {
+                self.save_snapshot()?;
             }
             if epoch_end
                 || since_checkpoint >= self.opts.checkpoint_every

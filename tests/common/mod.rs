@@ -152,6 +152,7 @@ pub fn train_options(
         checkpoint_every: 1000,
         max_steps: None,
         val_every: None,
+        snapshot_every: None,
         time_limit: None,
         prefetch: i2uv::data::DEFAULT_PREFETCH,
     }
