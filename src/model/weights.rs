@@ -256,7 +256,7 @@ impl Weights {
 
     /// The element-wise mean of several weights files of one configuration and template (a
     /// "soup", or stochastic weight averaging over the ends of training runs): weights that
-    /// descend from one another average to a point that is often better than each of them
+    /// descend from one another can average to a point better than each of them
     /// (docs/training.md, "Averaging weights"). Batch-norm statistics are averaged like the rest.
     /// Each input comes with the name that errors give it (its path, say).
     pub fn average(all: &[(&str, &Weights)]) -> Result<Self> {
