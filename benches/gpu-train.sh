@@ -4,7 +4,7 @@
 #
 #   bash benches/gpu-train.sh OUT MINUTES TRAIN_OPTIONS...
 #
-# Renders 200 held-out samples (seed 777, S = $I2UV_VAL_SIZE, default 128), then runs
+# Renders 200 held-out samples (seed 777, S = $I2UV_VAL_SIZE, default 128, as /work/data/val), then runs
 # `i2uv train TRAIN_OPTIONS --val that --time-limit MINUTES --out /tmp/i2uv-gpu-run` (the options
 # name the data, e.g. `--data synth:1001:20000`, and may start from carried weights with
 # `--weights`). The run's checkpoint (weights, Adam moments, EMA) is too large to come back, so
@@ -33,7 +33,7 @@ fi
 "$bin" info | sed -n 1,3p
 
 val=/tmp/i2uv-gpu-val
-[ -d "$val" ] || "$bin" synth --count 200 --seed 777 --size "${I2UV_VAL_SIZE:-128}" --out "$val"
+[ -d "$val" ] || "$bin" synth --count 200 --seed 777 --size "${I2UV_VAL_SIZE:-128}" --distractor-rate 0 --out "$val"
 run=/tmp/i2uv-gpu-run
 rm -rf "$run"
 set +e
