@@ -1,4 +1,4 @@
-# Sourced by gpu.sh and gpu-train.sh with I2UV_PREBUILT's folder (benches/device-pack.sh): unpacks
+# Sourced by gpu.sh and device-bin.sh with I2UV_PREBUILT's folder (benches/device-pack.sh): unpacks
 # the binaries into $prebuilt, sets $bin, links the source path the tests were built in, and
 # unpacks the Vulkan loader where the machine has none.
 pack="$1"

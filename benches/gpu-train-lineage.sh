@@ -19,14 +19,7 @@ out=$1 minutes=$2 weights=${3:-weights/i2uv-small.safetensors}
 seed=${SEED:-2018} batch=${BATCH:-32} lr=${LR:-1e-3}
 backgrounds=${BACKGROUNDS:-.device-pack/backgrounds30}
 mkdir -p "$out"
-export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp/xdg-runtime}"
-mkdir -p "$XDG_RUNTIME_DIR" && chmod 700 "$XDG_RUNTIME_DIR"
-if [ -n "${I2UV_PREBUILT:-}" ]; then
-    source benches/device-unpack.sh "$I2UV_PREBUILT"
-else
-    cargo build --release --locked
-    bin=./target/release/i2uv
-fi
+source benches/device-bin.sh
 
 # The step as `train` runs it; the scene settings change what is drawn, not the step's work.
 "$bin" bench train --weights "$weights" --data "synth:1:$((batch * 8))" --batch "$batch" \

@@ -21,15 +21,8 @@ out="$1"
 minutes="$2"
 shift 2
 mkdir -p "$out"
-export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp/xdg-runtime}"
-mkdir -p "$XDG_RUNTIME_DIR" && chmod 700 "$XDG_RUNTIME_DIR"
 
-if [ -n "${I2UV_PREBUILT:-}" ]; then
-    source benches/device-unpack.sh "$I2UV_PREBUILT"
-else
-    cargo build --release --locked
-    bin=./target/release/i2uv
-fi
+source benches/device-bin.sh
 "$bin" info | sed -n 1,3p
 
 val=/tmp/i2uv-gpu-val
