@@ -32,7 +32,7 @@ print(max(20, int(float(sys.argv[2]) * 60 * 0.8 * 1000 / bench["ms_per_step"])))
 PY
 )
 warmup=$(( steps / 10 < 300 ? steps / 10 : 300 ))
-echo "step ${steps} x batch ${batch}: one cosine over $((steps * batch)) images" >&2
+echo "${steps} steps of batch ${batch}: one cosine over $((steps * batch)) images" >&2
 bg=()
 if [ -d "$backgrounds" ]; then bg=(--backgrounds "$backgrounds"); else echo "no $backgrounds: procedural backgrounds only" >&2; fi
 
