@@ -25,8 +25,10 @@ mkdir -p "$out"
 source benches/device-bin.sh
 "$bin" info | sed -n 1,3p
 
-val=/tmp/i2uv-gpu-val
-[ -d "$val" ] || "$bin" synth --count 200 --seed 777 --size "${I2UV_VAL_SIZE:-128}" --distractor-rate 0 --out "$val"
+# Named by what it holds, so a set rendered with other settings is never reused.
+size="${I2UV_VAL_SIZE:-128}"
+val="/tmp/i2uv-gpu-val-777-s$size-d0"
+[ -d "$val" ] || "$bin" synth --count 200 --seed 777 --size "$size" --distractor-rate 0 --out "$val"
 run=/tmp/i2uv-gpu-run
 rm -rf "$run"
 set +e
