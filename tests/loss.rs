@@ -26,7 +26,6 @@ fn weights(uv: f32, grad: f32, verts: f32, joints: f32) -> LossWeights {
         grad,
         verts,
         joints,
-        tips: 1.0,
     }
 }
 
@@ -67,7 +66,7 @@ fn upload_inputs(inp: &LossInputs, n: usize, res: usize, v: usize) -> Gpu {
 fn gradcheck_rows_pass() {
     let rows = gradcheck(ctx(), &mut Rng::new(5)).unwrap();
     println!("{}", format_table(&rows));
-    assert_eq!(rows.len(), 14);
+    assert_eq!(rows.len(), 13);
     for r in &rows {
         assert!(r.passed(), "{r:?}");
     }
@@ -361,78 +360,6 @@ fn bad_regressors_are_errors() {
         .to_string();
     assert!(e.contains("λ_joints"), "{e}");
     assert_eq!(rec.dispatch_count(), 0);
-}
-
-/// A mesh shifted by t shifts every keypoint by t (convex rows), so with the fingertips weighted
-/// w, E_joints is mean |t| · (16 + 5·w) / 21; the weight is refused where it cannot apply.
-#[test]
-fn fingertip_weight_scales_the_tips_share() {
-    let model = HandModel::generic().unwrap();
-    let (res, n) = (16, 2);
-    let lv = level(&model.template, res);
-    let v = lv.sampler.vertex_count;
-    let mut rng = Rng::new(29);
-    let pred: Vec<f64> = (0..n * 3 * res * res)
-        .map(|_| rng.uniform(-1.0, 1.0) as f64)
-        .collect();
-    let verts = lv.sampler.uv_to_mesh_ref(&pred, n).unwrap();
-    let shift = [[0.02, -0.05, 0.03], [-0.01, 0.04, -0.06]];
-    let shifted: Vec<f64> = verts
-        .iter()
-        .enumerate()
-        .map(|(i, x)| x - shift[i / (3 * v)][i % 3])
-        .collect();
-    let mean_abs: f64 = shift.iter().flatten().map(|t: &f64| t.abs()).sum::<f64>() / 6.0;
-    let upload_map =
-        |x: &[f64]| Tensor::from_data(ctx(), map_shape(n, res), &to_f32(x), "map").unwrap();
-    let (pred_t, gt_t) = (upload_map(&pred), upload_map(&pred));
-    let gv = Tensor::from_data(ctx(), vertex_shape(n, v), &to_f32(&shifted), "gv").unwrap();
-    for tips in [0.0f32, 1.0, 2.5] {
-        let w = LossWeights {
-            tips,
-            ..weights(0.0, 0.0, 0.0, 1.0)
-        };
-        let loss = UvLoss::new(ctx(), &lv.mask_t, &lv.sampler, w, n)
-            .unwrap()
-            .with_regressor(ctx(), &model.rig.regressor)
-            .unwrap();
-        let (grad, terms) = (poisoned(map_shape(n, res)), poisoned(Shape::flat(4)));
-        let mut rec = Recorder::new(ctx());
-        loss.record(&mut rec, &pred_t, &gt_t, &gv, &grad, false, &terms, 0)
-            .unwrap();
-        rec.run().unwrap();
-        let got = terms.download(ctx()).unwrap()[3] as f64;
-        let want = mean_abs * (16.0 + 5.0 * tips as f64) / 21.0;
-        assert!((got - want).abs() < 1e-5, "tips {tips}: {got} vs {want}");
-        assert!(grad.download(ctx()).unwrap().iter().all(|g| g.is_finite()));
-    }
-    for bad in [f32::NAN, -1.0, f32::INFINITY] {
-        let w = LossWeights {
-            tips: bad,
-            ..weights(1.0, 1.0, 1.0, 1.0)
-        };
-        let e = UvLoss::new(ctx(), &lv.mask_t, &lv.sampler, w, n)
-            .err()
-            .expect("a bad fingertip weight is refused")
-            .to_string();
-        assert!(e.contains("fingertips"), "{e}");
-    }
-    // Twenty rows are not FreiHAND's 21 keypoints: there are no fingertips to weigh.
-    let twenty = &model.rig.regressor[..20 * v];
-    let tipped = LossWeights {
-        tips: 2.0,
-        ..weights(1.0, 1.0, 1.0, 1.0)
-    };
-    let plan = |w| UvLoss::new(ctx(), &lv.mask_t, &lv.sampler, w, n).unwrap();
-    assert!(plan(LossWeights::default())
-        .with_regressor(ctx(), twenty)
-        .is_ok());
-    let e = plan(tipped)
-        .with_regressor(ctx(), twenty)
-        .err()
-        .expect("a fingertip weight needs 21 keypoints")
-        .to_string();
-    assert!(e.contains("FreiHAND"), "{e}");
 }
 
 /// The regressor's rows are convex, so a mesh shifted by t has every keypoint shifted by t:

@@ -84,7 +84,6 @@ fn overfitting_eight_samples_drops_the_loss_tenfold() {
         grad: 0.0,
         verts: 0.0,
         joints: 0.0,
-        tips: 1.0,
     };
     opts.lr = 8e-3;
     opts.warmup = 20;

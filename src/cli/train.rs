@@ -94,10 +94,6 @@ pub struct TrainArgs {
     /// λ of E_joints, the L1 of the 21 keypoints regressed from the mesh (not in the paper; 0: off).
     #[arg(long, default_value_t = 0.0)]
     pub lambda_joints: f32,
-    /// In E_joints, each of the five fingertips counts this many times as much as another
-    /// keypoint (1: all alike).
-    #[arg(long, default_value_t = 1.0)]
-    pub tip_weight: f32,
     /// Turn the augmentation (scale, rotation, colour-channel permutation) off.
     #[arg(long)]
     pub no_augment: bool,
@@ -193,7 +189,6 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<()> {
             grad: args.lambda_grad,
             verts: args.lambda_verts,
             joints: args.lambda_joints,
-            tips: args.tip_weight,
         },
         augment: (!args.no_augment).then(AugmentConfig::default),
         seed: args.seed,
@@ -324,13 +319,10 @@ pub fn gradcheck(args: &GradcheckArgs) -> anyhow::Result<()> {
 
 /// The λ of the loss terms as the run prints them: `uv 1, grad 1, verts 1, joints 0`.
 fn loss_weights_text(w: LossWeights) -> String {
-    let mut parts: Vec<String> = TERM_NAMES
+    TERM_NAMES
         .iter()
         .zip(w.as_array())
         .map(|(n, w)| format!("{n} {w}"))
-        .collect();
-    if w.tips != 1.0 {
-        parts.push(format!("fingertips ×{}", w.tips));
-    }
-    parts.join(", ")
+        .collect::<Vec<_>>()
+        .join(", ")
 }

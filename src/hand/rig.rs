@@ -53,9 +53,6 @@ pub const KEYPOINT_NAMES: [&str; 21] = [
     "little_tip",
 ];
 
-/// The fingertips' indices in [`KEYPOINT_NAMES`] (thumb to little finger).
-pub const FINGERTIPS: [usize; 5] = [4, 8, 12, 16, 20];
-
 /// The articulated degrees of freedom, in the order of [`crate::hand::HandPose::dofs`].
 pub const DOF_NAMES: [&str; 21] = [
     "thumb_cmc_flex",

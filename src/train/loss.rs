@@ -15,9 +15,6 @@
 //!   the regressor R [J, V] (J = R·V, docs/conventions.md §4): the prediction's keypoints against
 //!   those of the ground-truth mesh. Not one of the paper's terms; it weighs the fingertips, where
 //!   the keypoint error concentrates, beyond their share of the vertices.
-//!   With [`LossWeights::tips`] = w ≠ 1 each of the five fingertips counts w times:
-//!   Σ_j w_j·|R_j·(…)| / (3·N·J), by scaling their rows of R ([`weigh_fingertips`]; |w·e| = w·|e|
-//!   for w ≥ 0, so the value and its gradient are both the weighted ones).
 //! - Level loss = λ_uv·E_UV + λ_grad·E_grad + λ_verts·E_verts + λ_joints·E_joints
 //!   ([`LossWeights`]: 1, 1, 1 and 0 unless set).
 //!   The network's loss sums the levels I^0..I^3 with equal weights (the trainer records one
@@ -25,7 +22,7 @@
 //!   SRNet's loss is E_UV_SR + E_verts_SR on the fine map and template: a [`UvLoss`] with
 //!   [`LossWeights::SR`] (λ_grad = 0; E_grad's value is still reported).
 //! - Decisions: a term whose count is 0 (empty mask, no valid pair) is 0 with gradient 0; the L1
-//!   subgradient at 0 is 0 (WGSL `sign`); term values are the means without their λ, in f32, written to
+//!   subgradient at 0 is 0 (WGSL `sign`); term values are the unweighted means, in f32, written to
 //!   `terms[4·slot .. 4·slot + 4]` as (E_UV, E_grad, E_verts, E_joints).
 //!
 //! GPU: seven dispatches per level, all gathers (no atomics, bit-identical run to run):
@@ -53,16 +50,13 @@ pub const TERMS_PER_LEVEL: usize = 4;
 /// The names of a level's terms, as logged (with the level's tag appended).
 pub const TERM_NAMES: [&str; TERMS_PER_LEVEL] = ["uv", "grad", "verts", "joints"];
 
-/// The λ of the four terms of a level loss, and the fingertips' weight inside E_joints.
+/// The λ of the four terms of a level loss.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LossWeights {
     pub uv: f32,
     pub grad: f32,
     pub verts: f32,
     pub joints: f32,
-    /// How much each of the five fingertips counts in E_joints against any other keypoint
-    /// (1: all alike). The tips carry most of the keypoint error.
-    pub tips: f32,
 }
 
 impl Default for LossWeights {
@@ -73,7 +67,6 @@ impl Default for LossWeights {
             grad: 1.0,
             verts: 1.0,
             joints: 0.0,
-            tips: 1.0,
         }
     }
 }
@@ -85,7 +78,6 @@ impl LossWeights {
         grad: 0.0,
         verts: 1.0,
         joints: 0.0,
-        tips: 1.0,
     };
 
     /// The λ in [`TERM_NAMES`] order.
@@ -226,7 +218,6 @@ impl UvLoss {
                 )));
             }
         }
-        check_tips(weights.tips)?;
         let host: Vec<f64> = mask.download(ctx)?.iter().map(|&m| m as f64).collect();
         if let Some(bad) = host.iter().find(|m| !m.is_finite() || **m < 0.0) {
             return Err(Error::InvalidArgument(format!(
@@ -259,7 +250,6 @@ impl UvLoss {
 
     /// Sets the keypoint regressor R of E_joints: [J, V] row-major, V the sampler's vertices
     /// (the template's `rig.regressor`, or [`crate::hand::FineHand::regressor`] on the fine mesh).
-    /// The fingertips' rows are scaled by [`LossWeights::tips`] here.
     pub fn with_regressor(mut self, ctx: &GpuContext, regressor: &[f32]) -> Result<Self> {
         let v = self.vertex_count;
         if regressor.is_empty() || regressor.len() % v != 0 {
@@ -277,8 +267,7 @@ impl UvLoss {
             )));
         }
         let j = regressor.len() / v;
-        let regressor = weigh_fingertips(regressor, v, self.weights.tips)?;
-        self.regressor = Tensor::from_data(ctx, Shape::flat(j * v), &regressor, "loss regressor")?;
+        self.regressor = Tensor::from_data(ctx, Shape::flat(j * v), regressor, "loss regressor")?;
         if j != self.joint_count {
             self.joint_count = j;
             self.joint_sign =
@@ -611,46 +600,6 @@ pub fn verts_term_ref(
     Ok((value * inv, sampler.uv_to_mesh_backward_ref(&dv, n)?))
 }
 
-fn check_tips(tips: f32) -> Result<()> {
-    if !tips.is_finite() || tips < 0.0 {
-        return Err(Error::InvalidArgument(format!(
-            "uv_loss: the fingertips' weight {tips} is not a finite number ≥ 0"
-        )));
-    }
-    Ok(())
-}
-
-/// `regressor` [J, V] with the rows of the five fingertips ([`crate::hand::rig::FINGERTIPS`])
-/// scaled by `tips`, so that E_joints on it weighs each tip `tips` times as much as any other
-/// keypoint. A weight other than 1 needs the 21 keypoints in FreiHAND order.
-pub fn weigh_fingertips<T>(regressor: &[T], vertices: usize, tips: f32) -> Result<Vec<T>>
-where
-    T: Copy + From<f32> + std::ops::Mul<Output = T>,
-{
-    check_tips(tips)?;
-    let mut out = regressor.to_vec();
-    if tips == 1.0 {
-        return Ok(out);
-    }
-    let j = crate::hand::rig::KEYPOINT_NAMES.len();
-    if vertices == 0 || regressor.len() != j * vertices {
-        return Err(Error::shape(
-            "uv_loss E_joints",
-            format!(
-                "a fingertip weight needs a [{j}, {vertices}] regressor in FreiHAND order, got {} values",
-                regressor.len()
-            ),
-        ));
-    }
-    let w = T::from(tips);
-    for &tip in &crate::hand::rig::FINGERTIPS {
-        for x in &mut out[tip * vertices..(tip + 1) * vertices] {
-            *x = *x * w;
-        }
-    }
-    Ok(out)
-}
-
 /// E_joints and ∂E_joints/∂P (f64): `regressor` [J, V], `gt_vertices` [N, V, 3].
 pub fn joints_term_ref(
     sampler: &UvSampler,
@@ -691,8 +640,7 @@ pub fn joints_term_ref(
     Ok((value * inv, sampler.uv_to_mesh_backward_ref(&dv, n)?))
 }
 
-/// A level loss in f64: the four terms (without their λ; E_joints with the fingertips'
-/// weight), the weighted total and its gradient.
+/// A level loss in f64: the four unweighted terms, the weighted total and its gradient.
 #[derive(Clone, Debug)]
 pub struct LevelLossRef {
     /// (E_UV, E_grad, E_verts, E_joints); E_joints is 0 without a regressor.
@@ -719,10 +667,7 @@ pub fn level_loss_ref(
     let (e_grad, g_grad) = grad_term_ref(pred, gt, mask, n, res)?;
     let (e_verts, g_verts) = verts_term_ref(sampler, pred, gt_vertices, n)?;
     let (e_joints, g_joints) = match regressor {
-        Some(r) => {
-            let r = weigh_fingertips(r, sampler.vertex_count, weights.tips)?;
-            joints_term_ref(sampler, &r, pred, gt_vertices, n)?
-        }
+        Some(r) => joints_term_ref(sampler, r, pred, gt_vertices, n)?,
         None => (0.0, vec![0.0; pred.len()]),
     };
     let terms = [e_uv, e_grad, e_verts, e_joints];
@@ -901,7 +846,6 @@ pub fn gradcheck(ctx: &GpuContext, rng: &mut Rng) -> Result<Vec<GradCheckRow>> {
         grad: 1.3,
         verts: 0.4,
         joints: 0.9,
-        tips: 2.5,
     };
     let r = Some(regressor.as_slice());
     let total_fd = finite_differences(
@@ -930,20 +874,12 @@ pub fn gradcheck(ctx: &GpuContext, rng: &mut Rng) -> Result<Vec<GradCheckRow>> {
         grad,
         verts,
         joints,
-        tips: 1.0,
     };
     for (name, weights) in [
         ("E_UV", unit(1.0, 0.0, 0.0, 0.0)),
         ("E_grad", unit(0.0, 1.0, 0.0, 0.0)),
         ("E_verts", unit(0.0, 0.0, 1.0, 0.0)),
         ("E_joints", unit(0.0, 0.0, 0.0, 1.0)),
-        (
-            "E_joints, tips ×3",
-            LossWeights {
-                tips: 3.0,
-                ..unit(0.0, 0.0, 0.0, 1.0)
-            },
-        ),
         ("weighted", mixed),
     ] {
         let expected = level_loss_ref(&sampler, &mask, weights, r, p, g, gv, n)?;

@@ -436,14 +436,12 @@ pub fn gradcheck(ctx: &GpuContext, rng: &mut Rng) -> Result<Vec<GradCheckRow>> {
     pack(ctx, &net, Stage::Affine)?;
     pack(ctx, &net, Stage::Sr)?;
     let model = HandModel::generic()?;
-    // E_joints is off by default in training; on here with its fingertips weighted, so that the
-    // whole step checks both.
+    // E_joints is off by default in training; on here, so that the whole step checks it.
     let lw = LossWeights {
         uv: 1.0,
         grad: 1.0,
         verts: 1.0,
         joints: 0.5,
-        tips: 2.0,
     };
     let mut rows = Vec::new();
 
